@@ -1,0 +1,208 @@
+"""Forward kinematics of a Model compiled into CasADi SX Functions.
+
+The graph is built once per model: all body frames, all marker positions, the whole-body centre of
+mass, point-constraint residuals and their Jacobians with respect to ``q`` (the independent
+coordinates, :attr:`Model.q_names`; coupler-dependent coordinates are substituted). Numeric evaluation
+is one call per frame for all markers; evaluating many frames at once uses CasADi's ``map``.
+
+Symbolic use (building NLPs) goes through the same Functions: calling ``kin.marker_positions`` on an
+SX/MX symbol returns the inlined expression.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from casmocap.model.elements import GROUND, AxisKind, Joint, JointType
+from casmocap.model.model import Model
+from casmocap.spatial import Transform, rotation_about_axis_sx
+
+Pose = tuple[ca.SX, ca.SX]  # (rotation 3x3, translation 3x1), body frame -> world
+
+
+def _compose(a: Pose, b: Pose) -> Pose:
+    return a[0] @ b[0], a[0] @ b[1] + a[1]
+
+
+def _const(t: Transform) -> Pose:
+    return ca.SX(ca.DM(t.rotation)), ca.SX(ca.DM(t.translation.reshape(3, 1)))
+
+
+def ellipsoid_joint_transform(joint: Joint, values: Sequence[ca.SX]) -> Pose:
+    """X_FM of an ellipsoid (scapulothoracic) joint from its 4 coordinate values.
+
+    Coordinates: abduction, elevation (the two ellipsoid surface parameters), upward rotation and
+    winging. Follows Seth et al. 2016 (PLoS ONE, "A biomechanical model of the scapulothoracic
+    joint...") as implemented by OpenSim's ScapulothoracicJoint.
+    """
+    assert joint.ellipsoid is not None
+    raise NotImplementedError("ellipsoid joints are provided by the OpenSim import")
+
+
+def joint_transform(joint: Joint, coordinate_values: dict[str, ca.SX]) -> Pose:
+    """Symbolic X_FM(q) of a joint: rotations composed body-fixed, translations summed in F."""
+    if joint.type is JointType.ELLIPSOID:
+        return ellipsoid_joint_transform(joint, [coordinate_values[c] for c in joint.coordinates])
+    rotation = ca.SX.eye(3)
+    translation = ca.SX.zeros(3, 1)
+    for axis in joint.axes:
+        x = coordinate_values[axis.coordinates[0]] if axis.coordinates else ca.SX(0.0)
+        value = x if axis.function is None else axis.function.expression(x)
+        if axis.kind is AxisKind.ROTATION:
+            rotation = rotation @ rotation_about_axis_sx(axis.axis, value)
+        else:
+            translation = translation + ca.DM(axis.axis.reshape(3, 1)) * value
+    return rotation, translation
+
+
+class Kinematics:
+    """Compiled forward kinematics of one model.
+
+    Attributes:
+        model: the model.
+        n_q: number of independent coordinates.
+    """
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.n_q = model.n_q
+        q = ca.SX.sym("q", self.n_q)
+        self._q = q
+        values: dict[str, ca.SX] = {name: q[i] for i, name in enumerate(model.q_names)}
+        for cp in model.couplers:
+            values[cp.dependent] = cp.function.expression(values[cp.independent[0]])
+        self._coordinate_values = values
+        poses: dict[str, Pose] = {GROUND: (ca.SX.eye(3), ca.SX.zeros(3, 1))}
+        for joint in model.joints_in_order:
+            x_pf = _const(joint.frame_in_parent)
+            x_mb = _const(joint.frame_in_child.inverse())
+            x_fm = joint_transform(joint, values)
+            poses[joint.child] = _compose(_compose(_compose(poses[joint.parent], x_pf), x_fm), x_mb)
+        self._poses = poses
+
+    # -- symbolic building blocks -----------------------------------------------------------------
+    @cached_property
+    def _all_coordinates_expr(self) -> ca.SX:
+        return ca.vertcat(*[self._coordinate_values[c.name] for c in self.model.coordinates])
+
+    def _point_expr(self, body: str, offset: ArrayLike) -> ca.SX:
+        rotation, translation = self._poses[body]
+        return rotation @ ca.DM(np.asarray(offset, dtype=float).reshape(3, 1)) + translation
+
+    @cached_property
+    def _marker_expr(self) -> ca.SX:
+        """(n_markers, 3) marker positions."""
+        if not self.model.markers:
+            return ca.SX(0, 3)
+        cols = [self._point_expr(m.body, m.offset).T for m in self.model.markers]
+        return ca.vertcat(*cols)
+
+    # -- compiled Functions -----------------------------------------------------------------------
+    @cached_property
+    def coordinates(self) -> ca.Function:
+        """q (n_q,) -> all coordinate values (n_coordinates,), couplers evaluated."""
+        return ca.Function("coordinates", [self._q], [self._all_coordinates_expr], ["q"], ["values"])
+
+    @cached_property
+    def marker_positions(self) -> ca.Function:
+        """q (n_q,) -> marker positions (n_markers, 3) [m] in world."""
+        return ca.Function("marker_positions", [self._q], [self._marker_expr], ["q"], ["markers"])
+
+    @cached_property
+    def marker_jacobian(self) -> ca.Function:
+        """q -> d vec(markers row-major) / dq, shape (3 n_markers, n_q)."""
+        flat = ca.reshape(self._marker_expr.T, -1, 1)  # x0 y0 z0 x1 ...
+        return ca.Function("marker_jacobian", [self._q], [ca.jacobian(flat, self._q)], ["q"], ["J"])
+
+    @cached_property
+    def body_frames(self) -> ca.Function:
+        """q -> (rotations (3, 3 n_bodies) side by side, origins (n_bodies, 3)) in world."""
+        names = self.model.body_names
+        rot = ca.horzcat(*[self._poses[b][0] for b in names]) if names else ca.SX(3, 0)
+        org = ca.vertcat(*[self._poses[b][1].T for b in names]) if names else ca.SX(0, 3)
+        return ca.Function("body_frames", [self._q], [rot, org], ["q"], ["rotations", "origins"])
+
+    @cached_property
+    def _com_expr(self) -> ca.SX:
+        total = sum(b.mass for b in self.model.bodies)
+        if total <= 0:
+            return ca.SX.nan(3, 1)
+        acc = ca.SX.zeros(3, 1)
+        for b in self.model.bodies:
+            if b.mass > 0:
+                acc = acc + b.mass * self._point_expr(b.name, b.com)
+        return acc / total
+
+    @cached_property
+    def center_of_mass(self) -> ca.Function:
+        """q -> whole-body centre of mass (3,) [m]; NaN for a massless model."""
+        return ca.Function("center_of_mass", [self._q], [self._com_expr], ["q"], ["com"])
+
+    @cached_property
+    def com_jacobian(self) -> ca.Function:
+        """q -> d com / dq (3, n_q)."""
+        return ca.Function(
+            "com_jacobian", [self._q], [ca.jacobian(self._com_expr, self._q)], ["q"], ["J"]
+        )
+
+    @cached_property
+    def point_constraint_residuals(self) -> ca.Function:
+        """q -> stacked (3 n_constraints,) differences of the constrained point pairs [m]."""
+        res = [
+            self._point_expr(pc.body1, pc.point_in_body1) - self._point_expr(pc.body2, pc.point_in_body2)
+            for pc in self.model.point_constraints
+        ]
+        expr = ca.vertcat(*res) if res else ca.SX(0, 1)
+        return ca.Function("point_constraints", [self._q], [expr], ["q"], ["residual"])
+
+    def point_function(self, body: str, offset: ArrayLike) -> ca.Function:
+        """q -> position (3,) [m] of a point fixed in ``body``."""
+        return ca.Function("point", [self._q], [self._point_expr(body, offset)])
+
+    def frame_function(self, body: str) -> ca.Function:
+        """q -> (rotation body->world (3, 3), origin (3,)) of one body."""
+        if body == GROUND:
+            return ca.Function("frame", [self._q], [ca.SX.eye(3), ca.SX.zeros(3, 1)])
+        self.model.body(body)  # raises with a clear message when unknown
+        rotation, origin = self._poses[body]
+        return ca.Function("frame", [self._q], [rotation, origin])
+
+    # -- numeric convenience ----------------------------------------------------------------------
+    def _check_q(self, q: ArrayLike) -> NDArray[np.float64]:
+        qa = np.asarray(q, dtype=float)
+        if qa.shape[-1] != self.n_q:
+            raise ValueError(f"q has {qa.shape[-1]} entries, the model has {self.n_q} ({self.model.name})")
+        return qa
+
+    def markers(self, q: ArrayLike) -> NDArray[np.float64]:
+        """Marker positions (n_markers, 3) [m] at q (n_q,), or (n_frames, n_markers, 3) at (n_frames, n_q)."""
+        qa = self._check_q(q)
+        if qa.ndim == 1:
+            return np.asarray(self.marker_positions(qa))
+        n = qa.shape[0]
+        flat = ca.Function("m", [self._q], [ca.reshape(self._marker_expr.T, -1, 1)])
+        out = np.asarray(flat.map(n)(qa.T))  # (3 n_markers, n)
+        return out.T.reshape(n, -1, 3)
+
+    def all_coordinates(self, q: ArrayLike) -> NDArray[np.float64]:
+        """All coordinate values (..., n_coordinates), couplers evaluated, from q (..., n_q)."""
+        qa = self._check_q(q)
+        if qa.ndim == 1:
+            return np.asarray(self.coordinates(qa)).reshape(-1)
+        return np.asarray(self.coordinates.map(qa.shape[0])(qa.T)).T
+
+    def body_poses(self, q: ArrayLike) -> dict[str, Transform]:
+        """World pose of every body at q, by name."""
+        rots, origins = self.body_frames(self._check_q(q))
+        rots, origins = np.asarray(rots), np.asarray(origins)
+        return {
+            b: Transform(rots[:, 3 * i : 3 * i + 3], origins[i]) for i, b in enumerate(self.model.body_names)
+        }
+
+    def com(self, q: ArrayLike) -> NDArray[np.float64]:
+        return np.asarray(self.center_of_mass(self._check_q(q))).reshape(3)

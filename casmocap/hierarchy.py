@@ -1,0 +1,294 @@
+"""Priority hierarchies: level 0 hard constraints, then levels 1..K of tasks.
+
+Level ``k`` solves::
+
+    F_k* = min_q  F_k(q) + rho * ||q - q_prev||^2
+           s.t.   lb <= q <= ub                     (joint limits, level 0)
+                  h(q) = 0                          (model point constraints, level 0)
+                  c(q) >= margin                    (inequality hooks, level 0: e.g. non-penetration)
+                  F_j(q) <= F_j* + delta_j          for every j < k
+
+with ``delta_j = max(absolute_tolerance_j, relative_tolerance_j * F_j*)``. So a lower level never
+raises a higher level's objective by more than that level's tolerance: the tolerance rule. The
+tiny regularisation ``rho`` [1/rad^2 in objective units] only picks one posture among equally good
+ones (it holds DOF that no task of the level observes); it is the same at every level and is
+reported.
+
+Hierarchies are built in Python or read from TOML (see :func:`load_hierarchy`).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+
+from casmocap.errors import FileFormatError, HierarchyError
+from casmocap.kinematics import Kinematics
+from casmocap.model.model import Model
+from casmocap.tasks import (
+    CenterOfMassTask,
+    CoordinateTask,
+    FramePoseTask,
+    GazeTask,
+    MarkerTask,
+    PointTask,
+    PostureTask,
+    Task,
+)
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+@dataclass(frozen=True)
+class Inequality:
+    """A level-0 inequality ``function(kin, q) >= lower`` (element-wise).
+
+    This is the hook through which non-penetration (signed distances of body proxies to
+    environment meshes) enters every level.
+    """
+
+    name: str
+    function: Callable[[Kinematics, ca.SX], ca.SX]
+    lower: float = 0.0
+
+
+@dataclass(frozen=True)
+class HardConstraints:
+    """Level 0.
+
+    Attributes:
+        joint_limits: bound q by the ranges of clamped coordinates (locked ones at their default).
+        point_constraints: enforce the model's point constraints as equalities.
+        inequalities: further inequality constraints.
+    """
+
+    joint_limits: bool = True
+    point_constraints: bool = True
+    inequalities: tuple[Inequality, ...] = ()
+
+
+@dataclass(frozen=True)
+class Level:
+    """One priority level.
+
+    Attributes:
+        tasks: the tasks minimised together.
+        name: label used in reports (``objective_<name>`` is not used; records number levels).
+        absolute_tolerance: floor of delta [objective units: weighted m^2 for marker tasks].
+        relative_tolerance: delta as a fraction of the level's optimum.
+    """
+
+    tasks: tuple[Task, ...]
+    name: str = ""
+    absolute_tolerance: float = 1e-8
+    relative_tolerance: float = 1e-4
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        if not self.tasks:
+            raise HierarchyError(f"level '{self.name}' has no tasks")
+        if self.absolute_tolerance < 0 or self.relative_tolerance < 0:
+            raise HierarchyError(f"level '{self.name}': tolerances must be >= 0")
+
+    def delta(self, optimum: float) -> float:
+        """Allowed increase of this level's objective above its optimum."""
+        return max(self.absolute_tolerance, self.relative_tolerance * max(optimum, 0.0))
+
+
+@dataclass(frozen=True)
+class Hierarchy:
+    """Level 0 constraints and levels 1..K, highest priority first."""
+
+    levels: tuple[Level, ...]
+    constraints: HardConstraints = field(default_factory=HardConstraints)
+    regularization: float = 1e-8
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "levels", tuple(self.levels))
+        if not self.levels:
+            raise HierarchyError("a hierarchy needs at least one level")
+        names = [t.name for lv in self.levels for t in lv.tasks]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise HierarchyError(f"task names must be unique, repeated: {sorted(dup)}")
+
+    @property
+    def tasks(self) -> tuple[Task, ...]:
+        return tuple(t for lv in self.levels for t in lv.tasks)
+
+    def validate(self, model: Model) -> None:
+        for t in self.tasks:
+            t.validate(model)
+
+    def marker_names(self) -> tuple[str, ...]:
+        """All markers any marker or frame task uses, in first-use order."""
+        seen: dict[str, None] = {}
+        for t in self.tasks:
+            if isinstance(t, (MarkerTask, FramePoseTask)):
+                seen.update(dict.fromkeys(t.markers))
+        return tuple(seen)
+
+
+# -- defaults ---------------------------------------------------------------------------------
+def _bodies_below(model: Model, roots: Iterable[str]) -> set[str]:
+    children: dict[str, list[str]] = {}
+    for j in model.joints:
+        children.setdefault(j.parent, []).append(j.child)
+    out: set[str] = set()
+    stack = list(roots)
+    while stack:
+        b = stack.pop()
+        out.add(b)
+        stack.extend(children.get(b, []))
+    return out
+
+
+def root_and_feet_bodies(model: Model) -> set[str]:
+    """The root body (child of ground) and the distal segments of the legs.
+
+    Leg bodies are found by name (foot, calcn, talus, toes, ankle; OpenSim and built-in names);
+    when none match, only the root is returned.
+    """
+    roots = {j.child for j in model.joints if j.parent == "ground"}
+    keys = ("foot", "calcn", "talus", "toe", "ankle", "heel")
+    feet = {b for b in model.body_names if any(k in b.lower() for k in keys)}
+    return roots | _bodies_below(model, feet)
+
+
+def single_level(
+    model: Model,
+    markers: Sequence[str] | None = None,
+    marker_weights: dict[str, float] | None = None,
+    coordinate_tasks: Sequence[CoordinateTask] = (),
+) -> Hierarchy:
+    """One level of marker tasks (and coordinate tasks), as OpenSim's IK tool solves."""
+    names = tuple(markers if markers is not None else model.marker_names)
+    weights = {k: v for k, v in (marker_weights or {}).items() if k in names}
+    tasks: list[Task] = [MarkerTask("markers", names, 1.0, weights)]
+    tasks.extend(coordinate_tasks)
+    return Hierarchy((Level(tuple(tasks), "markers"),))
+
+
+def default_marker_hierarchy(
+    model: Model,
+    markers: Sequence[str] | None = None,
+    marker_weights: dict[str, float] | None = None,
+    posture_weight: float = 1e-4,
+) -> Hierarchy:
+    """The default for marker reconstruction: 1 pelvis and feet markers, 2 all other markers,
+    3 rest posture (it fills in DOF that missing markers leave unobserved).
+
+    Args:
+        markers: markers to use (default: every model marker).
+        marker_weights: per-marker weights.
+        posture_weight: weight of the rest-posture task [1/rad^2].
+    """
+    names = tuple(markers if markers is not None else model.marker_names)
+    weights = marker_weights or {}
+    key_bodies = root_and_feet_bodies(model)
+    first = tuple(m for m in names if model.marker(m).body in key_bodies)
+    rest = tuple(m for m in names if m not in first)
+    levels: list[Level] = []
+    if first:
+        levels.append(Level((MarkerTask("pelvis_feet", first, 1.0, {m: weights[m] for m in first if m in weights}),), "pelvis_feet"))
+    if rest:
+        levels.append(Level((MarkerTask("other_markers", rest, 1.0, {m: weights[m] for m in rest if m in weights}),), "other_markers"))
+    levels.append(Level((PostureTask("rest_posture", weight=posture_weight),), "rest_posture"))
+    return Hierarchy(tuple(levels))
+
+
+# -- TOML -------------------------------------------------------------------------------------
+_TASK_TYPES: dict[str, type[Task]] = {
+    "markers": MarkerTask,
+    "frame": FramePoseTask,
+    "point": PointTask,
+    "com": CenterOfMassTask,
+    "gaze": GazeTask,
+    "coordinate": CoordinateTask,
+    "posture": PostureTask,
+}
+
+
+def _task_from_table(model: Model, table: dict[str, Any], where: str) -> Task:
+    kind = table.pop("type", None)
+    if kind not in _TASK_TYPES:
+        raise HierarchyError(f"{where}: task type {kind!r} unknown; use one of {sorted(_TASK_TYPES)}")
+    if kind == "markers":
+        sel = table.get("markers", "all")
+        if sel == "all":
+            table["markers"] = model.marker_names
+        table.setdefault("name", "markers")
+        table["marker_weights"] = table.pop("weights", {})
+    table.setdefault("name", kind)
+    for key in ("markers", "coordinates"):
+        if isinstance(table.get(key), list):
+            table[key] = tuple(table[key])
+    for key in ("target", "point_in_body", "axis_in_body", "eye_in_body"):
+        if isinstance(table.get(key), list):
+            table[key] = tuple(float(v) for v in table[key])
+    try:
+        return _TASK_TYPES[kind](**table)
+    except TypeError as exc:
+        raise HierarchyError(f"{where}: {exc}") from exc
+
+
+def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
+    """Read a hierarchy from TOML.
+
+    Format::
+
+        regularization = 1e-8            # optional
+        [constraints]                    # optional, level 0
+        joint_limits = true
+        point_constraints = true
+
+        [[level]]
+        name = "pelvis_feet"
+        absolute_tolerance = 1e-8        # optional
+        relative_tolerance = 1e-4        # optional
+        [[level.task]]
+        type = "markers"                 # markers | frame | point | com | gaze | coordinate | posture
+        name = "pelvis_feet"
+        markers = ["RASI", "LASI"]       # or "all"
+        weights = { RASI = 10.0 }        # optional per-marker weights
+        weight = 1.0
+
+    Raises:
+        FileFormatError: not TOML.
+        HierarchyError: unknown task types or fields, names the level and task.
+    """
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise FileFormatError(path, f"cannot read hierarchy TOML: {exc}") from exc
+    levels = []
+    for i, lv in enumerate(doc.get("level", []), start=1):
+        tasks = tuple(
+            _task_from_table(model, dict(t), f"{path}: level {i} task {k}")
+            for k, t in enumerate(lv.get("task", []), start=1)
+        )
+        levels.append(
+            Level(
+                tasks,
+                lv.get("name", f"L{i}"),
+                float(lv.get("absolute_tolerance", 1e-8)),
+                float(lv.get("relative_tolerance", 1e-4)),
+            )
+        )
+    cons = doc.get("constraints", {})
+    hierarchy = Hierarchy(
+        tuple(levels),
+        HardConstraints(bool(cons.get("joint_limits", True)), bool(cons.get("point_constraints", True))),
+        float(doc.get("regularization", 1e-8)),
+    )
+    hierarchy.validate(model)
+    return hierarchy

@@ -1,0 +1,306 @@
+"""Whole-trial reconstruction: frames solved in order with warm starts and per-frame records.
+
+The first frame (and any frame after a lost track) is initialised by a root fit: the markers on
+the root body alone, with every other coordinate frozen, from a few starting headings; the best
+fit seeds the full hierarchy. Each further frame starts from the last good posture. A failed frame
+is flagged and kept (with the best posture found); it never aborts the trial, and the next frame
+warm-starts from the last good one.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from casmocap.errors import MarkerError
+from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, single_level
+from casmocap.ik.base import IKResult
+from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
+from casmocap.kinematics import Kinematics
+from casmocap.model.model import Model
+from casmocap.motion import MarkerTrajectories, Motion
+from casmocap.tasks import FrameData
+
+RECORD_COLUMNS = (
+    "frame", "time", "status", "success", "iterations", "wall_ms", "objectives",
+    "marker_rms_mm", "marker_max_mm", "worst_marker", "markers_used", "markers_missing",
+    "unobserved", "active_limits", "flags",
+)
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """Diagnostics of one solved frame (see ARCHITECTURE, per-frame diagnostics).
+
+    Marker statistics count only markers used and visible in the frame, unweighted, in mm.
+    """
+
+    frame: int
+    time: float
+    status: str
+    success: bool
+    iterations: int
+    wall_ms: float
+    objectives: tuple[float, ...]
+    marker_rms_mm: float
+    marker_max_mm: float
+    worst_marker: str
+    markers_used: int
+    markers_missing: tuple[str, ...]
+    unobserved: tuple[str, ...]
+    active_limits: tuple[str, ...]
+    flags: tuple[str, ...]
+
+    def as_row(self) -> dict[str, Any]:
+        """Flat row for CSV: one ``objective_L<k>`` column per level, lists joined by ';'."""
+        row: dict[str, Any] = {
+            "frame": self.frame, "time": f"{self.time:.6f}", "status": self.status,
+            "success": int(self.success), "iterations": self.iterations,
+            "wall_ms": f"{self.wall_ms:.4f}",
+        }
+        for k, f in enumerate(self.objectives, start=1):
+            row[f"objective_L{k}"] = f"{f:.10g}"
+        row.update({
+            "marker_rms_mm": f"{self.marker_rms_mm:.6f}", "marker_max_mm": f"{self.marker_max_mm:.6f}",
+            "worst_marker": self.worst_marker, "markers_used": self.markers_used,
+            "markers_missing": ";".join(self.markers_missing),
+            "unobserved": ";".join(self.unobserved),
+            "active_limits": ";".join(self.active_limits), "flags": ";".join(self.flags),
+        })
+        return row
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """The result of a trial.
+
+    Attributes:
+        motion: every model coordinate per frame (couplers evaluated), SI units.
+        q: (n_frames, n_q) independent coordinates.
+        records: one per frame.
+        model_markers_absent: markers the hierarchy uses that the data lack entirely.
+        data_markers_unused: markers in the data that the model or hierarchy does not use.
+        setup_seconds: time to build the solver (graph construction, code generation).
+    """
+
+    motion: Motion
+    q: NDArray[np.float64]
+    records: tuple[FrameRecord, ...]
+    model_markers_absent: tuple[str, ...] = ()
+    data_markers_unused: tuple[str, ...] = ()
+    setup_seconds: float = 0.0
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([r.success for r in self.records])) if self.records else 0.0
+
+
+def _unobserved(kin: Kinematics, q: NDArray, rows: NDArray[np.bool_], free: NDArray[np.bool_]) -> tuple[str, ...]:
+    """Free coordinates the visible markers do not determine (near-null directions of J)."""
+    if not rows.any():
+        return tuple(n for n, f in zip(kin.model.q_names, free) if f)
+    jac = np.asarray(kin.marker_jacobian(q))[np.repeat(rows, 3)][:, free]
+    scale = np.linalg.norm(jac, axis=0)
+    names = [n for n, f in zip(kin.model.q_names, free) if f]
+    out = {names[i] for i in np.flatnonzero(scale < 1e-9)}
+    ok = scale >= 1e-9
+    if ok.any():
+        _, s, vt = np.linalg.svd(jac[:, ok] / scale[ok], full_matrices=True)
+        s_full = np.zeros(vt.shape[0])
+        s_full[: len(s)] = s
+        null = vt[s_full < 1e-6 * max(s_full.max(), 1e-300)]
+        sub = [n for n, o in zip(names, ok) if o]
+        for v in null:
+            out.update(sub[i] for i in np.flatnonzero(np.abs(v) > 0.3))
+    return tuple(n for n in names if n in out)
+
+
+class TrialReconstructor:
+    """Reusable driver: one solver, many trials (the solver graph is built once)."""
+
+    def __init__(self, model: Model, hierarchy: Hierarchy | None = None, settings: IpoptSettings | None = None):
+        self.model = model
+        self.kin = Kinematics(model)
+        t0 = time.perf_counter()
+        self.hierarchy = hierarchy or default_marker_hierarchy(model)
+        self.settings = settings or IpoptSettings()
+        self.solver = LexicographicSolver(model, self.hierarchy, self.settings, self.kin)
+        self._root_solver: LexicographicSolver | None = None
+        self.setup_seconds = time.perf_counter() - t0
+        self._used = self.hierarchy.marker_names()
+        self._used_idx = np.array([model.marker_names.index(m) for m in self._used], dtype=int)
+
+    # -- initialisation ---------------------------------------------------------------------------
+    def _root_fit(self, frame: FrameData, q: NDArray) -> NDArray:
+        roots = {j.child for j in self.model.joints if j.parent == "ground"}
+        root_markers = [m.name for m in self.model.markers if m.body in roots and m.name in self._used]
+        visible = [m for m in root_markers if np.all(np.isfinite(frame.marker(m)))]
+        if len(visible) < 3:
+            return q
+        if self._root_solver is None:
+            self._root_solver = LexicographicSolver(
+                self.model, single_level(self.model, root_markers), replace_warm(self.settings), self.kin
+            )
+        root_rot = [
+            n for j in self.model.joints if j.parent == "ground" for n in j.coordinates
+            if n in self.model.q_names and self.model.coordinate(n).is_rotational
+            and not self.model.coordinate(n).locked
+        ]
+        starts = [q]
+        for name in root_rot:
+            lo, hi = self.model.coordinate(name).range
+            for angle in (-np.pi / 2, np.pi / 2, np.pi):
+                cand = q.copy()
+                cand[self.model.q_index(name)] = np.clip(angle, lo, hi)
+                starts.append(cand)
+        # translation guess: put the root markers' centroid in place
+        best_q, best_f = q, np.inf
+        for start in starts:
+            self._root_solver.reset_warm_start()
+            res = self._root_solver.solve(frame, start)
+            f = res.objectives[0]
+            if np.isfinite(f) and f < best_f:
+                best_q, best_f = res.q, f
+        return best_q
+
+    # -- one trial --------------------------------------------------------------------------------
+    def run(
+        self,
+        trajectories: MarkerTrajectories,
+        *,
+        start: float | None = None,
+        end: float | None = None,
+        targets: Callable[[int, float], Mapping[str, Any]] | None = None,
+        progress: bool = False,
+        q_initial: NDArray | None = None,
+    ) -> Reconstruction:
+        """Reconstruct every frame of ``trajectories`` within [start, end] [s].
+
+        Args:
+            targets: per-frame explicit task targets ``(frame_index, time) -> {task: value}``.
+            progress: draw a progress bar on stderr.
+            q_initial: starting posture of the first frame (default: root fit from defaults).
+
+        Raises:
+            MarkerError: none of the hierarchy's markers is in the data.
+        """
+        traj = trajectories.slice_time(start, end)
+        absent = tuple(m for m in self._used if m not in traj.names)
+        if len(absent) == len(self._used):
+            raise MarkerError(
+                f"{traj.source or 'marker data'}: none of the model's markers {list(self._used)[:5]}... "
+                f"is in the data (data has {list(traj.names)[:5]}...); check marker names",
+                markers=absent,
+            )
+        unused = tuple(m for m in traj.names if m not in self._used)
+        data = traj.select(self.model.marker_names).positions  # (n_frames, n_model_markers, 3)
+        names = self.model.marker_names
+        n = traj.n_frames
+        qs = np.zeros((n, self.model.n_q))
+        records: list[FrameRecord] = []
+        q_good = None if q_initial is None else np.asarray(q_initial, dtype=float)
+        lb, ub = self.model.q_bounds()
+        free = lb < ub
+        self.solver.reset_warm_start()
+        for i in range(n):
+            frame = FrameData(
+                dict(zip(names, data[i])), dict(targets(i, float(traj.times[i])) if targets else {}),
+                q_good,
+            )
+            t0 = time.perf_counter()
+            notes: list[str] = []
+            if q_good is None:
+                q_start = self._root_fit(frame, self.model.default_q())
+                notes.append("root_fit")
+            else:
+                q_start = q_good
+            result = self.solver.solve(frame, q_start)
+            wall = (time.perf_counter() - t0) * 1e3
+            qs[i] = result.q
+            if result.success:
+                q_good = result.q
+            records.append(self._record(i, float(traj.times[i]), result, data[i], wall, free, notes))
+            if progress:
+                _progress(i + 1, n)
+        if progress:
+            sys.stderr.write("\n")
+        qs = _unwrap(self.model, qs)
+        values = self.kin.all_coordinates(qs) if n else np.zeros((0, len(self.model.coordinates)))
+        motion = Motion(self.model.coordinate_names, traj.times, values, None)
+        return Reconstruction(motion, qs, tuple(records), absent, unused, self.setup_seconds)
+
+    def _record(
+        self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,
+        free: NDArray[np.bool_], notes: Sequence[str],
+    ) -> FrameRecord:
+        model_markers = self.kin.markers(result.q)[self._used_idx]
+        meas = measured[self._used_idx]
+        vis = ~np.isnan(meas[:, 0])
+        err = np.linalg.norm(model_markers - meas, axis=1)
+        used_names = [self._used[k] for k in range(len(self._used))]
+        missing = tuple(m for m, v in zip(used_names, vis) if not v)
+        if vis.any():
+            e = err[vis]
+            rms, mx = float(np.sqrt(np.mean(e**2))) * 1e3, float(e.max()) * 1e3
+            worst = used_names[int(np.flatnonzero(vis)[np.argmax(e)])]
+        else:
+            rms = mx = float("nan")
+            worst = ""
+        rows = np.zeros(len(self.model.markers), dtype=bool)
+        rows[self._used_idx[vis]] = True
+        unobserved = _unobserved(self.kin, result.q, rows, free)
+        flags = list(result.flags) + list(notes)
+        if unobserved:
+            flags.append("underdetermined")
+        return FrameRecord(
+            i, t, result.status, result.success, result.iterations, wall_ms, result.objectives,
+            rms, mx, worst, int(vis.sum()), missing, unobserved,
+            self.solver.active_limits(result.q), tuple(dict.fromkeys(flags)),
+        )
+
+
+def replace_warm(settings: IpoptSettings) -> IpoptSettings:
+    """Settings for the root fit: no code generation (it runs a handful of times)."""
+    from dataclasses import replace
+
+    return replace(settings, codegen=False)
+
+
+def _unwrap(model: Model, qs: NDArray) -> NDArray:
+    """Make full-turn rotational coordinates continuous across frames (removes 2*pi jumps).
+
+    Only coordinates whose range spans a full turn can wrap; the IK leaves them unbounded.
+    """
+    if len(qs) < 2:
+        return qs
+    out = qs.copy()
+    for j, name in enumerate(model.q_names):
+        c = model.coordinate(name)
+        if c.is_rotational and c.range[1] - c.range[0] >= 2 * np.pi - 1e-6:
+            out[:, j] = np.unwrap(out[:, j])
+    return out
+
+
+def _progress(done: int, total: int) -> None:
+    width = 30
+    filled = int(width * done / max(total, 1))
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames")
+    sys.stderr.flush()
+
+
+def reconstruct(
+    model: Model,
+    trajectories: MarkerTrajectories,
+    hierarchy: Hierarchy | None = None,
+    settings: IpoptSettings | None = None,
+    **options: Any,
+) -> Reconstruction:
+    """Reconstruct a trial in one call (see :meth:`TrialReconstructor.run` for ``options``)."""
+    return TrialReconstructor(model, hierarchy, settings).run(trajectories, **options)

@@ -109,7 +109,7 @@ class Hierarchy:
 
     levels: tuple[Level, ...]
     constraints: HardConstraints = field(default_factory=HardConstraints)
-    regularization: float = 1e-8
+    regularization: float = 1e-10
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "levels", tuple(self.levels))
@@ -245,7 +245,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
 
     Format::
 
-        regularization = 1e-8            # optional
+        regularization = 1e-10           # optional
         [constraints]                    # optional, level 0
         joint_limits = true
         point_constraints = true
@@ -288,7 +288,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
     hierarchy = Hierarchy(
         tuple(levels),
         HardConstraints(bool(cons.get("joint_limits", True)), bool(cons.get("point_constraints", True))),
-        float(doc.get("regularization", 1e-8)),
+        float(doc.get("regularization", 1e-10)),
     )
     hierarchy.validate(model)
     return hierarchy

@@ -43,9 +43,22 @@ from casmocap.hierarchy import Hierarchy
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
-from casmocap.tasks import FrameData, TaskTerms, objective_of
+from casmocap.tasks import (
+    CenterOfMassTask,
+    FrameData,
+    FramePoseTask,
+    GazeTask,
+    PointTask,
+    TaskTerms,
+    objective_of,
+)
 
 HessianKind = Literal["gauss-newton", "exact"]
+
+#: An effector task whose squared residual (per unit weight) stays above this is flagged
+#: ``unreachable`` [m^2]: (1 mm)^2.
+UNREACHABLE_THRESHOLD_M2 = 1e-6
+REACHABILITY_TASKS = (PointTask, FramePoseTask, CenterOfMassTask, GazeTask)
 
 
 @dataclass(frozen=True)
@@ -90,10 +103,10 @@ class IpoptSettings:
             "ipopt.linear_solver": "mumps",
             "ipopt.mu_strategy": "adaptive",
         }
+        opts["ipopt.mu_init"] = self.mu_init
         if warm:
             opts.update(
                 {
-                    "ipopt.mu_init": self.mu_init,
                     "ipopt.warm_start_init_point": "yes",
                     "ipopt.warm_start_bound_push": 1e-9,
                     "ipopt.warm_start_bound_frac": 1e-9,
@@ -219,11 +232,14 @@ class _LevelProblem:
         return ca.Function("nlp_hess_l", [q, p, lam_f, lam_g], [ca.triu(hess)])
 
     def _make_solver(self, kind: str, compiled: bool = True) -> ca.Function:
+        """kinds: ``warm`` and ``cold`` use the configured Hessian; ``exact`` (cold start, exact
+        Hessian) and ``relaxed`` (exact Hessian, relaxed tolerance) are the retry rungs."""
         st = self._settings
         opts = st.ipopt_options(warm=(kind == "warm"), tol=st.relaxed_tol if kind == "relaxed" else None)
-        if self._hess is not None:
+        exact_rung = kind in ("exact", "relaxed")
+        if self._hess is not None and not exact_rung:
             opts["hess_lag"] = self._hess
-        if compiled and self._library is not None:
+        if compiled and self._library is not None and not exact_rung:
             return ca.nlpsol(f"{self.name}_{kind}", "ipopt", str(self._library), opts)
         return ca.nlpsol(f"{self.name}_{kind}", "ipopt", self._nlp, opts)
 
@@ -279,11 +295,21 @@ class LexicographicSolver:
         self._objectives = ca.Function(
             "objectives", [q, p_all], [ca.vertcat(*[objective_of(tt) for tt in terms])]
         )
+        flat_terms = [t for tt in terms for t in tt]
+        self._task_objectives = ca.Function(
+            "task_objectives", [q, p_all], [ca.vertcat(*[objective_of([t]) for t in flat_terms])]
+        )
+        self._target_tasks = [
+            i for i, t in enumerate(hierarchy.tasks) if isinstance(t, REACHABILITY_TASKS)
+        ]
         self._levels = [
             _LevelProblem(self.kin, hierarchy, k, terms, q, p_all[: int(self._level_param_end[k])], self.settings)
             for k in range(len(hierarchy.levels))
         ]
         self._lb, self._ub = model.q_bounds()
+        if not hierarchy.constraints.joint_limits:
+            unlocked = np.array([not model.coordinate(n).locked for n in model.q_names], dtype=bool)
+            self._lb[unlocked], self._ub[unlocked] = -np.inf, np.inf
         # a range spanning a full turn is no limit: leave it free so angles stay continuous
         for i, name in enumerate(model.q_names):
             c = model.coordinate(name)
@@ -338,11 +364,24 @@ class LexicographicSolver:
         status = next((s.status for s in stats if not s.success), stats[-1].status)
         if not success:
             flags.append("failed")
+        flags.extend(self._unreachable(q, p_tasks))
         at_limit = self.active_limits(q)
         if at_limit:
             flags.append("limit_active")
         wall = (time.perf_counter() - t0) * 1e3
         return IKResult(q, success, status, total_iter, wall, tuple(stats), tuple(dict.fromkeys(flags)))
+
+    def _unreachable(self, q: NDArray, p_tasks: NDArray) -> list[str]:
+        """``unreachable:<task>`` for effector tasks left with a residual above the threshold."""
+        if not self._target_tasks:
+            return []
+        per_task = np.asarray(self._task_objectives(q, p_tasks)).reshape(-1)
+        out = []
+        for i in self._target_tasks:
+            task = self.hierarchy.tasks[i]
+            if task.weight > 0 and per_task[i] / task.weight > UNREACHABLE_THRESHOLD_M2:
+                out.append(f"unreachable:{task.name}")
+        return out
 
     def _keep_if_better(
         self, k: int, q: NDArray, q_before: NDArray, p_tasks: NDArray, f_star: NDArray, delta: NDArray
@@ -369,7 +408,11 @@ class LexicographicSolver:
     def _solve_level(self, k: int, lp: _LevelProblem, p: NDArray, q: NDArray) -> tuple[NDArray, LevelStats]:
         lbx, ubx = self._bounds(lp, q)
         warm = self._warm[k] if self.settings.warm_start else None
-        ladder = ["warm", "cold", "relaxed"] if warm is not None else ["cold", "relaxed"]
+        ladder = ["warm"] if warm is not None else []
+        ladder.append("cold")
+        if self.settings.hessian == "gauss-newton":
+            ladder.append("exact")  # Gauss-Newton stalls on large residuals (unreachable targets)
+        ladder.append("relaxed")
         iterations = 0
         best: tuple[NDArray, str] | None = None
         for attempt, kind in enumerate(ladder, start=1):

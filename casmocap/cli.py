@@ -1,0 +1,194 @@
+"""The ``casmocap`` command line: info, fk, ik, demo.
+
+Every command reports a typed casmocap error as one line on stderr and exits with status 2; an
+unexpected exception is not hidden.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from casmocap.errors import CasmocapError
+
+MARKER_SUFFIXES = {".trc", ".c3d"}
+
+
+# -- info -------------------------------------------------------------------------------------
+def _model_info(path: str) -> dict[str, Any]:
+    from casmocap.model.loading import load_model
+
+    model = load_model(path)
+    return {
+        "kind": "model",
+        "name": model.name,
+        "path": str(path),
+        "bodies": len(model.bodies),
+        "coordinates": len(model.coordinates),
+        "independent_coordinates": model.n_q,
+        "markers": len(model.markers),
+        "up_axis": model.up_axis,
+        "body_names": list(model.body_names),
+        "coordinate_table": [
+            {
+                "name": c.name,
+                "type": c.motion_type.value,
+                "range": list(c.range),
+                "default": c.default,
+                "locked": c.locked,
+                "clamped": c.clamped,
+                "coupled": c.name not in model.q_names,
+            }
+            for c in model.coordinates
+        ],
+        "marker_table": [{"name": m.name, "body": m.body, "offset": m.offset.tolist()} for m in model.markers],
+    }
+
+
+def _print_model_info(info: dict[str, Any]) -> None:
+    print(f"model {info['name']} ({info['path']})")
+    print(f"  {info['bodies']} bodies, {info['coordinates']} coordinates "
+          f"({info['independent_coordinates']} independent), {info['markers']} markers, up axis {info['up_axis']}")
+    print("  coordinates:")
+    for c in info["coordinate_table"]:
+        unit = "rad" if c["type"] == "rotational" else "m"
+        extra = " locked" if c["locked"] else ""
+        extra += " coupled" if c["coupled"] else ""
+        print(f"    {c['name']:<28} [{c['range'][0]:+.4f}, {c['range'][1]:+.4f}] {unit}  default {c['default']:+.4f}{extra}")
+    print("  markers:")
+    for m in info["marker_table"]:
+        print(f"    {m['name']:<20} on {m['body']}")
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    path = args.file
+    suffix = Path(path).suffix.lower()
+    if suffix in MARKER_SUFFIXES:
+        from casmocap.io import marker_summary, read_markers
+
+        info = {"kind": "markers", "path": str(path), **marker_summary(read_markers(path))}
+        if args.json:
+            print(json.dumps(info, default=_json_default))
+        else:
+            print(f"markers {path}")
+            print(f"  {info['markers']} markers, {info['frames']} frames at {info['rate']:g} Hz, "
+                  f"units {info['units']}, t = {info['start']:g}..{info['end']:g} s")
+            for name, frac in zip(info["marker_names"], info["missing_fraction"]):
+                print(f"    {name:<20} missing {100 * frac:5.1f} %")
+        return 0
+    info = _model_info(path)
+    if args.json:
+        print(json.dumps(info, default=_json_default))
+    else:
+        _print_model_info(info)
+    return 0
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj)}")
+
+
+# -- fk ---------------------------------------------------------------------------------------
+def _cmd_fk(args: argparse.Namespace) -> int:
+    from casmocap.fk import markers_along_motion
+    from casmocap.io import read_motion, write_markers
+    from casmocap.model.loading import load_model
+
+    model = load_model(args.model)
+    motion = read_motion(args.motion, model=model)
+    traj = markers_along_motion(model, motion)
+    write_markers(args.output, traj, units=args.units)
+    if not args.quiet:
+        print(f"wrote {args.output}: {traj.n_markers} markers x {traj.n_frames} frames")
+    return 0
+
+
+# -- ik ---------------------------------------------------------------------------------------
+def _cmd_ik(args: argparse.Namespace) -> int:
+    from casmocap.session import IKRun, run_ik
+
+    run = IKRun(
+        markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
+        start=args.start, end=args.end, output=args.output, single_level=args.single_level,
+        codegen=args.codegen,
+    )
+    summary = run_ik(run, progress=not args.quiet)
+    if not args.quiet:
+        for line in summary.lines():
+            print(line)
+    return 0
+
+
+# -- demo -------------------------------------------------------------------------------------
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from casmocap.demo import run_demo
+
+    report = run_demo(Path(args.output), n_frames=args.frames, seed=args.seed, progress=not args.quiet)
+    for line in report:
+        print(line)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="casmocap",
+        description="Skeleton posture reconstruction from optical motion capture.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("info", help="summarise a marker file (.trc, .c3d) or a model (.osim, human)")
+    p.add_argument("file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("fk", help="marker trajectories of a model moved along a motion")
+    p.add_argument("--model", required=True, help=".osim file or 'human[:HEIGHT]'")
+    p.add_argument("--motion", required=True, help=".mot/.sto coordinates")
+    p.add_argument("-o", "--output", required=True, help="output .trc or .c3d")
+    p.add_argument("--units", default="m", choices=["m", "mm"], help="units of the output file")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_fk)
+
+    p = sub.add_parser("ik", help="reconstruct a trial (prioritised IK)")
+    p.add_argument("markers", nargs="?", help="marker file (.trc, .c3d); default: from --setup")
+    p.add_argument("--model", help=".osim file or 'human[:HEIGHT]'; default: from --setup")
+    p.add_argument("--setup", help="OpenSim InverseKinematicsTool setup XML")
+    p.add_argument("--hierarchy", help="hierarchy TOML (default: pelvis/feet, other markers, posture)")
+    p.add_argument("--single-level", action="store_true", help="all markers in one level (OpenSim's problem)")
+    p.add_argument("--start", type=float, help="first time [s]")
+    p.add_argument("--end", type=float, help="last time [s]")
+    p.add_argument("-o", "--output", help="output .mot (default: from --setup, else MARKERS.mot)")
+    p.add_argument("--codegen", action="store_true", help="compile the NLP to C (cached)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_ik)
+
+    p = sub.add_parser("demo", help="generate a synthetic trial on the built-in human and reconstruct it")
+    p.add_argument("-o", "--output", default="casmocap-demo", help="output folder")
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except CasmocapError as exc:
+        print(f"casmocap {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""One IK run from files: model, markers, optional OpenSim setup or hierarchy TOML -> .mot + records.
+
+This is what ``casmocap ik`` does, usable from Python::
+
+    from casmocap.session import IKRun, run_ik
+    summary = run_ik(IKRun(markers="walk.trc", model="subject.osim", output="walk.mot"))
+
+With an OpenSim setup, the marker file, marker weights, coordinate tasks, time range and output
+name come from the setup; explicit values override them. The OpenSim setup maps to one level (its
+weighted marker and coordinate tasks) plus level 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from casmocap.errors import CasmocapError
+from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, load_hierarchy, single_level
+from casmocap.ik.lexicographic import IpoptSettings
+from casmocap.io import read_markers, write_motion
+from casmocap.io.records import write_rows_csv
+from casmocap.model.loading import load_model
+from casmocap.model.model import Model
+from casmocap.reconstruct import Reconstruction, TrialReconstructor
+from casmocap.tasks import CoordinateTask
+
+
+@dataclass(frozen=True)
+class IKRun:
+    """What to run. Paths may be str or Path; ``None`` means: from the setup, or the default."""
+
+    markers: str | Path | None = None
+    model: str | Path | None = None
+    setup: str | Path | None = None
+    hierarchy: str | Path | None = None
+    start: float | None = None
+    end: float | None = None
+    output: str | Path | None = None
+    single_level: bool = False
+    codegen: bool = False
+
+
+@dataclass(frozen=True)
+class IKSummary:
+    output: Path
+    records_file: Path
+    reconstruction: Reconstruction
+    model: Model
+    hierarchy: Hierarchy
+
+    def lines(self) -> Iterator[str]:
+        rec = self.reconstruction.records
+        ok = sum(r.success for r in rec)
+        walls = np.array([r.wall_ms for r in rec]) if rec else np.zeros(1)
+        rms = np.array([r.marker_rms_mm for r in rec]) if rec else np.zeros(1)
+        yield f"wrote {self.output} and {self.records_file}"
+        yield (
+            f"{len(rec)} frames, {ok} solved ({100 * ok / max(len(rec), 1):.1f} %), "
+            f"{len(self.hierarchy.levels)} level(s); median {np.median(walls):.2f} ms/frame; "
+            f"marker RMS median {np.nanmedian(rms):.2f} mm"
+        )
+        if self.reconstruction.model_markers_absent:
+            yield f"model markers absent from the data: {', '.join(self.reconstruction.model_markers_absent)}"
+        if self.reconstruction.data_markers_unused:
+            yield f"data markers not used: {', '.join(self.reconstruction.data_markers_unused)}"
+        failed = [r.frame for r in rec if not r.success]
+        if failed:
+            yield f"frames flagged failed: {failed[:20]}{' ...' if len(failed) > 20 else ''}"
+
+
+def hierarchy_from_setup(model: Model, setup: object) -> Hierarchy:
+    """One level with the setup's applied marker tasks and coordinate tasks."""
+    marker_weights: dict[str, float] = {}
+    for task in getattr(setup, "marker_tasks", ()):
+        if task.apply and task.weight > 0 and task.name in model.marker_names:
+            marker_weights[task.name] = float(task.weight)
+    coordinate_tasks = []
+    for task in getattr(setup, "coordinate_tasks", ()):
+        if not (task.apply and task.weight > 0):
+            continue
+        if task.name not in model.q_names:
+            continue
+        value = task.value if getattr(task, "value_type", "default_value") == "manual_value" else None
+        if getattr(task, "value_type", "") == "from_file":
+            raise CasmocapError(
+                f"coordinate task '{task.name}' takes its values from a file, which is not supported yet; "
+                "set value_type to default_value or manual_value"
+            )
+        coordinate_tasks.append(CoordinateTask(f"coordinate_{task.name}", task.name, value, float(task.weight)))
+    if not marker_weights:
+        raise CasmocapError("the IK setup applies no marker task that the model has")
+    return single_level(model, tuple(marker_weights), marker_weights, coordinate_tasks)
+
+
+def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None = None) -> IKSummary:
+    """Load, reconstruct and write one trial. Returns a summary; raises typed errors on bad input."""
+    setup = None
+    if run.setup is not None:
+        from casmocap.io.opensim_setup import read_ik_setup
+
+        setup = read_ik_setup(run.setup)
+    model_spec = run.model or (setup.model_file if setup is not None else None)
+    marker_spec = run.markers or (setup.marker_file if setup is not None else None)
+    if model_spec is None:
+        raise CasmocapError("no model: give --model or a setup that names one")
+    if marker_spec is None:
+        raise CasmocapError("no marker file: give MARKERS or a setup that names one")
+    model = load_model(model_spec)
+    trajectories = read_markers(marker_spec)
+    if run.hierarchy is not None:
+        hierarchy = load_hierarchy(run.hierarchy, model)
+    elif setup is not None:
+        hierarchy = hierarchy_from_setup(model, setup)
+    elif run.single_level:
+        hierarchy = single_level(model, [m for m in model.marker_names if m in trajectories.names])
+    else:
+        hierarchy = default_marker_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
+    start, end = run.start, run.end
+    if setup is not None and setup.time_range is not None:
+        start = setup.time_range[0] if start is None else start
+        end = setup.time_range[1] if end is None else end
+    output = run.output or (setup.output_motion_file if setup is not None else None)
+    output = Path(output) if output is not None else Path(marker_spec).with_suffix(".mot")
+    st = settings or IpoptSettings()
+    if run.codegen:
+        st = replace(st, codegen=True)
+    recon = TrialReconstructor(model, hierarchy, st).run(trajectories, start=start, end=end, progress=progress)
+    motion = replace(recon.motion, source=str(output))
+    write_motion(output, motion, model=model)
+    records_file = output.with_name(output.stem + ".frames.csv")
+    write_rows_csv(records_file, [r.as_row() for r in recon.records])
+    return IKSummary(output, records_file, recon, model, hierarchy)

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from casmocap.errors import FileFormatError, HierarchyError
 from casmocap.kinematics import Kinematics
@@ -33,12 +34,14 @@ from casmocap.model.model import Model
 from casmocap.tasks import (
     CenterOfMassTask,
     CoordinateTask,
+    FrameData,
     FramePoseTask,
     GazeTask,
     MarkerTask,
     PointTask,
     PostureTask,
     Task,
+    TaskTerms,
 )
 
 if sys.version_info >= (3, 11):
@@ -135,6 +138,51 @@ class Hierarchy:
             if isinstance(t, (MarkerTask, FramePoseTask)):
                 seen.update(dict.fromkeys(t.markers))
         return tuple(seen)
+
+
+@dataclass(frozen=True)
+class SymbolicLevels:
+    """The tasks of a hierarchy as CasADi expressions of one q and one parameter vector.
+
+    Attributes:
+        q: (n_q,) symbol.
+        p: (n_p,) symbol: every task's parameters, in hierarchy order.
+        terms: per level, the residual/weight terms of its tasks.
+        level_param_end: per level, the end of its tasks' parameters in ``p``.
+    """
+
+    q: ca.SX
+    p: ca.SX
+    terms: tuple[tuple[TaskTerms, ...], ...]
+    level_param_end: tuple[int, ...]
+
+
+def symbolic_levels(kin: Kinematics, hierarchy: Hierarchy) -> SymbolicLevels:
+    """Build every task's residual once, for any solver of the hierarchy."""
+    model = kin.model
+    q = ca.SX.sym("q", model.n_q)
+    syms: list[ca.SX] = []
+    terms: list[tuple[TaskTerms, ...]] = []
+    ends: list[int] = []
+    size = 0
+    for lv in hierarchy.levels:
+        level_terms = []
+        for t in lv.tasks:
+            n = t.n_params(model)
+            ps = ca.SX.sym(f"p_{t.name}", n)
+            syms.append(ps)
+            size += n
+            level_terms.append(t.build(kin, q, ps))
+        terms.append(tuple(level_terms))
+        ends.append(size)
+    p = ca.vertcat(*syms) if syms else ca.SX(0, 1)
+    return SymbolicLevels(q, p, tuple(terms), tuple(ends))
+
+
+def task_parameters(model: Model, hierarchy: Hierarchy, frame: FrameData) -> np.ndarray:
+    """Numeric parameters of every task for one frame, in hierarchy order."""
+    parts = [t.values(model, frame) for t in hierarchy.tasks]
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 # -- defaults ---------------------------------------------------------------------------------

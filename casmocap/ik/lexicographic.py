@@ -24,13 +24,7 @@ caches the shared library on disk, keyed by a hash of the generated source.
 
 from __future__ import annotations
 
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
 import time
-import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -39,8 +33,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from casmocap.hierarchy import Hierarchy
+from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
 from casmocap.ik.base import IKResult, LevelStats
+from casmocap.ik.codegen import compile_nlp
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.tasks import (
@@ -118,40 +113,6 @@ class IpoptSettings:
         return opts
 
 
-def _default_codegen_dir() -> Path:
-    base = os.environ.get("CASMOCAP_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "casmocap")
-    return Path(base) / "codegen"
-
-
-def _compile_cached(solver: ca.Function, name: str, directory: Path) -> Path | None:
-    """Generate C for the solver's NLP functions, compile it once, return the library path."""
-    compiler = shutil.which("gcc") or shutil.which("cc")
-    if compiler is None:
-        warnings.warn("no C compiler found: using CasADi's SX virtual machine", stacklevel=3)
-        return None
-    directory.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        cwd = os.getcwd()
-        os.chdir(tmp)
-        try:
-            solver.generate_dependencies(f"{name}.c")
-        finally:
-            os.chdir(cwd)
-        source = Path(tmp, f"{name}.c").read_bytes()
-        digest = hashlib.sha256(source + ca.__version__.encode()).hexdigest()[:20]
-        lib = directory / f"{name}_{digest}.so"
-        if lib.exists():
-            return lib
-        tmp_lib = Path(tmp, lib.name)
-        cmd = [compiler, "-O1", "-fPIC", "-shared", str(Path(tmp, f"{name}.c")), "-o", str(tmp_lib), "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            warnings.warn(f"C compilation failed ({done.stderr[-500:]}); using the SX VM", stacklevel=3)
-            return None
-        os.replace(tmp_lib, lib)  # atomic: a concurrent process sees all or nothing
-    return lib
-
-
 class _LevelProblem:
     """The NLP of one level, built once."""
 
@@ -201,8 +162,8 @@ class _LevelProblem:
         self._library: Path | None = None
         if settings.codegen:
             base = self._make_solver("warm", compiled=False)
-            directory = Path(settings.codegen_dir) if settings.codegen_dir else _default_codegen_dir()
-            self._library = _compile_cached(base, self.name, directory)
+            directory = Path(settings.codegen_dir) if settings.codegen_dir else None
+            self._library = compile_nlp(base, self.name, directory)
 
     @staticmethod
     def _gauss_newton_hessian(
@@ -276,22 +237,10 @@ class LexicographicSolver:
         self.hierarchy = hierarchy
         self.settings = settings or IpoptSettings()
         self.kin = kinematics or Kinematics(model)
-        n_q = model.n_q
-        q = ca.SX.sym("q", n_q)
-        terms: list[list[TaskTerms]] = []
-        p_syms: list[ca.SX] = []
-        self._param_sizes: list[int] = []
-        for lv in hierarchy.levels:
-            level_terms = []
-            for t in lv.tasks:
-                n = t.n_params(model)
-                ps = ca.SX.sym(f"p_{t.name}", n)
-                p_syms.append(ps)
-                self._param_sizes.append(n)
-                level_terms.append(t.build(self.kin, q, ps))
-            terms.append(level_terms)
-        self._level_param_end = np.cumsum([sum(t.n_params(model) for t in lv.tasks) for lv in hierarchy.levels])
-        p_all = ca.vertcat(*p_syms)
+        sym = symbolic_levels(self.kin, hierarchy)
+        q, p_all = sym.q, sym.p
+        terms = [list(tt) for tt in sym.terms]
+        self._level_param_end = np.array(sym.level_param_end)
         self._objectives = ca.Function(
             "objectives", [q, p_all], [ca.vertcat(*[objective_of(tt) for tt in terms])]
         )
@@ -323,8 +272,7 @@ class LexicographicSolver:
 
     def task_parameters(self, frame: FrameData) -> NDArray[np.float64]:
         """Numeric parameters of every task for one frame, in hierarchy order."""
-        parts = [t.values(self.model, frame) for t in self.hierarchy.tasks]
-        return np.concatenate(parts) if parts else np.zeros(0)
+        return task_parameters(self.model, self.hierarchy, frame)
 
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """F_1..F_K at posture q for this frame."""

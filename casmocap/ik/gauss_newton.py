@@ -1,0 +1,249 @@
+"""Hierarchical Gauss-Newton: the fast path of the lexicographic IK, with IPOPT as its fallback.
+
+Each iteration linearises every level's weighted residual ``r_k + J_k dq`` and solves the
+lexicographic least-squares problem of the linearisation: level 1 in the free variables, level 2 in
+the null space of level 1's Jacobian, and so on (the hierarchical least-squares step of
+Siciliano & Slotine 1991, as used for prioritised IK by Kanoun, Lamiraux & Wieber 2011 and
+Escande, Mansard & Wieber 2014). Each level's step is Levenberg-Marquardt damped; the damping adapts
+to whether the step decreased the objectives lexicographically. Joint limits are handled by an
+active set: a variable at a bound whose step points outward is fixed for that iteration, and the
+step is projected onto the bounds.
+
+At convergence every level is stationary in the directions the levels above it leave free, so a
+lower level cannot raise a higher level's objective: the strict case (delta -> 0) of the tolerance
+rule of :mod:`casmocap.hierarchy`. Problems the method cannot express (equality or inequality
+constraints at level 0) go to IPOPT directly; a frame that does not converge within the iteration
+cap is re-solved by IPOPT and flagged ``fallback``.
+
+The residuals and Jacobians of all levels come from one CasADi Function call per iteration,
+optionally compiled to C.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
+from casmocap.ik.base import IKResult, LevelStats
+from casmocap.ik.codegen import compile_function
+from casmocap.ik.lexicographic import (
+    REACHABILITY_TASKS,
+    UNREACHABLE_THRESHOLD_M2,
+    IpoptSettings,
+    LexicographicSolver,
+)
+from casmocap.kinematics import Kinematics
+from casmocap.model.model import Model
+from casmocap.tasks import FrameData, objective_of
+
+
+@dataclass(frozen=True)
+class GaussNewtonSettings:
+    """Settings of the hierarchical Gauss-Newton path.
+
+    Attributes:
+        max_iter: iteration cap per frame; then IPOPT takes over.
+        step_tol: converged when the largest step component is below this [rad or m].
+        objective_rtol: or when no level's objective changes by more than this fraction.
+        max_step: cap on the largest step component per iteration [rad or m].
+        damping: initial Levenberg-Marquardt damping, relative to the largest curvature.
+        rank_tol: singular values below ``rank_tol`` times the largest one span a level's null
+            space (directions the level leaves to the levels below).
+        codegen: compile residuals and Jacobians to C.
+        fallback: re-solve non-converged frames with IPOPT.
+    """
+
+    max_iter: int = 25
+    step_tol: float = 1e-10
+    objective_rtol: float = 1e-13
+    max_step: float = 0.5
+    damping: float = 1e-10
+    rank_tol: float = 1e-7
+    codegen: bool = False
+    fallback: bool = True
+
+
+def _lexicographically_better(new: NDArray, old: NDArray) -> bool:
+    for f_new, f_old in zip(new, old):
+        eps = 1e-14 + 1e-10 * abs(f_old)
+        if f_new < f_old - eps:
+            return True
+        if f_new > f_old + eps:
+            return False
+    return True  # equal within tolerance on every level
+
+
+class HierarchicalGaussNewton:
+    """Prioritised IK by hierarchical Gauss-Newton; same ``solve`` interface as IPOPT's solver."""
+
+    name = "lexicographic-gn"
+
+    def __init__(
+        self,
+        model: Model,
+        hierarchy: Hierarchy,
+        settings: GaussNewtonSettings | None = None,
+        ipopt_settings: IpoptSettings | None = None,
+        kinematics: Kinematics | None = None,
+    ):
+        hierarchy.validate(model)
+        self.model = model
+        self.hierarchy = hierarchy
+        self.settings = settings or GaussNewtonSettings()
+        self.ipopt_settings = ipopt_settings or IpoptSettings()
+        self.kin = kinematics or Kinematics(model)
+        cons = hierarchy.constraints
+        self.needs_ipopt = bool(cons.inequalities) or (cons.point_constraints and bool(model.point_constraints))
+        sym = symbolic_levels(self.kin, hierarchy)
+        outputs = []
+        for level_terms in sym.terms:
+            r = ca.vertcat(*[t.residual for t in level_terms if t.residual.numel()])
+            w = ca.vertcat(*[t.weights for t in level_terms if t.residual.numel()])
+            r_weighted = ca.sqrt(w) * r
+            outputs += [r_weighted, ca.jacobian(r_weighted, sym.q)]
+        f = ca.Function("casmocap_gn_levels", [sym.q, sym.p], outputs)
+        self._levels_fn = compile_function(f) if self.settings.codegen else f
+        self.n_levels = len(sym.terms)
+        lb, ub = model.q_bounds()
+        if not cons.joint_limits:
+            unlocked = np.array([not model.coordinate(n).locked for n in model.q_names])
+            lb[unlocked], ub[unlocked] = -np.inf, np.inf
+        for i, name in enumerate(model.q_names):  # a full-turn range is no limit
+            c = model.coordinate(name)
+            if c.is_rotational and not c.locked and c.range[1] - c.range[0] >= 2 * np.pi - 1e-6:
+                lb[i], ub[i] = -np.inf, np.inf
+        self._lb, self._ub = lb, ub
+        self._fixed = lb >= ub
+        self._ipopt: LexicographicSolver | None = None
+        self._target_tasks = [i for i, t in enumerate(hierarchy.tasks) if isinstance(t, REACHABILITY_TASKS)]
+        flat = [t for tt in sym.terms for t in tt]
+        self._task_objectives = ca.Function(
+            "task_objectives", [sym.q, sym.p], [ca.vertcat(*[objective_of([t]) for t in flat])]
+        )
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _ipopt_solver(self) -> LexicographicSolver:
+        if self._ipopt is None:
+            self._ipopt = LexicographicSolver(self.model, self.hierarchy, self.ipopt_settings, self.kin)
+        return self._ipopt
+
+    def reset_warm_start(self) -> None:
+        if self._ipopt is not None:
+            self._ipopt.reset_warm_start()
+
+    def active_limits(self, q: NDArray, tol: float = 1e-6) -> tuple[str, ...]:
+        free = self._lb < self._ub
+        hit = free & ((q <= self._lb + tol) | (q >= self._ub - tol))
+        return tuple(n for n, h in zip(self.model.q_names, hit) if h)
+
+    def _evaluate(self, q: NDArray, p: NDArray) -> tuple[list[NDArray], list[NDArray]]:
+        out = self._levels_fn(q, p)
+        rs = [np.asarray(out[2 * k]).reshape(-1) for k in range(self.n_levels)]
+        js = [np.asarray(out[2 * k + 1]) for k in range(self.n_levels)]
+        return rs, js
+
+    def _step(self, rs: list[NDArray], js: list[NDArray], free: NDArray[np.bool_], lam: float) -> NDArray:
+        """Hierarchical damped least-squares step on the free variables."""
+        n = int(free.sum())
+        dq = np.zeros(n)
+        basis = np.eye(n)  # orthonormal basis of the directions still free for lower levels
+        for r, jac in zip(rs, js):
+            if basis.shape[1] == 0:
+                break
+            if r.size == 0:
+                continue
+            a = jac[:, free] @ basis
+            b = r + jac[:, free] @ dq
+            ata = a.T @ a
+            evals, evecs = np.linalg.eigh(ata)
+            top = max(float(evals[-1]), 1e-300)
+            coef = 1.0 / (evals + lam * top + 1e-300)
+            z = -(evecs * coef) @ (evecs.T @ (a.T @ b))
+            dq = dq + basis @ z
+            null = evals <= (self.settings.rank_tol**2) * top
+            basis = basis @ evecs[:, null]
+        out = np.zeros(len(free))
+        out[free] = dq
+        return out
+
+    # -- solve ------------------------------------------------------------------------------------
+    def solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
+        if self.needs_ipopt:
+            return self._ipopt_solver().solve(frame, q_initial)
+        t0 = time.perf_counter()
+        st = self.settings
+        p = task_parameters(self.model, self.hierarchy, frame)
+        q = np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub)
+        rs, js = self._evaluate(q, p)
+        f = np.array([r @ r for r in rs])
+        lam = st.damping
+        converged = False
+        iterations = 0
+        for iterations in range(1, st.max_iter + 1):
+            grads = [jac.T @ r for r, jac in zip(rs, js)]
+            free = ~self._fixed
+            dq = np.zeros_like(q)
+            for _ in range(3):  # active set: fix variables at a bound that the step pushes out
+                dq = self._step(rs, js, free, lam)
+                at_lb = free & (q <= self._lb) & (dq < 0)
+                at_ub = free & (q >= self._ub) & (dq > 0)
+                if not (at_lb.any() or at_ub.any()):
+                    break
+                free = free & ~at_lb & ~at_ub
+            biggest = float(np.max(np.abs(dq))) if dq.size else 0.0
+            if biggest > st.max_step:
+                dq *= st.max_step / biggest
+            q_new = np.clip(q + dq, self._lb, self._ub)
+            rs_new, js_new = self._evaluate(q_new, p)
+            f_new = np.array([r @ r for r in rs_new])
+            if _lexicographically_better(f_new, f):
+                small_change = np.all(np.abs(f_new - f) <= st.objective_rtol * np.maximum(f, 1e-30))
+                q, rs, js, f = q_new, rs_new, js_new, f_new
+                lam = max(lam / 10.0, st.damping)
+                if np.max(np.abs(dq)) < st.step_tol or small_change:
+                    converged = True
+                    break
+            else:
+                lam = min(lam * 10.0, 1e6)
+                if lam >= 1e6 or biggest < st.step_tol:
+                    converged = biggest < st.step_tol and all(np.linalg.norm(g) < 1e-8 for g in grads[:1])
+                    break
+        flags: list[str] = []
+        if not converged and st.fallback:
+            result = self._ipopt_solver().solve(frame, q)
+            flags = ["fallback", *result.flags]
+            wall = (time.perf_counter() - t0) * 1e3
+            return replace(result, iterations=result.iterations + iterations, wall_ms=wall, flags=tuple(dict.fromkeys(flags)))
+        status = "GN_Converged" if converged else "GN_Maximum_Iterations"
+        levels = tuple(LevelStats(float(fk), status, converged, iterations) for fk in f)
+        if not converged:
+            flags.append("failed")
+        flags.extend(self._unreachable(q, p))
+        if self.active_limits(q):
+            flags.append("limit_active")
+        wall = (time.perf_counter() - t0) * 1e3
+        return IKResult(q, converged, status, iterations, wall, levels, tuple(dict.fromkeys(flags)))
+
+    def _unreachable(self, q: NDArray, p: NDArray) -> list[str]:
+        if not self._target_tasks:
+            return []
+        per_task = self._ipopt_task_objectives(q, p)
+        out = []
+        for i in self._target_tasks:
+            task = self.hierarchy.tasks[i]
+            if task.weight > 0 and per_task[i] / task.weight > UNREACHABLE_THRESHOLD_M2:
+                out.append(f"unreachable:{task.name}")
+        return out
+
+    def _ipopt_task_objectives(self, q: NDArray, p: NDArray) -> NDArray:
+        return np.asarray(self._task_objectives(q, p)).reshape(-1)
+
+    def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
+        """F_1..F_K at posture q for this frame."""
+        rs, _ = self._evaluate(np.asarray(q, dtype=float), task_parameters(self.model, self.hierarchy, frame))
+        return np.array([r @ r for r in rs])

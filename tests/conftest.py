@@ -1,0 +1,32 @@
+"""Shared fixtures: the repository root and the folder of shared real data sets.
+
+The data sets are read-only and live outside the repository. Their location is the environment
+variable ``CASMOCAP_DATA``, by default ``../shared/data`` relative to the repository root; tests that
+need them are skipped, with the reason, when the folder is absent.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """The repository root (the folder holding ``pyproject.toml``)."""
+    return Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def data_dir(repo_root: Path) -> Path:
+    """The shared data folder (``$CASMOCAP_DATA`` or ``<repo>/../shared/data``)."""
+    configured = os.environ.get("CASMOCAP_DATA")
+    folder = Path(configured) if configured else repo_root.parent / "shared" / "data"
+    if not folder.is_dir():
+        pytest.skip(
+            f"shared data folder {folder} not found: set CASMOCAP_DATA to the folder that holds "
+            "the data sets (README.md and one PROVENANCE.md per set)"
+        )
+    return folder

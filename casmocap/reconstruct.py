@@ -13,7 +13,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,11 +21,16 @@ from numpy.typing import NDArray
 from casmocap.errors import MarkerError
 from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, single_level
 from casmocap.ik.base import IKResult
+from casmocap.ik.gauss_newton import GaussNewtonSettings, HierarchicalGaussNewton
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories, Motion
 from casmocap.tasks import FrameData
+
+#: ``ipopt``: one IPOPT NLP per level (the reference formulation); ``gauss-newton``: the
+#: hierarchical Gauss-Newton fast path, IPOPT where it does not converge.
+Method = Literal["ipopt", "gauss-newton"]
 
 RECORD_COLUMNS = (
     "frame", "time", "status", "success", "iterations", "wall_ms", "objectives",
@@ -125,13 +130,27 @@ def _unobserved(kin: Kinematics, q: NDArray, rows: NDArray[np.bool_], free: NDAr
 class TrialReconstructor:
     """Reusable driver: one solver, many trials (the solver graph is built once)."""
 
-    def __init__(self, model: Model, hierarchy: Hierarchy | None = None, settings: IpoptSettings | None = None):
+    def __init__(
+        self,
+        model: Model,
+        hierarchy: Hierarchy | None = None,
+        settings: IpoptSettings | None = None,
+        method: Method = "ipopt",
+        gauss_newton: GaussNewtonSettings | None = None,
+    ):
         self.model = model
         self.kin = Kinematics(model)
         t0 = time.perf_counter()
         self.hierarchy = hierarchy or default_marker_hierarchy(model)
         self.settings = settings or IpoptSettings()
-        self.solver = LexicographicSolver(model, self.hierarchy, self.settings, self.kin)
+        self.solver: LexicographicSolver | HierarchicalGaussNewton
+        if method == "ipopt":
+            self.solver = LexicographicSolver(model, self.hierarchy, self.settings, self.kin)
+        elif method == "gauss-newton":
+            self.solver = HierarchicalGaussNewton(model, self.hierarchy, gauss_newton, self.settings, self.kin)
+        else:
+            raise ValueError(f"unknown method {method!r}: use 'ipopt' or 'gauss-newton'")
+        self.method = method
         self._root_solver: LexicographicSolver | None = None
         self.setup_seconds = time.perf_counter() - t0
         self._used = self.hierarchy.marker_names()
@@ -300,7 +319,8 @@ def reconstruct(
     trajectories: MarkerTrajectories,
     hierarchy: Hierarchy | None = None,
     settings: IpoptSettings | None = None,
+    method: Method = "ipopt",
     **options: Any,
 ) -> Reconstruction:
     """Reconstruct a trial in one call (see :meth:`TrialReconstructor.run` for ``options``)."""
-    return TrialReconstructor(model, hierarchy, settings).run(trajectories, **options)
+    return TrialReconstructor(model, hierarchy, settings, method).run(trajectories, **options)

@@ -20,6 +20,7 @@ import numpy as np
 
 from casmocap.errors import CasmocapError
 from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, load_hierarchy, single_level
+from casmocap.ik.gauss_newton import GaussNewtonSettings
 from casmocap.ik.lexicographic import IpoptSettings
 from casmocap.io import read_markers, write_motion
 from casmocap.io.records import write_rows_csv
@@ -42,6 +43,7 @@ class IKRun:
     output: str | Path | None = None
     single_level: bool = False
     codegen: bool = False
+    method: str = "ipopt"
 
 
 @dataclass(frozen=True)
@@ -128,7 +130,11 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     st = settings or IpoptSettings()
     if run.codegen:
         st = replace(st, codegen=True)
-    recon = TrialReconstructor(model, hierarchy, st).run(trajectories, start=start, end=end, progress=progress)
+    gn = GaussNewtonSettings(codegen=run.codegen)
+    if run.method not in ("ipopt", "gauss-newton"):
+        raise CasmocapError(f"unknown method '{run.method}': use ipopt or gauss-newton")
+    reconstructor = TrialReconstructor(model, hierarchy, st, run.method, gn)  # type: ignore[arg-type]
+    recon = reconstructor.run(trajectories, start=start, end=end, progress=progress)
     motion = replace(recon.motion, source=str(output))
     write_motion(output, motion, model=model)
     records_file = output.with_name(output.stem + ".frames.csv")

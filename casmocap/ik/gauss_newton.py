@@ -105,10 +105,22 @@ class HierarchicalGaussNewton:
             r = ca.vertcat(*[t.residual for t in level_terms if t.residual.numel()])
             w = ca.vertcat(*[t.weights for t in level_terms if t.residual.numel()])
             r_weighted = ca.sqrt(w) * r
-            outputs += [r_weighted, ca.jacobian(r_weighted, sym.q)]
+            outputs += [ca.densify(r_weighted), ca.densify(ca.jacobian(r_weighted, sym.q))]
         f = ca.Function("casmocap_gn_levels", [sym.q, sym.p], outputs)
         self._levels_fn = compile_function(f) if self.settings.codegen else f
         self.n_levels = len(sym.terms)
+        # CasADi's buffer API evaluates into preallocated NumPy arrays (no DM conversions)
+        self._buffer, self._eval = self._levels_fn.buffer()
+        self._q_in = np.zeros(model.n_q)
+        self._p_in = np.zeros(sym.p.shape[0])
+        self._buffer.set_arg(0, memoryview(self._q_in))
+        self._buffer.set_arg(1, memoryview(self._p_in))
+        self._outs = []
+        for i in range(f.n_out()):
+            rows, cols = f.size_out(i)
+            out = np.zeros(rows * cols)
+            self._buffer.set_res(i, memoryview(out))
+            self._outs.append((out, rows, cols))
         lb, ub = model.q_bounds()
         if not cons.joint_limits:
             unlocked = np.array([not model.coordinate(n).locked for n in model.q_names])
@@ -142,9 +154,14 @@ class HierarchicalGaussNewton:
         return tuple(n for n, h in zip(self.model.q_names, hit) if h)
 
     def _evaluate(self, q: NDArray, p: NDArray) -> tuple[list[NDArray], list[NDArray]]:
-        out = self._levels_fn(q, p)
-        rs = [np.asarray(out[2 * k]).reshape(-1) for k in range(self.n_levels)]
-        js = [np.asarray(out[2 * k + 1]) for k in range(self.n_levels)]
+        self._q_in[:] = q
+        self._p_in[:] = p
+        self._eval()
+        rs = [self._outs[2 * k][0].copy() for k in range(self.n_levels)]
+        js = []
+        for k in range(self.n_levels):
+            out, rows, cols = self._outs[2 * k + 1]
+            js.append(out.reshape(cols, rows).T.copy())  # CasADi stores column-major
         return rs, js
 
     def _step(self, rs: list[NDArray], js: list[NDArray], free: NDArray[np.bool_], lam: float) -> NDArray:

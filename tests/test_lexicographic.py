@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from _models import leg_model, random_q
 
-from casmocap.hierarchy import HardConstraints, Hierarchy, Level, default_marker_hierarchy, single_level
+from casmocap.hierarchy import (
+    HardConstraints,
+    Hierarchy,
+    Level,
+    default_marker_hierarchy,
+    single_level,
+)
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
 from casmocap.kinematics import Kinematics
 from casmocap.tasks import (

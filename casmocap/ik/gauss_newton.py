@@ -201,7 +201,8 @@ class HierarchicalGaussNewton:
         lam = st.damping
         converged = False
         iterations = 0
-        for iterations in range(1, st.max_iter + 1):
+        while iterations < st.max_iter:
+            iterations += 1
             grads = [jac.T @ r for r, jac in zip(rs, js)]
             free = ~self._fixed
             dq = np.zeros_like(q)

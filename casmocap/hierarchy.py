@@ -91,7 +91,7 @@ class Level:
 
     tasks: tuple[Task, ...]
     name: str = ""
-    absolute_tolerance: float = 1e-8
+    absolute_tolerance: float = 1e-10
     relative_tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
@@ -300,7 +300,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
 
         [[level]]
         name = "pelvis_feet"
-        absolute_tolerance = 1e-8        # optional
+        absolute_tolerance = 1e-10       # optional
         relative_tolerance = 1e-4        # optional
         [[level.task]]
         type = "markers"                 # markers | frame | point | com | gaze | coordinate | posture
@@ -328,7 +328,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
             Level(
                 tasks,
                 lv.get("name", f"L{i}"),
-                float(lv.get("absolute_tolerance", 1e-8)),
+                float(lv.get("absolute_tolerance", 1e-10)),
                 float(lv.get("relative_tolerance", 1e-4)),
             )
         )

@@ -75,7 +75,7 @@ class IpoptSettings:
         relaxed_tol: tolerance of the last rung of the retry ladder.
     """
 
-    tol: float = 1e-10
+    tol: float = 1e-8
     acceptable_tol: float = 1e-6
     max_iter: int = 200
     mu_init: float = 1e-4

@@ -18,9 +18,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from casmocap.errors import ModelError
 from casmocap.model.elements import GROUND, AxisKind, Joint, JointType
 from casmocap.model.model import Model
-from casmocap.spatial import Transform, rotation_about_axis_sx
+from casmocap.spatial import Transform, rotation_about_axis, rotation_about_axis_sx
 
 Pose = tuple[ca.SX, ca.SX]  # (rotation 3x3, translation 3x1), body frame -> world
 
@@ -34,14 +35,50 @@ def _const(t: Transform) -> Pose:
 
 
 def ellipsoid_joint_transform(joint: Joint, values: Sequence[ca.SX]) -> Pose:
-    """X_FM of an ellipsoid (scapulothoracic) joint from its 4 coordinate values.
+    """X_FM of an ellipsoid (scapulothoracic) joint from its 4 coordinate values [rad].
 
     Coordinates: abduction, elevation (the two ellipsoid surface parameters), upward rotation and
-    winging. Follows Seth et al. 2016 (PLoS ONE, "A biomechanical model of the scapulothoracic
-    joint...") as implemented by OpenSim's ScapulothoracicJoint.
+    winging. Follows Seth et al. 2016 (PLoS ONE 11(3): e0150858, "A biomechanical model of the
+    scapulothoracic joint...") exactly as OpenSim 4's ScapulothoracicJoint builds it
+    (opensim-core ``ScapulothoracicJoint.cpp``) from three Simbody mobilizers in series:
+
+    1. an ellipsoid mobilizer whose frame is the parent frame F turned by +90 deg about z (so that
+       abduction and elevation are positive), with radii (r_y, r_x, r_z) in that turned frame. Its
+       orientation is the body-fixed x-y-z sequence of (abduction, elevation, upward rotation), and
+       its origin is ``radii * n`` (component-wise) with ``n`` the mobilizer's z axis (simbody
+       ``RigidBodyNodeSpec_Ellipsoid.h``, ``calcX_FM``); its outboard frame is turned by +90 deg
+       about z too;
+    2. a pin for winging, about the axis ``(-sin a, cos a, 0)`` through ``(o_x, o_y, 0)`` of that
+       outboard frame, with ``a`` the winging direction and ``o`` the winging origin;
+    3. a weld to the child frame M.
     """
-    assert joint.ellipsoid is not None
-    raise NotImplementedError("ellipsoid joints are provided by the OpenSim import")
+    ellipsoid = joint.ellipsoid
+    if ellipsoid is None or len(values) != 4:
+        raise ModelError(
+            "an ellipsoid joint needs its ellipsoid parameters and 4 coordinates "
+            "(abduction, elevation, upward rotation, winging)",
+            element=joint.name,
+        )
+    abduction, elevation, upward_rotation, winging = values
+    quarter_turn = ca.DM(rotation_about_axis((0.0, 0.0, 1.0), np.pi / 2))
+    rx, ry, rz = (float(r) for r in ellipsoid.radii)
+    rotation_on_ellipsoid = (
+        rotation_about_axis_sx((1.0, 0.0, 0.0), abduction)
+        @ rotation_about_axis_sx((0.0, 1.0, 0.0), elevation)
+        @ rotation_about_axis_sx((0.0, 0.0, 1.0), upward_rotation)
+    )
+    normal = rotation_on_ellipsoid[:, 2]
+    point_on_ellipsoid = ca.vertcat(ry * normal[0], rx * normal[1], rz * normal[2])
+    direction = ellipsoid.winging_direction
+    winging_axis = (-np.sin(direction), np.cos(direction), 0.0)
+    winging_origin = ca.DM([ellipsoid.winging_origin[0], ellipsoid.winging_origin[1], 0.0])
+    rotation_winging = rotation_about_axis_sx(winging_axis, winging)
+    translation_winging = winging_origin - rotation_winging @ winging_origin
+    ellipsoid_pose: Pose = (
+        quarter_turn @ rotation_on_ellipsoid @ quarter_turn.T,
+        quarter_turn @ point_on_ellipsoid,
+    )
+    return _compose(ellipsoid_pose, (rotation_winging, translation_winging))
 
 
 def joint_transform(joint: Joint, coordinate_values: dict[str, ca.SX]) -> Pose:
@@ -106,7 +143,9 @@ class Kinematics:
     @cached_property
     def coordinates(self) -> ca.Function:
         """q (n_q,) -> all coordinate values (n_coordinates,), couplers evaluated."""
-        return ca.Function("coordinates", [self._q], [self._all_coordinates_expr], ["q"], ["values"])
+        return ca.Function(
+            "coordinates", [self._q], [self._all_coordinates_expr], ["q"], ["values"]
+        )
 
     @cached_property
     def marker_positions(self) -> ca.Function:
@@ -154,7 +193,8 @@ class Kinematics:
     def point_constraint_residuals(self) -> ca.Function:
         """q -> stacked (3 n_constraints,) differences of the constrained point pairs [m]."""
         res = [
-            self._point_expr(pc.body1, pc.point_in_body1) - self._point_expr(pc.body2, pc.point_in_body2)
+            self._point_expr(pc.body1, pc.point_in_body1)
+            - self._point_expr(pc.body2, pc.point_in_body2)
             for pc in self.model.point_constraints
         ]
         expr = ca.vertcat(*res) if res else ca.SX(0, 1)
@@ -176,7 +216,9 @@ class Kinematics:
     def _check_q(self, q: ArrayLike) -> NDArray[np.float64]:
         qa = np.asarray(q, dtype=float)
         if qa.shape[-1] != self.n_q:
-            raise ValueError(f"q has {qa.shape[-1]} entries, the model has {self.n_q} ({self.model.name})")
+            raise ValueError(
+                f"q has {qa.shape[-1]} entries, the model has {self.n_q} ({self.model.name})"
+            )
         return qa
 
     def markers(self, q: ArrayLike) -> NDArray[np.float64]:
@@ -201,7 +243,8 @@ class Kinematics:
         rots, origins = self.body_frames(self._check_q(q))
         rots, origins = np.asarray(rots), np.asarray(origins)
         return {
-            b: Transform(rots[:, 3 * i : 3 * i + 3], origins[i]) for i, b in enumerate(self.model.body_names)
+            b: Transform(rots[:, 3 * i : 3 * i + 3], origins[i])
+            for i, b in enumerate(self.model.body_names)
         }
 
     def com(self, q: ArrayLike) -> NDArray[np.float64]:

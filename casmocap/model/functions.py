@@ -124,7 +124,9 @@ class PiecewisePolynomial(CouplingFunction):
         if b.ndim != 1 or len(b) < 2 or np.any(np.diff(b) <= 0):
             raise ValueError("break points must be strictly increasing, at least 2")
         if c.shape[0] != len(b) - 1:
-            raise ValueError(f"{len(b) - 1} intervals need as many coefficient rows, got {c.shape[0]}")
+            raise ValueError(
+                f"{len(b) - 1} intervals need as many coefficient rows, got {c.shape[0]}"
+            )
         object.__setattr__(self, "breaks", b)
         object.__setattr__(self, "coefficients", c)
 
@@ -145,12 +147,11 @@ class PiecewisePolynomial(CouplingFunction):
     def expression(self, x: Any) -> Any:
         n = len(self.breaks) - 1
         lo, hi = self.breaks[0], self.breaks[-1]
-        if self.extrapolation == "polynomial":
-            right = self._piece(n - 1, x)
-        else:
+        result = self._piece(n - 1, x)
+        if self.extrapolation != "polynomial":
             v, s = self._end_value_slope(n - 1, hi)
             right = v + (s if self.extrapolation == "linear" else 0.0) * (x - hi)
-        result = right
+            result = ca.if_else(x > hi, right, result)
         for i in range(n - 2, -1, -1):
             result = ca.if_else(x < self.breaks[i + 1], self._piece(i, x), result)
         if self.extrapolation != "polynomial":

@@ -1,0 +1,1 @@
+"""Benchmark entrants: one adapter per IK method or configuration, casmocap's own and peers'."""

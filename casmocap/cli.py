@@ -105,7 +105,7 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     from casmocap.model.loading import load_model
 
     model = load_model(args.model)
-    motion = read_motion(args.motion, model=model)
+    motion = read_motion(args.motion, rotational=model)
     traj = markers_along_motion(model, motion)
     write_markers(args.output, traj, units=args.units)
     if not args.quiet:

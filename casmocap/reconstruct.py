@@ -26,7 +26,7 @@ from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories, Motion
-from casmocap.tasks import FrameData
+from casmocap.tasks import CoordinateTask, FrameData, PostureTask
 
 #: ``ipopt``: one IPOPT NLP per level (the reference formulation); ``gauss-newton``: the
 #: hierarchical Gauss-Newton fast path, IPOPT where it does not converge.
@@ -154,6 +154,13 @@ class TrialReconstructor:
         self._root_solver: LexicographicSolver | None = None
         self.setup_seconds = time.perf_counter() - t0
         self._used = self.hierarchy.marker_names()
+        # coordinates that coordinate or posture tasks hold when markers leave them unobserved
+        self._held: set[str] = set()
+        for task in self.hierarchy.tasks:
+            if isinstance(task, CoordinateTask) and task.weight > 0:
+                self._held.add(task.coordinate)
+            elif isinstance(task, PostureTask) and task.weight > 0:
+                self._held.update(task.selected(model))
         self._used_idx = np.array([model.marker_names.index(m) for m in self._used], dtype=int)
 
     # -- initialisation ---------------------------------------------------------------------------
@@ -276,7 +283,7 @@ class TrialReconstructor:
         rows[self._used_idx[vis]] = True
         unobserved = _unobserved(self.kin, result.q, rows, free)
         flags = list(result.flags) + list(notes)
-        if unobserved:
+        if set(unobserved) - self._held:
             flags.append("underdetermined")
         return FrameRecord(
             i, t, result.status, result.success, result.iterations, wall_ms, result.objectives,
@@ -310,6 +317,8 @@ def _unwrap(model: Model, qs: NDArray) -> NDArray:
 def _progress(done: int, total: int) -> None:
     width = 30
     filled = int(width * done / max(total, 1))
+    if done != total and filled == int(width * (done - 1) / max(total, 1)):
+        return  # redraw only when the bar grows
     sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames")
     sys.stderr.flush()
 

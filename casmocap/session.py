@@ -23,6 +23,7 @@ from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, load_hierarc
 from casmocap.ik.gauss_newton import GaussNewtonSettings
 from casmocap.ik.lexicographic import IpoptSettings
 from casmocap.io import read_markers, write_motion
+from casmocap.io.opensim_setup import CoordinateValueType, IKSetup, read_ik_setup
 from casmocap.io.records import write_rows_csv
 from casmocap.model.loading import load_model
 from casmocap.model.model import Model
@@ -74,37 +75,38 @@ class IKSummary:
             yield f"frames flagged failed: {failed[:20]}{' ...' if len(failed) > 20 else ''}"
 
 
-def hierarchy_from_setup(model: Model, setup: object) -> Hierarchy:
-    """One level with the setup's applied marker tasks and coordinate tasks."""
-    marker_weights: dict[str, float] = {}
-    for task in getattr(setup, "marker_tasks", ()):
-        if task.apply and task.weight > 0 and task.name in model.marker_names:
-            marker_weights[task.name] = float(task.weight)
+def hierarchy_from_setup(model: Model, setup: IKSetup) -> Hierarchy:
+    """One level with the setup's applied marker and coordinate tasks (OpenSim's objective).
+
+    Marker tasks for markers the model lacks are dropped (OpenSim does the same); coordinate tasks
+    on coupled or unknown coordinates are dropped too.
+    """
+    marker_weights = {
+        task.name: float(task.weight)
+        for task in setup.marker_tasks
+        if task.apply and task.weight > 0 and task.name in model.marker_names
+    }
     coordinate_tasks = []
-    for task in getattr(setup, "coordinate_tasks", ()):
-        if not (task.apply and task.weight > 0):
+    for task in setup.coordinate_tasks:
+        if not (task.apply and task.weight > 0) or task.name not in model.q_names:
             continue
-        if task.name not in model.q_names:
-            continue
-        value = task.value if getattr(task, "value_type", "default_value") == "manual_value" else None
-        if getattr(task, "value_type", "") == "from_file":
+        if task.value_type is CoordinateValueType.FROM_FILE:
             raise CasmocapError(
-                f"coordinate task '{task.name}' takes its values from a file, which is not supported yet; "
-                "set value_type to default_value or manual_value"
+                f"{setup.source}: coordinate task '{task.name}' takes its values from a file, which "
+                "is not supported yet; set value_type to default_value or manual_value"
             )
-        coordinate_tasks.append(CoordinateTask(f"coordinate_{task.name}", task.name, value, float(task.weight)))
+        value = task.value if task.value_type is CoordinateValueType.MANUAL_VALUE else None
+        coordinate_tasks.append(
+            CoordinateTask(f"coordinate_{task.name}", task.name, value, float(task.weight))
+        )
     if not marker_weights:
-        raise CasmocapError("the IK setup applies no marker task that the model has")
+        raise CasmocapError(f"{setup.source}: the IK setup applies no marker task that the model has")
     return single_level(model, tuple(marker_weights), marker_weights, coordinate_tasks)
 
 
 def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None = None) -> IKSummary:
     """Load, reconstruct and write one trial. Returns a summary; raises typed errors on bad input."""
-    setup = None
-    if run.setup is not None:
-        from casmocap.io.opensim_setup import read_ik_setup
-
-        setup = read_ik_setup(run.setup)
+    setup = read_ik_setup(run.setup) if run.setup is not None else None
     model_spec = run.model or (setup.model_file if setup is not None else None)
     marker_spec = run.markers or (setup.marker_file if setup is not None else None)
     if model_spec is None:
@@ -122,9 +124,10 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     else:
         hierarchy = default_marker_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
     start, end = run.start, run.end
-    if setup is not None and setup.time_range is not None:
-        start = setup.time_range[0] if start is None else start
-        end = setup.time_range[1] if end is None else end
+    if setup is not None:
+        lo, hi = setup.time_range
+        start = (lo if np.isfinite(lo) else None) if start is None else start
+        end = (hi if np.isfinite(hi) else None) if end is None else end
     output = run.output or (setup.output_motion_file if setup is not None else None)
     output = Path(output) if output is not None else Path(marker_spec).with_suffix(".mot")
     st = settings or IpoptSettings()
@@ -136,7 +139,7 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     reconstructor = TrialReconstructor(model, hierarchy, st, run.method, gn)  # type: ignore[arg-type]
     recon = reconstructor.run(trajectories, start=start, end=end, progress=progress)
     motion = replace(recon.motion, source=str(output))
-    write_motion(output, motion, model=model)
+    write_motion(output, motion, rotational=model)
     records_file = output.with_name(output.stem + ".frames.csv")
     write_rows_csv(records_file, [r.as_row() for r in recon.records])
     return IKSummary(output, records_file, recon, model, hierarchy)

@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 from casmocap.errors import CoordinateError, FileFormatError
+from casmocap.io.angles import coordinate_part, default_is_rotational
 from casmocap.io.mot import (
     DegreesSource,
-    coordinate_part,
-    default_is_rotational,
     read_mot,
     read_mot_with_report,
     write_mot,

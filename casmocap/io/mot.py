@@ -13,21 +13,14 @@ starting with ``time``, then one row of numbers per sample. Header variants acce
 Line endings LF, CRLF or CR; numbers padded with spaces; trailing tabs.
 
 Degrees or radians: ``in_degrees=`` decides when given; else the header's ``inDegrees``; without
-one, a version >= 2 header means radians (OpenSim 4 writes ``inDegrees`` whenever it wrote degrees;
-the shared data's ground-truth ``coordinates.sto`` files are such radians), and a SIMM motion header
-means degrees (SIMM motion files hold angles in degrees). Anything else is ambiguous and raises,
-unless no column is rotational.
+one, a version >= 2 header (OpenSim 4's STO) means radians (so are the ground-truth
+``coordinates.sto`` files of the shared data, whose README states this rule), and a SIMM motion
+header means degrees (SIMM motion files hold angles in degrees; the OpenSim IK reference
+``std_subject01_walk1_ik.mot`` is one). Anything else is ambiguous and raises, unless no column is
+rotational.
 
-Which columns are rotational: only rotational values are converted between degrees and radians.
-The ``rotational=`` argument decides: a :class:`~casmocap.model.model.Model` (a model coordinate is
-rotational when the model says so; other columns follow the default rule), a set of names, or a
-callable ``name -> bool``. The default rule (:func:`default_is_rotational`) calls a column
-translational, i.e. not converted, when its name ends in ``_tx``, ``_ty`` or ``_tz`` (OpenSim's
-names for translational coordinates and for marker locations reported by IK, e.g. ``R.ASIS_tx``), or
-contains ``translation``, ``force``, ``moment``, ``torque`` or ``power`` (ground reactions and
-inverse-dynamics columns); every other column is rotational. A speed column (``knee_angle_r_u``) or
-an OpenSim 4 state path (``/jointset/knee_r/knee_angle_r/value``) follows its coordinate
-(:func:`coordinate_part`).
+Which columns are rotational, hence converted: the ``rotational=`` argument, as described in
+:mod:`casmocap.io.angles` (a Model, a set of names, a predicate, or the default name rule).
 
 Repeated column labels (the Gait2392 reference ``ik.mot`` names both feet's ground reactions
 ``ground_force_vx``...) are kept: the second one is renamed ``ground_force_vx#2`` and a warning
@@ -39,30 +32,19 @@ selects some by name.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple, Union
+from typing import NamedTuple
 
 import numpy as np
 
 from casmocap.errors import CoordinateError, FileFormatError
+from casmocap.io.angles import RotationalSpec, rotational_rule
 from casmocap.io.atomic import write_text_atomic
 from casmocap.io.text import is_blank, parse_number, read_lines, split_fields
 from casmocap.motion import Motion
-
-if TYPE_CHECKING:
-    from casmocap.model.model import Model
-
-RotationalSpec = Union["Model", Collection[str], Callable[[str], bool], None]
-
-#: Name endings of translational columns under the default rule.
-TRANSLATIONAL_SUFFIXES = ("_tx", "_ty", "_tz")
-#: Name parts of columns the default rule never converts (translations, forces, moments, powers).
-NON_ANGULAR_PARTS = ("translation", "force", "moment", "torque", "power")
-#: Name ending of OpenSim 3 speed columns (``knee_angle_r_u``): same kind as the coordinate.
-SPEED_SUFFIX = "_u"
 
 
 class DegreesSource(Enum):
@@ -103,45 +85,6 @@ class MotionRead(NamedTuple):
 
     motion: Motion
     report: MotionReadReport
-
-
-def coordinate_part(name: str) -> str:
-    """The coordinate a column is about: ``'/jointset/knee_r/knee_angle_r/value'`` and
-    ``'knee_angle_r_u'`` (a speed) are both about ``'knee_angle_r'``; other names are themselves."""
-    parts = [p for p in name.split("/") if p]
-    if len(parts) >= 2 and parts[-1] in ("value", "speed"):
-        return parts[-2]
-    if name.endswith(SPEED_SUFFIX):
-        return name[: -len(SPEED_SUFFIX)]
-    return name
-
-
-def default_is_rotational(name: str) -> bool:
-    """The default rule: rotational unless the name marks a translation, force, moment or power."""
-    lowered = coordinate_part(name).lower()
-    if lowered.endswith(TRANSLATIONAL_SUFFIXES):
-        return False
-    return not any(part in lowered for part in NON_ANGULAR_PARTS)
-
-
-def rotational_rule(rotational: RotationalSpec) -> Callable[[str], bool]:
-    """Turn a ``rotational=`` argument into a predicate ``name -> bool`` (see the module doc)."""
-    if rotational is None:
-        return default_is_rotational
-    if callable(rotational):
-        return rotational
-    if hasattr(rotational, "coordinates") and hasattr(rotational, "coordinate"):
-        by_name = {c.name: c.is_rotational for c in rotational.coordinates}
-
-        def from_model(name: str) -> bool:
-            coordinate = coordinate_part(name)
-            if coordinate in by_name:
-                return by_name[coordinate]
-            return default_is_rotational(name)
-
-        return from_model
-    names = frozenset(rotational)
-    return lambda name: name in names
 
 
 def read_mot(

@@ -110,6 +110,7 @@ def test_model_decides_which_columns_are_rotational(tmp_path: Path) -> None:
     back, report = read_mot_with_report(path, rotational=model)
     assert report.rotational_columns == ("arm_tx", "knee_angle_r")
     assert np.allclose(back.values, original.values, rtol=0, atol=1e-12)
+    assert np.array_equal(read_mot(path, model=model).values, back.values)
     by_set = read_mot(path, rotational={"arm_tx", "knee_angle_r"})
     by_callable = read_mot(path, rotational=lambda n: n != "lift")
     assert np.array_equal(by_set.values, back.values) and np.array_equal(

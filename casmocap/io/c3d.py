@@ -26,6 +26,7 @@ the first time stamp. Times must be evenly spaced at the rate and start on a who
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
@@ -172,9 +173,12 @@ def extract_points_isolated(path: str | Path, timeout_s: float = 300.0) -> RawC3
     with tempfile.TemporaryDirectory(prefix="casmocap-c3d-") as folder:
         out = Path(folder) / "points.npz"
         command = [sys.executable, "-m", "casmocap.io.c3d_isolated", str(path), str(out)]
+        env = dict(os.environ)  # the child must import this very casmocap, installed or not
+        package_root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
         try:
             done = subprocess.run(
-                command, capture_output=True, text=True, timeout=timeout_s, check=False
+                command, capture_output=True, text=True, timeout=timeout_s, check=False, env=env
             )
         except subprocess.TimeoutExpired:
             raise FileFormatError(

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -164,7 +165,7 @@ def _declared_frames(path: str | Path, parameters: dict) -> int | None:
         parameter_head = handle.read(4)
     if len(header) < _BLOCK or len(parameter_head) < 4:
         return None
-    order = "big" if parameter_head[3] == _PROCESSOR_MIPS else "little"
+    order: Literal["big", "little"] = "big" if parameter_head[3] == _PROCESSOR_MIPS else "little"
     first = int.from_bytes(header[6:8], order)
     last = int.from_bytes(header[8:10], order)
     if last == _WORD - 1:

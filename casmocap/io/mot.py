@@ -36,7 +36,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -45,6 +45,9 @@ from casmocap.io.angles import RotationalSpec, rotational_rule
 from casmocap.io.atomic import write_text_atomic
 from casmocap.io.text import is_blank, parse_number, read_lines, split_fields
 from casmocap.motion import Motion
+
+if TYPE_CHECKING:
+    from casmocap.model.model import Model
 
 
 class DegreesSource(Enum):
@@ -92,6 +95,7 @@ def read_mot(
     *,
     in_degrees: bool | None = None,
     rotational: RotationalSpec = None,
+    model: Model | None = None,
     columns: Sequence[str] | None = None,
     check_row_count: bool = True,
 ) -> Motion:
@@ -102,7 +106,8 @@ def read_mot(
         in_degrees: whether rotational columns are in degrees; None decides from the header (see
             the module documentation).
         rotational: which columns are rotational: a Model, a set of names or a predicate; None uses
-            :func:`default_is_rotational`.
+            the default rule (see :mod:`casmocap.io.angles`).
+        model: shorthand for ``rotational=model``.
         columns: names of the columns to return, in that order; None returns all but ``time``.
         check_row_count: raise when the header's nRows disagrees with the rows present.
 
@@ -118,6 +123,7 @@ def read_mot(
         path,
         in_degrees=in_degrees,
         rotational=rotational,
+        model=model,
         columns=columns,
         check_row_count=check_row_count,
     ).motion
@@ -128,6 +134,7 @@ def read_mot_with_report(
     *,
     in_degrees: bool | None = None,
     rotational: RotationalSpec = None,
+    model: Model | None = None,
     columns: Sequence[str] | None = None,
     check_row_count: bool = True,
 ) -> MotionRead:
@@ -156,7 +163,7 @@ def read_mot_with_report(
             f"header nColumns is {declared_columns} but {len(labels)} labels are present"
         )
 
-    is_rotational = rotational_rule(rotational)
+    is_rotational = rotational_rule(_rotational_or_model(rotational, model, path))
     rotational_columns = tuple(n for n in names if is_rotational(n))
     simm_header = any("simm motion file header" in line.lower() for line in lines[:end])
     degrees, source = _degrees_decision(
@@ -182,6 +189,16 @@ def read_mot_with_report(
         warnings=tuple(warnings),
     )
     return MotionRead(motion, report)
+
+
+def _rotational_or_model(
+    rotational: RotationalSpec, model: Model | None, path: str | Path
+) -> RotationalSpec:
+    if model is None:
+        return rotational
+    if rotational is not None:  # a call mistake, not a data problem
+        raise TypeError(f"{path}: give either rotational= or model=, not both")
+    return model
 
 
 def _header_pairs(lines: Sequence[str]) -> list[tuple[str, str]]:
@@ -349,6 +366,7 @@ def write_mot(
     *,
     in_degrees: bool = True,
     rotational: RotationalSpec = None,
+    model: Model | None = None,
     name: str = "Coordinates",
 ) -> None:
     """Write a motion as an OpenSim version-1 .mot file, atomically.
@@ -359,6 +377,7 @@ def write_mot(
         in_degrees: write rotational columns in degrees and ``inDegrees=yes`` (OpenSim's habit);
             False writes radians and ``inDegrees=no``.
         rotational: which columns are rotational (as for :func:`read_mot`).
+        model: shorthand for ``rotational=model``.
         name: the first header line.
 
     Raises:
@@ -369,7 +388,7 @@ def write_mot(
             raise FileFormatError(path, f"column name {column!r} cannot be written")
     values = np.array(motion.values, dtype=float)
     if in_degrees:
-        is_rotational = rotational_rule(rotational)
+        is_rotational = rotational_rule(_rotational_or_model(rotational, model, path))
         index = [k for k, n in enumerate(motion.names) if is_rotational(n)]
         values[:, index] = np.degrees(values[:, index])
     header = [

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -158,16 +159,14 @@ def read_trc_with_report(
     return MarkerRead(trajectories, report)
 
 
+@dataclass(frozen=True)
 class _Header:
-    """Parsed TRC header lines 1-3."""
+    """Parsed TRC header lines 1-3: key -> value, DataRate [Hz], NumMarkers, NumFrames."""
 
-    def __init__(
-        self, fields: dict[str, str], rate: float, num_markers: int, num_frames: int | None
-    ):
-        self.fields = fields
-        self.rate = rate
-        self.num_markers = num_markers
-        self.num_frames = num_frames
+    fields: dict[str, str]
+    rate: float
+    num_markers: int
+    num_frames: int | None
 
 
 def _header_tokens(line: str) -> list[str]:

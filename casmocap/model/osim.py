@@ -7,7 +7,8 @@ constraints. Two document layouts exist:
   name their parent and child frames through sockets (``<socket_parent_frame>``); frames are bodies,
   ``/ground`` or ``PhysicalOffsetFrame`` components (a translation and body-fixed x-y-z angles in a
   parent frame) found by their component path (``/bodyset/femur_r``, ``femur_r_offset`` relative to
-  the joint, ``..`` for the owner). Markers and constraints also refer to frames by path.
+  the joint, ``..`` for the owner; :mod:`casmocap.model.osim_frames`). Markers and constraints also
+  refer to frames by path.
 - **Version 3** (``Version="30000"`` and the 2.x documents before it): each body nests its joint
   (``<Body><Joint><CustomJoint>``) with ``<parent_body>``, ``<location_in_parent>``,
   ``<orientation_in_parent>`` (F in the parent) and ``<location>``, ``<orientation>`` (M in the
@@ -21,12 +22,17 @@ cannot represent (an unknown joint type, an enforced constraint of another type,
 does not evaluate) raises :class:`~casmocap.errors.UnsupportedElementError` naming the element, its
 line and the file. Numbers are used as written (a scaled model is read as scaled); OpenSim models are
 Y-up and in metres.
+
+Measured against OpenSim 4.6 (posing each model at random coordinates and comparing marker positions
+in ground): version-4 documents agree to 1e-15 m. For version-3 documents OpenSim 4.6 keeps only six
+significant digits of the joint offsets when it upgrades them (``-0.072437806`` becomes
+``-0.0724378``), so its markers differ from the file's numbers, which are used here, by up to 2e-7 m.
 """
 
 from __future__ import annotations
 
-import posixpath
 import xml.etree.ElementTree as ET
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +51,7 @@ from casmocap.model.elements import (
 )
 from casmocap.model.functions import CouplingFunction, Scaled
 from casmocap.model.model import Model
+from casmocap.model.osim_frames import FrameResolver, Located
 from casmocap.model.osim_functions import Composed, find_function, function_from_xml
 from casmocap.model.osim_joints import joint_from_xml
 from casmocap.model.osim_xml import (
@@ -69,15 +76,6 @@ _NON_KINEMATIC_SETS = frozenset(
     {"ForceSet", "ControllerSet", "ContactGeometrySet", "ProbeSet", "WrapObjectSet", "AnalysisSet"}
 )
 _KINEMATIC_SETS = frozenset({"Ground", "BodySet", "JointSet", "ConstraintSet", "MarkerSet"})
-_FRAME_TAGS = frozenset({"PhysicalOffsetFrame"})
-
-
-@dataclass(frozen=True)
-class _Located:
-    """A frame resolved to the body it is fixed to: ``transform_frame_to_body``."""
-
-    body: str
-    transform_frame_to_body: Transform
 
 
 def load_osim(path: str | Path) -> Model:
@@ -178,7 +176,7 @@ def _reject_kinematic_component(doc: XmlDocument, element: ET.Element) -> None:
 
 
 @dataclass
-class _Reader:
+class _Reader(ABC):
     """Collects the model's elements from one document layout."""
 
     doc: XmlDocument
@@ -196,14 +194,17 @@ class _Reader:
         self.read_constraints()
 
     # -- layout-specific ------------------------------------------------------------------------
+    @abstractmethod
     def read_bodies_and_joints(self) -> None:
-        raise NotImplementedError
+        """Fill ``bodies``, ``joints`` and ``coordinates``."""
 
-    def marker_frame(self, element: ET.Element) -> _Located:
-        raise NotImplementedError
+    @abstractmethod
+    def marker_frame(self, element: ET.Element) -> Located:
+        """The frame a ``<Marker>`` is fixed to."""
 
-    def constraint_frame(self, element: ET.Element, which: int) -> _Located:
-        raise NotImplementedError
+    @abstractmethod
+    def constraint_frame(self, element: ET.Element, which: int) -> Located:
+        """Frame ``which`` (1 or 2) of a PointConstraint."""
 
     # -- shared ---------------------------------------------------------------------------------
     def body_from_xml(self, element: ET.Element) -> Body:
@@ -227,7 +228,7 @@ class _Reader:
             raise doc.model_error(element, str(exc), name=name) from None
 
     def add_joint(
-        self, element: ET.Element, parent: _Located, child: _Located, coords: list[ET.Element]
+        self, element: ET.Element, parent: Located, child: Located, coords: list[ET.Element]
     ) -> None:
         joint, coordinates = joint_from_xml(
             self.doc,
@@ -335,104 +336,32 @@ class _SocketReader(_Reader):
     """Version 4 layout: JointSet, sockets and component paths."""
 
     def read(self) -> None:
-        self.paths = _component_paths(self.model_el)
-        self.path_of = {id(el): p for p, el in self.paths.items()}
+        self.frames = FrameResolver(self.doc, self.model_el)
         super().read()
 
     def read_bodies_and_joints(self) -> None:
+        doc = self.doc
         body_set = self.model_el.find("BodySet")
         for element in components(body_set) if body_set is not None else []:
             if element.tag != "Body":
-                raise self.doc.model_error(
-                    element, "only <Body> elements are read in a BodySet", unsupported=True
-                )
+                raise doc.model_error(element, "only <Body> is read in a BodySet", unsupported=True)
             if element.get("name") == GROUND:
-                raise self.doc.model_error(
-                    element, "'ground' is reserved for the Ground frame; rename the body"
+                raise doc.model_error(
+                    element, "'ground' is reserved for the Ground; rename the body"
                 )
             self.bodies.append(self.body_from_xml(element))
         joint_set = self.model_el.find("JointSet")
         for element in components(joint_set) if joint_set is not None else []:
-            parent = self.socket_frame(element, "socket_parent_frame")
-            child = self.socket_frame(element, "socket_child_frame")
+            parent = self.frames.socket_frame(element, "socket_parent_frame")
+            child = self.frames.socket_frame(element, "socket_child_frame")
             listed = element.find("coordinates")
             self.add_joint(element, parent, child, components(listed) if listed is not None else [])
 
-    def marker_frame(self, element: ET.Element) -> _Located:
-        return self.socket_frame(element, "socket_parent_frame")
+    def marker_frame(self, element: ET.Element) -> Located:
+        return self.frames.socket_frame(element, "socket_parent_frame")
 
-    def constraint_frame(self, element: ET.Element, which: int) -> _Located:
-        return self.socket_frame(element, f"socket_body_{which}")
-
-    def socket_frame(self, owner: ET.Element, socket: str) -> _Located:
-        target = child_text(owner, socket)
-        if not target:
-            raise self.doc.model_error(owner, f"missing <{socket}>: name the frame it connects to")
-        return self.locate(self.find_component(owner, target, socket), set())
-
-    def find_component(self, owner: ET.Element, target: str, socket: str) -> ET.Element:
-        base = self.path_of.get(id(owner), "/")
-        path = posixpath.normpath(
-            target if target.startswith("/") else posixpath.join(base, target)
-        )
-        if path in self.paths:
-            return self.paths[path]
-        # OpenSim 4.0 documents sometimes give a bare name: accept it when it is unique
-        matches = [el for p, el in self.paths.items() if p.rsplit("/", 1)[-1] == target]
-        if len(matches) == 1:
-            return matches[0]
-        raise self.doc.model_error(
-            owner,
-            f"<{socket}> '{target}' names no component (looked for '{path}'); give the frame's "
-            "path, e.g. /bodyset/pelvis",
-            name=owner.get("name"),
-        )
-
-    def locate(self, element: ET.Element, seen: set[int]) -> _Located:
-        if element.tag == "Ground":
-            return _Located(GROUND, Transform.identity())
-        if element.tag == "Body":
-            return _Located(element.get("name") or "", Transform.identity())
-        if element.tag not in _FRAME_TAGS:
-            raise self.doc.model_error(
-                element,
-                f"'{element.tag}' is not a frame casmocap can place (Ground, Body, PhysicalOffsetFrame)",
-                name=element.get("name"),
-                unsupported=True,
-            )
-        if id(element) in seen:
-            raise self.doc.model_error(element, "offset frames refer to each other in a cycle")
-        seen.add(id(element))
-        parent = self.locate(
-            self.find_component(
-                element, child_text(element, "socket_parent") or "..", "socket_parent"
-            ),
-            seen,
-        )
-        offset = Transform.from_xyz(
-            floats(self.doc, element, "translation", count=3, default=(0.0, 0.0, 0.0)),
-            floats(self.doc, element, "orientation", count=3, default=(0.0, 0.0, 0.0)),
-        )
-        return _Located(parent.body, parent.transform_frame_to_body @ offset)
-
-
-def _component_paths(model_el: ET.Element) -> dict[str, ET.Element]:
-    """Absolute component path -> element: named capitalised elements nest, properties are transparent."""
-    paths: dict[str, ET.Element] = {}
-    stack: list[tuple[ET.Element, str]] = [(model_el, "")]
-    while stack:
-        element, path = stack.pop()
-        for child in element:
-            if not isinstance(child.tag, str):
-                continue
-            name = child.get("name")
-            if child.tag[:1].isupper() and name:
-                child_path = f"{path}/{name}"
-                paths.setdefault(child_path, child)
-                stack.append((child, child_path))
-            else:
-                stack.append((child, path))
-    return paths
+    def constraint_frame(self, element: ET.Element, which: int) -> Located:
+        return self.frames.socket_frame(element, f"socket_body_{which}")
 
 
 class _NestedReader(_Reader):
@@ -468,11 +397,11 @@ class _NestedReader(_Reader):
             coords = components(coordinate_set) if coordinate_set is not None else []
             self.add_joint(
                 joint,
-                _Located(
+                Located(
                     self.body_name(parent),
                     self.offset(joint, "location_in_parent", "orientation_in_parent"),
                 ),
-                _Located(element.get("name") or "", self.offset(joint, "location", "orientation")),
+                Located(element.get("name") or "", self.offset(joint, "location", "orientation")),
                 coords,
             )
 
@@ -483,17 +412,17 @@ class _NestedReader(_Reader):
             floats(self.doc, element, orientation, count=3, default=zero),
         )
 
-    def marker_frame(self, element: ET.Element) -> _Located:
+    def marker_frame(self, element: ET.Element) -> Located:
         body = child_text(element, "body")
         if not body:
             raise self.doc.model_error(element, "missing <body>", name=element.get("name"))
-        return _Located(self.body_name(body), Transform.identity())
+        return Located(self.body_name(body), Transform.identity())
 
-    def constraint_frame(self, element: ET.Element, which: int) -> _Located:
+    def constraint_frame(self, element: ET.Element, which: int) -> Located:
         body = child_text(element, f"body_{which}")
         if not body:
             raise self.doc.model_error(element, f"missing <body_{which}>", name=element.get("name"))
-        return _Located(self.body_name(body), Transform.identity())
+        return Located(self.body_name(body), Transform.identity())
 
 
 def _resolve_coupler_chains(

@@ -46,12 +46,12 @@ class XmlDocument:
         """1-based line of ``element`` in the file, when known."""
         return self.lines.get(element)
 
-    def describe(self, element: ET.Element) -> str:
+    def describe(self, element: ET.Element, *, with_line: bool = True) -> str:
         """``<Tag name='x'> (line n)``: how messages point at an element."""
         name = element.get("name")
         label = f"<{element.tag} name='{name}'>" if name else f"<{element.tag}>"
         line = self.line(element)
-        return f"{label} (line {line})" if line is not None else label
+        return f"{label} (line {line})" if with_line and line is not None else label
 
     def model_error(
         self,
@@ -67,9 +67,8 @@ class XmlDocument:
 
     def format_error(self, element: ET.Element, message: str) -> FileFormatError:
         """A :class:`FileFormatError` at the line of ``element``."""
-        return FileFormatError(
-            self.path, f"{self.describe(element)}: {message}", line=self.line(element)
-        )
+        label = self.describe(element, with_line=False)  # the error itself gives path:line
+        return FileFormatError(self.path, f"{label}: {message}", line=self.line(element))
 
 
 def read_xml(path: str | Path) -> XmlDocument:

@@ -465,6 +465,8 @@ def test_inconsistent_documents_raise_located_errors(tmp_path):
         FileFormatError,
         "expected numbers",
     )
+    nan_offset = _model4(_joint4("PinJoint", q0)).replace("<translation>0.1", "<translation>nan")
+    _fails(tmp_path, nan_offset, FileFormatError, "finite numbers", "<translation>")
     _fails(tmp_path, "<OpenSimDocument><Model>", FileFormatError, "not well-formed")
     _fails(
         tmp_path,
@@ -483,3 +485,17 @@ def test_non_kinematic_elements_are_skipped(tmp_path):
         _write(tmp_path, _model4(_joint4("PinJoint", _coordinate("q0")), extra=skipped))
     )
     assert model.q_names == ("q0",) and len(model.markers) == len(MARKER_OFFSETS)
+
+
+def test_sockets_resolve_relative_absolute_legacy_and_bare_paths(tmp_path):
+    """'../bodyset/b1' (early 4.0 files, from the model) and 'b1' (a unique bare name) also work."""
+    markers = "".join(
+        f'<Marker name="m{i}"><socket_parent_frame>{path}</socket_parent_frame>'
+        "<location>0.1 0.2 0.3</location></Marker>"
+        for i, path in enumerate(("/bodyset/b1", "../bodyset/b1", "b1"))
+    )
+    model = load_osim(
+        _write(tmp_path, _model4(_joint4("PinJoint", _coordinate("q0")), markers=markers))
+    )
+    positions = Kinematics(model).markers(np.array([0.4]))
+    np.testing.assert_allclose(positions - positions[0], 0.0, atol=1e-15)

@@ -150,7 +150,9 @@ def read_ik_setup(path: str | Path) -> IKSetup:
     doc = read_xml(path)
     tool = _tool_element(doc)
     folder = doc.path.resolve().parent
-    time_range = floats(doc, tool, "time_range", count=2, default=(-math.inf, math.inf))
+    time_range = floats(
+        doc, tool, "time_range", count=2, default=(-math.inf, math.inf), finite=False
+    )
     if not time_range[0] <= time_range[1]:
         raise doc.format_error(
             child_or_self(tool, "time_range"),
@@ -158,7 +160,7 @@ def read_ik_setup(path: str | Path) -> IKSetup:
         )
     marker_tasks, coordinate_tasks = _tasks(doc, tool, folder)
     accuracy = number(doc, tool, "accuracy", default=1e-5)
-    constraint_weight = number(doc, tool, "constraint_weight", default=math.inf)
+    constraint_weight = number(doc, tool, "constraint_weight", default=math.inf, finite=False)
     for tag, value in (("accuracy", accuracy), ("constraint_weight", constraint_weight)):
         if not value > 0:
             raise doc.format_error(child_or_self(tool, tag), f"<{tag}> must be > 0, got {value}")

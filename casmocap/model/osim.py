@@ -382,7 +382,7 @@ class _NestedReader(_Reader):
             holder = element.find("Joint")
             joints = [] if holder is None else [j for j in holder if isinstance(j.tag, str)]
             if len(joints) > 1:
-                raise self.doc.model_error(holder, "a body holds several joints; keep one")
+                raise self.doc.model_error(element, "a body holds several joints; keep one")
             if joints:
                 jointed.append((element, joints[0]))
             else:

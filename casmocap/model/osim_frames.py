@@ -90,7 +90,13 @@ class FrameResolver:
         path = posixpath.normpath(joined)
         if path in self.paths:
             return self.paths[path]
-        # OpenSim 4.0 documents sometimes give a bare name: accept it when it is unique
+        # early OpenSim 4.0 documents give paths from the model ("../bodyset/pelvis") or bare names
+        parts = posixpath.normpath(target).split("/")
+        while parts and parts[0] == "..":
+            parts.pop(0)
+        from_model = "/" + "/".join(parts)
+        if target.startswith("..") and from_model in self.paths:
+            return self.paths[from_model]
         matches = [el for p, el in self.paths.items() if p.rsplit("/", 1)[-1] == target]
         if len(matches) == 1:
             return matches[0]

@@ -201,7 +201,7 @@ def _coordinate(doc: XmlDocument, element: ET.Element, name: str, motion: Motion
             name=name,
             unsupported=True,
         )
-    lo, hi = floats(doc, element, "range", count=2, default=(-10.0, 10.0))
+    lo, hi = floats(doc, element, "range", count=2, default=(-10.0, 10.0), finite=False)
     try:
         return Coordinate(
             name,

@@ -139,15 +139,17 @@ def floats(
     *,
     count: int | None = None,
     default: tuple[float, ...] | None = None,
+    finite: bool = True,
 ) -> NDArray[np.float64]:
     """Numbers held by the child property ``tag`` of ``element``.
 
     Args:
         count: required number of values (None: any).
         default: values when the property is absent (None: the property is required).
+        finite: refuse infinite values (NaN is always refused).
 
     Raises:
-        FileFormatError: missing property, unparsable number, or wrong count.
+        FileFormatError: missing property, unparsable or non-finite number, or wrong count.
     """
     child = element.find(tag)
     if child is None:
@@ -157,15 +159,25 @@ def floats(
     values = parse_floats(doc, child, (child.text or "").strip())
     if count is not None and values.size != count:
         raise doc.format_error(child, f"<{tag}> needs {count} numbers, got {values.size}")
+    if np.isnan(values).any() or (finite and not np.isfinite(values).all()):
+        allowed = "finite numbers" if finite else "numbers (not NaN)"
+        raise doc.format_error(
+            child, f"<{tag}> must hold {allowed}, got '{(child.text or '').strip()}'"
+        )
     return values
 
 
 def number(
-    doc: XmlDocument, element: ET.Element, tag: str, *, default: float | None = None
+    doc: XmlDocument,
+    element: ET.Element,
+    tag: str,
+    *,
+    default: float | None = None,
+    finite: bool = True,
 ) -> float:
     """One number held by the child property ``tag``; ``default`` when absent (None: required)."""
-    values = floats(doc, element, tag, count=1, default=None if default is None else (default,))
-    return float(values[0])
+    fallback = None if default is None else (default,)
+    return float(floats(doc, element, tag, count=1, default=fallback, finite=finite)[0])
 
 
 def boolean(doc: XmlDocument, element: ET.Element, tag: str, *, default: bool) -> bool:

@@ -143,9 +143,7 @@ class Kinematics:
     @cached_property
     def coordinates(self) -> ca.Function:
         """q (n_q,) -> all coordinate values (n_coordinates,), couplers evaluated."""
-        return ca.Function(
-            "coordinates", [self._q], [self._all_coordinates_expr], ["q"], ["values"]
-        )
+        return ca.Function("coordinates", [self._q], [self._all_coordinates_expr], ["q"], ["values"])
 
     @cached_property
     def marker_positions(self) -> ca.Function:
@@ -193,8 +191,7 @@ class Kinematics:
     def point_constraint_residuals(self) -> ca.Function:
         """q -> stacked (3 n_constraints,) differences of the constrained point pairs [m]."""
         res = [
-            self._point_expr(pc.body1, pc.point_in_body1)
-            - self._point_expr(pc.body2, pc.point_in_body2)
+            self._point_expr(pc.body1, pc.point_in_body1) - self._point_expr(pc.body2, pc.point_in_body2)
             for pc in self.model.point_constraints
         ]
         expr = ca.vertcat(*res) if res else ca.SX(0, 1)
@@ -216,9 +213,7 @@ class Kinematics:
     def _check_q(self, q: ArrayLike) -> NDArray[np.float64]:
         qa = np.asarray(q, dtype=float)
         if qa.shape[-1] != self.n_q:
-            raise ValueError(
-                f"q has {qa.shape[-1]} entries, the model has {self.n_q} ({self.model.name})"
-            )
+            raise ValueError(f"q has {qa.shape[-1]} entries, the model has {self.n_q} ({self.model.name})")
         return qa
 
     def markers(self, q: ArrayLike) -> NDArray[np.float64]:
@@ -243,8 +238,7 @@ class Kinematics:
         rots, origins = self.body_frames(self._check_q(q))
         rots, origins = np.asarray(rots), np.asarray(origins)
         return {
-            b: Transform(rots[:, 3 * i : 3 * i + 3], origins[i])
-            for i, b in enumerate(self.model.body_names)
+            b: Transform(rots[:, 3 * i : 3 * i + 3], origins[i]) for i, b in enumerate(self.model.body_names)
         }
 
     def com(self, q: ArrayLike) -> NDArray[np.float64]:

@@ -124,9 +124,7 @@ class PiecewisePolynomial(CouplingFunction):
         if b.ndim != 1 or len(b) < 2 or np.any(np.diff(b) <= 0):
             raise ValueError("break points must be strictly increasing, at least 2")
         if c.shape[0] != len(b) - 1:
-            raise ValueError(
-                f"{len(b) - 1} intervals need as many coefficient rows, got {c.shape[0]}"
-            )
+            raise ValueError(f"{len(b) - 1} intervals need as many coefficient rows, got {c.shape[0]}")
         object.__setattr__(self, "breaks", b)
         object.__setattr__(self, "coefficients", c)
 

@@ -15,6 +15,7 @@ from casmocap.model.elements import (
     PointConstraint,
     TransformAxis,
 )
+from casmocap.model.human import human
 from casmocap.model.model import Model
 
 __all__ = [
@@ -32,4 +33,5 @@ __all__ = [
     "MotionType",
     "PointConstraint",
     "TransformAxis",
+    "human",
 ]

@@ -17,8 +17,10 @@ is the ground truth a detector or a robust solver is scored against.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
+from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
@@ -50,6 +52,8 @@ def _box(model: Model, margin: float, translation_spread_m: float) -> tuple[NDAr
                 max(a, c.default - translation_spread_m),
                 min(b, c.default + translation_spread_m),
             )
+        if not (np.isfinite(a) and np.isfinite(b)):
+            a, b = c.default - 1.0, c.default + 1.0  # an unbounded coordinate: 1 unit around it
         if c.locked:
             a = b = c.default
         lo[i], hi[i] = a + margin * (b - a), b - margin * (b - a)
@@ -149,8 +153,12 @@ def markers_from_motion(
 
 
 # -- activities of the built-in human -----------------------------------------------------------
-def _periodic(keys: tuple[tuple[float, float], ...]) -> CubicSpline:
-    """Periodic cubic spline through (phase, value [deg]) keys over one cycle."""
+Keys = tuple[tuple[float, float], ...]  # (phase in [0, 1], value [deg]) of a periodic curve
+
+
+def _periodic(keys: Keys) -> CubicSpline:
+    """Periodic cubic spline (continuous up to the second derivative) through (phase, value [deg])
+    keys over one cycle."""
     x, y = np.array(keys).T
     return CubicSpline(x, y * _DEG, bc_type="periodic")
 
@@ -159,23 +167,24 @@ def _periodic(keys: tuple[tuple[float, float], ...]) -> CubicSpline:
 # curves of Winter (2009, Biomechanics and Motor Control of Human Movement, 4th ed., ch. 1) and
 # Perry & Burnfield (2010, Gait Analysis, 2nd ed.), rounded.
 # fmt: off
-_GAIT = {
+_GAIT: Mapping[str, Keys] = MappingProxyType({
     "hip_flexion": ((0, 30), (0.12, 27), (0.5, -10), (0.62, 0), (0.85, 35), (1, 30)),
-    "knee_angle": ((0, 3), (0.15, 18), (0.4, 4), (0.6, 38), (0.72, 62), (0.88, 25), (1, 3)),
-    "ankle_angle": ((0, 0), (0.07, -6), (0.45, 10), (0.62, -18), (0.75, -4), (0.9, 2), (1, 0)),
+    "knee_angle": ((0, 3), (0.15, 18), (0.4, 4), (0.6, 40), (0.72, 66), (0.88, 28), (1, 3)),
+    "ankle_angle": ((0, 0), (0.07, -5), (0.3, 5), (0.45, 9), (0.52, 6), (0.62, -13), (0.72, -5),
+                    (0.85, 1), (1, 0)),
     "mtp_angle": ((0, 0), (0.35, 3), (0.55, 25), (0.65, 15), (0.75, 0), (1, 0)),
     "hip_adduction": ((0, 2), (0.15, 6), (0.5, -2), (0.7, -6), (0.9, 0), (1, 2)),
     "hip_rotation": ((0, 3), (0.25, 0), (0.5, -3), (0.75, 0), (1, 3)),
     "subtalar_angle": ((0, 2), (0.2, -3), (0.5, 0), (0.75, 3), (1, 2)),
     "arm_flex": ((0, -13), (0.5, 17), (1, -13)),  # opposite to the hip of the same side
     "elbow_flex": ((0, 10), (0.5, 30), (1, 10)),
-}
-_PELVIS_GAIT = {  # phase from the right heel strike
+})
+_PELVIS_GAIT: Mapping[str, Keys] = MappingProxyType({  # phase from the right heel strike
     "pelvis_tilt": ((0, 1.5), (0.25, -1.5), (0.5, 1.5), (0.75, -1.5), (1, 1.5)),
     "pelvis_list": ((0, 0), (0.1, -4), (0.35, 0), (0.6, 4), (0.85, 0), (1, 0)),
     "pelvis_rotation": ((0, 5), (0.25, 0), (0.5, -5), (0.75, 0), (1, 5)),
     "thoracic_rotation": ((0, -4), (0.25, 0), (0.5, 4), (0.75, 0), (1, -4)),
-}
+})
 # fmt: on
 
 
@@ -235,13 +244,15 @@ def walking(
 
     The stride length is 1.5 hip heights (1.4 m for the 1.75 m human); each joint's curve gets a
     random amplitude factor in ``1 +- variability`` and the stride a random starting phase. The
-    pelvis height follows the feet: the lowest foot marker stays at its standing height.
+    pelvis height follows the feet: the lowest foot marker stays at its standing height. As for
+    :func:`reaching` and :func:`squatting`, ``model=None`` is :func:`casmocap.model.human` and
+    ``rng=None`` a generator seeded with 0.
 
     Raises:
         CoordinateError: the model lacks a coordinate of the built-in human that walking drives.
     """
     model = human() if model is None else model
-    rng = np.random.default_rng() if rng is None else rng
+    rng = np.random.default_rng(0) if rng is None else rng
     names = [f"{c}{s}" for c in _GAIT for s in ("_r", "_l")] + list(_PELVIS_GAIT)
     _require(model, [*names, "pelvis_tx", "pelvis_ty"], "walking()")
     times = _times(n_frames, rate)
@@ -290,7 +301,7 @@ def reaching(
     minimum-jerk profile, holds, and returns.
     """
     model = human() if model is None else model
-    rng = np.random.default_rng() if rng is None else rng
+    rng = np.random.default_rng(0) if rng is None else rng
     s = "_r" if side == "right" else "_l"
     # fmt: off
     target_deg = {  # uniform ranges of the reach postures
@@ -327,7 +338,7 @@ def squatting(
     stay flat; the root is shifted so that the feet keep their place on the floor.
     """
     model = human() if model is None else model
-    rng = np.random.default_rng() if rng is None else rng
+    rng = np.random.default_rng(0) if rng is None else rng
     legs = [f"{c}{s}" for c in ("hip_flexion", "knee_angle", "ankle_angle") for s in ("_r", "_l")]
     arms = [f"arm_flex{s}" for s in ("_r", "_l")]
     _require(model, [*legs, *arms, "pelvis_tilt", "lumbar_extension", "pelvis_tx"], "squatting()")
@@ -387,7 +398,9 @@ class Fault:
     signs: tuple[float, float, float] | None = None
 
 
-def _with(traj: MarkerTrajectories, positions: NDArray, names: tuple[str, ...] | None = None):
+def _with(
+    traj: MarkerTrajectories, positions: NDArray, names: tuple[str, ...] | None = None
+) -> MarkerTrajectories:
     return MarkerTrajectories(names or traj.names, traj.times, positions, traj.source, traj.rate)
 
 
@@ -402,7 +415,7 @@ def _frame_range(traj: MarkerTrajectories, start: int, end: int, what: str) -> N
 def add_noise(
     traj: MarkerTrajectories, sigma_m: float, rng: np.random.Generator
 ) -> tuple[MarkerTrajectories, Fault]:
-    """Isotropic Gaussian noise of standard deviation ``sigma_m`` [m] per axis on visible samples."""
+    """Isotropic Gaussian noise, ``sigma_m`` [m] per axis, on the visible samples."""
     noise = rng.normal(0.0, sigma_m, traj.positions.shape)
     noise[~traj.visibility] = 0.0
     fault = Fault(FaultKind.NOISE, traj.visibility.copy(), traj.names, displacement=noise)
@@ -427,9 +440,8 @@ def drop_random(
     candidates[:, cols] = traj.visibility[:, cols]
     flat = np.flatnonzero(candidates)
     chosen = rng.choice(flat, size=round(fraction * len(flat)), replace=False)
-    dropped = np.zeros(traj.visibility.size, dtype=bool)
-    dropped[chosen] = True
-    dropped = dropped.reshape(traj.visibility.shape)
+    dropped = np.zeros(traj.visibility.shape, dtype=bool)
+    dropped.flat[chosen] = True
     positions = traj.positions.copy()
     positions[dropped] = np.nan
     names = tuple(traj.names[c] for c in cols)
@@ -528,7 +540,7 @@ def add_ghosts(
 
 
 def scale_units(traj: MarkerTrajectories, factor: float) -> tuple[MarkerTrajectories, Fault]:
-    """A unit mistake: every position multiplied by ``factor`` (1000: millimetres read as metres)."""
+    """A unit mistake: every position times ``factor`` (1000: millimetres read as metres)."""
     fault = Fault(FaultKind.UNITS, traj.visibility.copy(), traj.names, factor=float(factor))
     return _with(traj, traj.positions * factor), fault
 
@@ -545,6 +557,8 @@ def permute_axes(
     if sorted(axes) != [0, 1, 2] or any(abs(s) != 1.0 for s in signs):
         raise ValueError(f"axes must permute (0, 1, 2) and signs be +-1, got {axes} and {signs}")
     positions = traj.positions[:, :, list(axes)] * np.asarray(signs, dtype=float)
-    fault = Fault(FaultKind.AXES, traj.visibility.copy(), traj.names, axes=tuple(axes),
-                  signs=tuple(float(s) for s in signs))  # fmt: skip
+    a0, a1, a2 = (int(a) for a in axes)
+    s0, s1, s2 = (float(s) for s in signs)
+    fault = Fault(FaultKind.AXES, traj.visibility.copy(), traj.names, axes=(a0, a1, a2),
+                  signs=(s0, s1, s2))  # fmt: skip
     return _with(traj, positions), fault

@@ -55,7 +55,8 @@ def test_size_and_names():
     ):  # fmt: skip
         model.coordinate(name)
     for name in ("LASI", "RPSI", "LKNE", "RKNM", "LANK", "RMED", "LHEE", "RTOE", "LMT5", "C7",
-                 "CLAV", "STRN", "T10", "RSHO", "LELB", "RELBM", "LWRA", "RWRB", "LFIN"):  # fmt: skip
+                 "CLAV", "STRN", "T10", "RSHO", "LELB", "RELBM", "LWRA", "RWRB",
+                 "LFIN"):  # fmt: skip
         model.marker(name)
     assert set(PELVIS_FEET_MARKERS) <= set(model.marker_names)
     assert len(HEAD_CAP_MARKERS) == 3 and set(HEAD_CAP_MARKERS) <= set(model.marker_names)
@@ -145,7 +146,8 @@ def test_default_markers_are_mirror_symmetric():
 
 
 def mirrored_posture(model: Model, q: np.ndarray) -> np.ndarray:
-    """The posture mirrored about the sagittal plane: sides exchanged, out-of-plane angles negated."""
+    """The posture mirrored about the sagittal plane: sides exchanged, out-of-plane angles
+    negated."""
     out = np.empty_like(q)
     for i, name in enumerate(model.q_names):
         value = q[model.q_index(mirror_name(name))]

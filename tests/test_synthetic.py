@@ -339,3 +339,25 @@ def test_unit_and_axis_mistakes():
     assert np.nanmean(swapped.positions[..., 2]) == pytest.approx(-height)
     with pytest.raises(ValueError):
         permute_axes(traj, (0, 0, 1))
+
+
+@pytest.mark.parametrize("subject", ["subject01", "subject02"])
+def test_walking_ranges_match_a_real_walk(data_dir, subject):
+    """Sagittal ranges of motion of the synthetic walk are those of a measured one.
+
+    Reference: the ground-truth coordinates of nimble-arnold2013-synthetic (Rajagopal-type model,
+    same coordinate names and signs as the built-in human), about one stride at 1.25 m/s.
+    """
+    from casmocap.io.mot import read_mot
+
+    real = read_mot(data_dir / "nimble-arnold2013-synthetic" / subject / "coordinates.sto")
+    tx = real.column("pelvis_tx")
+    speed = (tx[-1] - tx[0]) / (real.times[-1] - real.times[0])
+    m = model()
+    ours = walking(m, n_frames=300, rate=100.0, speed=speed, rng=np.random.default_rng(23))
+    for name in ("hip_flexion", "knee_angle", "ankle_angle"):
+        for side in ("_r", "_l"):
+            measured = np.ptp(real.column(name + side))
+            assert np.ptp(ours.column(name + side)) == pytest.approx(measured, rel=0.35), (
+                name + side
+            )

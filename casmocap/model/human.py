@@ -5,8 +5,9 @@ every body frame is parallel to the world frame, the subject stands upright faci
 hanging, thumbs forward (forearms in neutral rotation), feet flat and parallel, and each body's
 origin sits at the centre of the joint to its parent. The default posture differs from it in
 ``pelvis_ty`` (the height of the hip joint centres) and ``arm_add`` (-10 deg: the arms rest
-slightly abducted, so that the collision capsules of hands and thighs stay apart). Left-side axes are the mirror images of the right-side ones, so
-a coordinate has the same anatomical meaning on both sides.
+slightly abducted, so that the collision capsules of hands and thighs stay apart). Left-side axes
+are the mirror images of the right-side ones, so a coordinate has the same anatomical meaning on
+both sides.
 
 Tree and coordinates (sign: what a positive value does):
 
@@ -40,12 +41,13 @@ is at ``height``, at de Leva's vertex-C7 distance from the C7 marker. Marker sit
 lab placements; subject calibration adjusts them.
 
 Observability: pelvis, thigh, shank, foot, thorax, upper arm and head carry 3 or more non-collinear
-markers; distal segments of 1-2 DOF carry 1-2. Weakly observed: the split of trunk motion between
-the lumbar and thoracic joints (no marker on the lumbar body: only the thorax position tells them
-apart in flexion and bending), of head motion between neck and head, ``pro_sup`` (two markers close to the forearm axis)
-and ``mtp_angle`` (one hallux marker near the joint). A level holding only
-:data:`PELVIS_FEET_MARKERS` determines the root and, with bent knees, the legs; with straight knees
-it leaves hip rotation unobserved.
+markers; distal segments of 1-2 DOF carry 1-2; the whole set determines all 47 DOF, even standing.
+Weakly observed: the split of trunk motion between the lumbar and thoracic joints (no marker on the
+lumbar body: only the thorax position tells them apart), of head motion between neck and head,
+``pro_sup`` (two markers close to the forearm axis) and ``mtp_angle`` (one hallux marker near the
+joint). A level holding only :data:`PELVIS_FEET_MARKERS` determines the root and, with bent knees,
+the legs; with a straight knee it is singular (knee flexion compensated at hip and ankle moves no
+pelvis or foot marker to first order).
 """
 
 from __future__ import annotations
@@ -180,7 +182,8 @@ _MIDLINE_ROWS = (
          ("lumbar_extension", "lumbar_bending"), ("z", "x")),
     _Row("thorax", "lumbar", _UPPER_TRUNK, "thoracic", _BALL,
          tuple(f"thoracic_{c}" for c in _SPINE), ("z", "x", "y"), TRUNK_MARKERS),
-    _Row("neck", "thorax", None, "neck", _BALL, tuple(f"neck_{c}" for c in _SPINE), ("z", "x", "y")),
+    _Row("neck", "thorax", None, "neck", _BALL,
+         tuple(f"neck_{c}" for c in _SPINE), ("z", "x", "y")),
     _Row("head", "neck", _HEAD, "head", _HINGE, ("head_extension",), ("z",), HEAD_CAP_MARKERS),
 )
 _SIDE_ROWS = (
@@ -190,7 +193,8 @@ _SIDE_ROWS = (
          ("z", "x", "y"), ("UPA", "ELB", "ELBM")),
     _Row("ulna", "humerus", _HALF_FOREARM, "elbow", _HINGE, ("elbow_flex",), ("z",), ("WRB",)),
     # pronation about the elbow-wrist joint-centre line (a simplified radio-ulnar axis)
-    _Row("radius", "ulna", _HALF_FOREARM, "radioulnar", _HINGE, ("pro_sup",), ("y",), ("FRM", "WRA")),
+    _Row("radius", "ulna", _HALF_FOREARM, "radioulnar", _HINGE, ("pro_sup",), ("y",),
+         ("FRM", "WRA")),
     _Row("hand", "radius", _HAND, "wrist", _UNIVERSAL, ("wrist_flex", "wrist_dev"), ("x", "-z"),
          ("FIN",)),
     _Row("femur", "pelvis", _THIGH, "hip", _BALL, ("hip_flexion", "hip_adduction", "hip_rotation"),
@@ -318,11 +322,13 @@ def _landmarks(height: float) -> dict[str, NDArray[np.float64]]:
         "cap1_lumbar": (-0.04, y_navel + 0.06, 0.09 - r["lumbar"]),
         "o_thorax": (-0.035, y_xiphoid, 0),
         "com_thorax": (-0.01, com((y_jugular,), (y_xiphoid,), _UPPER_TRUNK)[0], 0),
-        "cap0_thorax": (-0.04, y_xiphoid + 0.06, -0.01), "cap1_thorax": (-0.04, y_xiphoid + 0.06, 0.01),
+        "cap0_thorax": (-0.04, y_xiphoid + 0.06, -0.01),
+        "cap1_thorax": (-0.04, y_xiphoid + 0.06, 0.01),
         "o_neck": (-0.03, y_c7 - 0.005, 0), "com_neck": (-0.03, y_c7 - 0.005, 0),
         "cap0_neck": (-0.03, y_c7 - 0.005, 0), "cap1_neck": (-0.02, 0.925, 0),
         "o_head": (-0.02, 0.925, 0), "com_head": com((x_vertex, 1.0, 0), (x_c7, y_c7, 0), _HEAD),
-        "cap0_head": (x_vertex - 0.005, 0.915, 0), "cap1_head": (x_vertex - 0.005, 1 - r["head"], 0),
+        "cap0_head": (x_vertex - 0.005, 0.915, 0),
+        "cap1_head": (x_vertex - 0.005, 1 - r["head"], 0),
         "C7": (x_c7, y_c7, 0), "T10": (-0.075, y_xiphoid + 0.005, 0), "CLAV": (0.02, y_jugular, 0),
         "STRN": (0.05, y_xiphoid, 0), "LFHD": (x_vertex + 0.05, 0.96, -0.03),
         "RFHD": (x_vertex + 0.05, 0.96, 0.03), "CBHD": (x_vertex - 0.06, 0.955, 0),
@@ -349,7 +355,8 @@ def _landmarks(height: float) -> dict[str, NDArray[np.float64]]:
         "cap0_hand": (x_gh, y_wrist, z_gh), "cap1_hand": (x_gh, y_tip + r["hand"], z_gh),
         "RFIN": (x_gh + 0.01, y_met3, z_gh + 0.01),
         # right leg
-        "o_femur": (0, y_hip, z_hip), "com_femur": com((0, y_hip, z_hip), (0, y_knee, z_hip), _THIGH),
+        "o_femur": (0, y_hip, z_hip),
+        "com_femur": com((0, y_hip, z_hip), (0, y_knee, z_hip), _THIGH),
         "cap0_femur": (0, y_hip, z_hip), "cap1_femur": (0, y_knee, z_hip),
         "RTHI": (0, (y_hip + y_knee) / 2, z_hip + 0.045),
         "RKNE": (0, y_knee, z_hip + 0.0287), "RKNM": (0, y_knee, z_hip - 0.0287),
@@ -446,7 +453,7 @@ def human(height: float = 1.75, mass: float = 75.0, *, name: str = "casmocap_hum
     ) -> None:
         at = points[f"o_{body}"]
         origins[body + suffix] = at
-        proxies = ()
+        proxies: tuple[Capsule, ...] = ()
         if f"cap0_{body}" in points:
             ends = points[f"cap0_{body}"] - at, points[f"cap1_{body}"] - at
             proxies = (Capsule(ends[0], ends[1], _RADIUS[body] * height),)
@@ -468,7 +475,8 @@ def human(height: float = 1.75, mass: float = 75.0, *, name: str = "casmocap_hum
         ["pelvis_tilt", "pelvis_list", "pelvis_rotation", "pelvis_tx", "pelvis_ty", "pelvis_tz"],
         rotation_sequence="zxy",
         rotation_ranges=((-np.pi, np.pi), (-np.pi / 2, np.pi / 2), (-np.pi, np.pi)),
-        translation_ranges=((-10.0, 10.0),) * 3, defaults=(0, 0, 0, 0, float(right["o_pelvis"][1]), 0),
+        translation_ranges=((-10.0, 10.0),) * 3,
+        defaults=(0, 0, 0, 0, float(right["o_pelvis"][1]), 0),
     ))  # fmt: skip
     for m, points in (("R", right), ("L", left)):
         markers += [

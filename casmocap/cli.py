@@ -120,7 +120,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     run = IKRun(
         markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
         start=args.start, end=args.end, output=args.output, single_level=args.single_level,
-        codegen=args.codegen, method=args.method,
+        codegen=args.codegen, method=args.method, hessian=args.hessian,
     )
     summary = run_ik(run, progress=not args.quiet)
     if not args.quiet:
@@ -169,6 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end", type=float, help="last time [s]")
     p.add_argument("-o", "--output", help="output .mot (default: from --setup, else MARKERS.mot)")
     p.add_argument("--codegen", action="store_true", help="compile the NLP to C (cached)")
+    p.add_argument(
+        "--hessian", default=None, choices=["exact", "gauss-newton"],
+        help="Hessian given to IPOPT (default: the library's measured choice)",
+    )
     p.add_argument(
         "--method", default="ipopt", choices=["ipopt", "gauss-newton"],
         help="IPOPT per level, or the hierarchical Gauss-Newton fast path (IPOPT fallback)",

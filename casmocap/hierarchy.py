@@ -112,7 +112,7 @@ class Hierarchy:
 
     levels: tuple[Level, ...]
     constraints: HardConstraints = field(default_factory=HardConstraints)
-    regularization: float = 1e-10
+    regularization: float = 1e-6
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "levels", tuple(self.levels))
@@ -216,13 +216,19 @@ def single_level(
     markers: Sequence[str] | None = None,
     marker_weights: dict[str, float] | None = None,
     coordinate_tasks: Sequence[CoordinateTask] = (),
+    regularization: float = 1e-8,
 ) -> Hierarchy:
-    """One level of marker tasks (and coordinate tasks), as OpenSim's IK tool solves."""
+    """One level of marker tasks (and coordinate tasks), as OpenSim's IK tool solves.
+
+    Args:
+        regularization: weight of ``||q - q_prev||^2``; small, since every marker is in the one
+            level (on Arnold2013 it moves no coordinate by more than 1e-4 deg).
+    """
     names = tuple(markers if markers is not None else model.marker_names)
     weights = {k: v for k, v in (marker_weights or {}).items() if k in names}
     tasks: list[Task] = [MarkerTask("markers", names, 1.0, weights)]
     tasks.extend(coordinate_tasks)
-    return Hierarchy((Level(tuple(tasks), "markers"),))
+    return Hierarchy((Level(tuple(tasks), "markers"),), regularization=regularization)
 
 
 def default_marker_hierarchy(
@@ -230,14 +236,28 @@ def default_marker_hierarchy(
     markers: Sequence[str] | None = None,
     marker_weights: dict[str, float] | None = None,
     posture_weight: float = 1e-4,
+    first_level_tolerance: float | None = None,
+    regularization: float = 1e-6,
 ) -> Hierarchy:
     """The default for marker reconstruction: 1 pelvis and feet markers, 2 all other markers,
     3 rest posture (it fills in DOF that missing markers leave unobserved).
+
+    Every level keeps the strict default tolerance. ``first_level_tolerance`` [m] loosens level 1:
+    its absolute tolerance becomes ``first_level_tolerance**2 * sum of its weights``, so that the
+    thigh and shank markers of level 2 may trade up to that much error per pelvis/foot marker (the
+    pelvis and feet alone nearly determine each leg). Measured on Arnold2013 it costs accuracy:
+    the rest posture then also moves within that allowance (0.08 deg mean, 0.66 deg at an ankle,
+    against 0.002 deg strict), which is why it is off by default.
 
     Args:
         markers: markers to use (default: every model marker).
         marker_weights: per-marker weights.
         posture_weight: weight of the rest-posture task [1/rad^2].
+        first_level_tolerance: marker-error equivalent of level 1's tolerance [m]; None: strict.
+        regularization: weight of ``||q - q_prev||^2`` [objective units/rad^2]: it keeps the DOF
+            that level 1 leaves nearly free from jumping between IK branches (measured on the
+            Gait2392 walk: 1e-10 let a hip reach -181 rad on an unclamped model; 1e-6 keeps every
+            coordinate within its physiological range).
     """
     names = tuple(markers if markers is not None else model.marker_names)
     weights = marker_weights or {}
@@ -246,11 +266,17 @@ def default_marker_hierarchy(
     rest = tuple(m for m in names if m not in first)
     levels: list[Level] = []
     if first:
-        levels.append(Level((MarkerTask("pelvis_feet", first, 1.0, {m: weights[m] for m in first if m in weights}),), "pelvis_feet"))
+        w_first = {m: weights[m] for m in first if m in weights}
+        total = sum(w_first.get(m, 1.0) for m in first)
+        tol = Level.absolute_tolerance if first_level_tolerance is None else first_level_tolerance**2 * total
+        levels.append(
+            Level((MarkerTask("pelvis_feet", first, 1.0, w_first),), "pelvis_feet", absolute_tolerance=tol)
+        )
     if rest:
-        levels.append(Level((MarkerTask("other_markers", rest, 1.0, {m: weights[m] for m in rest if m in weights}),), "other_markers"))
+        w_rest = {m: weights[m] for m in rest if m in weights}
+        levels.append(Level((MarkerTask("other_markers", rest, 1.0, w_rest),), "other_markers"))
     levels.append(Level((PostureTask("rest_posture", weight=posture_weight),), "rest_posture"))
-    return Hierarchy(tuple(levels))
+    return Hierarchy(tuple(levels), regularization=regularization)
 
 
 # -- TOML -------------------------------------------------------------------------------------
@@ -293,7 +319,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
 
     Format::
 
-        regularization = 1e-10           # optional
+        regularization = 1e-6            # optional
         [constraints]                    # optional, level 0
         joint_limits = true
         point_constraints = true
@@ -336,7 +362,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
     hierarchy = Hierarchy(
         tuple(levels),
         HardConstraints(bool(cons.get("joint_limits", True)), bool(cons.get("point_constraints", True))),
-        float(doc.get("regularization", 1e-10)),
+        float(doc.get("regularization", 1e-6)),
     )
     hierarchy.validate(model)
     return hierarchy

@@ -45,6 +45,7 @@ class IKRun:
     single_level: bool = False
     codegen: bool = False
     method: str = "ipopt"
+    hessian: str | None = None
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,10 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     st = settings or IpoptSettings()
     if run.codegen:
         st = replace(st, codegen=True)
+    if run.hessian is not None:
+        if run.hessian not in ("exact", "gauss-newton"):
+            raise CasmocapError(f"unknown Hessian '{run.hessian}': use exact or gauss-newton")
+        st = replace(st, hessian=run.hessian)  # type: ignore[arg-type]
     gn = GaussNewtonSettings(codegen=run.codegen)
     if run.method not in ("ipopt", "gauss-newton"):
         raise CasmocapError(f"unknown method '{run.method}': use ipopt or gauss-newton")

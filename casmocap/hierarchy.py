@@ -112,7 +112,7 @@ class Hierarchy:
 
     levels: tuple[Level, ...]
     constraints: HardConstraints = field(default_factory=HardConstraints)
-    regularization: float = 1e-6
+    regularization: float = 1e-10
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "levels", tuple(self.levels))
@@ -216,13 +216,14 @@ def single_level(
     markers: Sequence[str] | None = None,
     marker_weights: dict[str, float] | None = None,
     coordinate_tasks: Sequence[CoordinateTask] = (),
-    regularization: float = 1e-8,
+    regularization: float = 1e-10,
 ) -> Hierarchy:
     """One level of marker tasks (and coordinate tasks), as OpenSim's IK tool solves.
 
     Args:
-        regularization: weight of ``||q - q_prev||^2``; small, since every marker is in the one
-            level (on Arnold2013 it moves no coordinate by more than 1e-4 deg).
+        regularization: weight of ``||q - q_prev||^2``; tiny, since every marker is in the one
+            level and determines the posture (1e-8 already moved pro_sup by 2e-5 deg on
+            Arnold2013).
     """
     names = tuple(markers if markers is not None else model.marker_names)
     weights = {k: v for k, v in (marker_weights or {}).items() if k in names}
@@ -319,7 +320,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
 
     Format::
 
-        regularization = 1e-6            # optional
+        regularization = 1e-10           # optional
         [constraints]                    # optional, level 0
         joint_limits = true
         point_constraints = true
@@ -362,7 +363,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
     hierarchy = Hierarchy(
         tuple(levels),
         HardConstraints(bool(cons.get("joint_limits", True)), bool(cons.get("point_constraints", True))),
-        float(doc.get("regularization", 1e-6)),
+        float(doc.get("regularization", 1e-10)),
     )
     hierarchy.validate(model)
     return hierarchy

@@ -73,6 +73,8 @@ class IpoptSettings:
         codegen: compile the NLP functions to C (needs a C compiler; falls back with a warning).
         codegen_dir: cache folder of compiled libraries.
         relaxed_tol: tolerance of the last rung of the retry ladder.
+        gauss_newton_max_iter: iteration cap of the Gauss-Newton rung before the exact Hessian
+            takes over.
     """
 
     tol: float = 1e-8
@@ -86,6 +88,7 @@ class IpoptSettings:
     codegen: bool = False
     codegen_dir: str | None = None
     relaxed_tol: float = 1e-6
+    gauss_newton_max_iter: int = 30
 
     def ipopt_options(self, *, warm: bool, tol: float | None = None) -> dict[str, Any]:
         opts: dict[str, Any] = {
@@ -193,14 +196,22 @@ class _LevelProblem:
         return ca.Function("nlp_hess_l", [q, p, lam_f, lam_g], [ca.triu(hess)])
 
     def _make_solver(self, kind: str, compiled: bool = True) -> ca.Function:
-        """kinds: ``warm`` and ``cold`` use the configured Hessian; ``exact`` (cold start, exact
-        Hessian) and ``relaxed`` (exact Hessian, relaxed tolerance) are the retry rungs."""
+        """A solver of one rung of the retry ladder.
+
+        Kinds: ``warm`` and ``cold`` use the configured Hessian (capped at
+        ``gauss_newton_max_iter`` iterations when it is Gauss-Newton: where Gauss-Newton crawls,
+        the exact Hessian is faster); ``exact_warm`` and ``exact_cold`` use the exact Hessian;
+        ``relaxed`` uses the exact Hessian and the relaxed tolerance.
+        """
         st = self._settings
-        opts = st.ipopt_options(warm=(kind == "warm"), tol=st.relaxed_tol if kind == "relaxed" else None)
-        exact_rung = kind in ("exact", "relaxed")
-        if self._hess is not None and not exact_rung:
+        warm = kind in ("warm", "exact_warm")
+        opts = st.ipopt_options(warm=warm, tol=st.relaxed_tol if kind == "relaxed" else None)
+        configured = kind in ("warm", "cold")
+        use_gn = configured and self._hess is not None
+        if use_gn:
             opts["hess_lag"] = self._hess
-        if compiled and self._library is not None and not exact_rung:
+            opts["ipopt.max_iter"] = min(st.max_iter, st.gauss_newton_max_iter)
+        if compiled and self._library is not None and (use_gn or (configured and self._hess is None)):
             return ca.nlpsol(f"{self.name}_{kind}", "ipopt", str(self._library), opts)
         return ca.nlpsol(f"{self.name}_{kind}", "ipopt", self._nlp, opts)
 
@@ -356,16 +367,19 @@ class LexicographicSolver:
     def _solve_level(self, k: int, lp: _LevelProblem, p: NDArray, q: NDArray) -> tuple[NDArray, LevelStats]:
         lbx, ubx = self._bounds(lp, q)
         warm = self._warm[k] if self.settings.warm_start else None
-        ladder = ["warm"] if warm is not None else []
-        ladder.append("cold")
         if self.settings.hessian == "gauss-newton":
-            ladder.append("exact")  # Gauss-Newton stalls on large residuals (unreachable targets)
-        ladder.append("relaxed")
+            # Gauss-Newton first (cheap where residuals are small); the exact Hessian where it
+            # stalls (large residuals, unreachable targets, singular legs on real data)
+            ladder = ["warm", "exact_warm"] if warm is not None else ["cold"]
+            ladder += ["exact_cold", "relaxed"]
+        else:
+            ladder = ["warm"] if warm is not None else []
+            ladder += ["cold", "relaxed"]
         iterations = 0
         best: tuple[NDArray, str] | None = None
         for attempt, kind in enumerate(ladder, start=1):
             args: dict[str, Any] = {"x0": q, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lp.lbg, "ubg": lp.ubg}
-            if kind == "warm" and warm is not None:
+            if kind in ("warm", "exact_warm") and warm is not None:
                 args["lam_x0"] = warm.lam_x
                 args["lam_g0"] = warm.lam_g
             solver = lp.solver(kind)

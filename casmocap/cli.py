@@ -70,17 +70,30 @@ def _cmd_info(args: argparse.Namespace) -> int:
     path = args.file
     suffix = Path(path).suffix.lower()
     if suffix in MARKER_SUFFIXES:
-        from casmocap.io import marker_summary, read_markers
+        from casmocap.io import marker_summary, read_markers_with_report
 
-        info = {"kind": "markers", "path": str(path), **marker_summary(read_markers(path))}
+        options: dict[str, Any] = {"zeros_as_missing": not args.keep_zeros}
+        if args.units:
+            options["units"] = args.units
+        if args.axes:
+            options["axes"] = args.axes
+        if suffix == ".c3d" and args.isolate:
+            options["isolate"] = True
+        read = read_markers_with_report(path, **options)
+        info = {"kind": "markers", "path": str(path), **marker_summary(read.trajectories, read.report)}
         if args.json:
             print(json.dumps(info, default=_json_default))
-        else:
-            print(f"markers {path}")
-            print(f"  {info['markers']} markers, {info['frames']} frames at {info['rate']:g} Hz, "
-                  f"units {info['units']}, t = {info['start']:g}..{info['end']:g} s")
-            for name, frac in zip(info["marker_names"], info["missing_fraction"]):
-                print(f"    {name:<20} missing {100 * frac:5.1f} %")
+            return 0
+        rate = "unknown" if info["rate"] is None else f"{info['rate']:g} Hz"
+        span = "no frames" if info["start"] is None else f"t = {info['start']:g}..{info['end']:g} s"
+        print(f"markers {path}")
+        print(f"  {info['markers']} markers, {info['frames']} frames at {rate}, units {info['units']}, {span}")
+        if info.get("zero_samples_converted"):
+            print(f"  {info['zero_samples_converted']} all-zero samples read as missing (--keep-zeros keeps them)")
+        for warning in info.get("warnings", []):
+            print(f"  warning: {warning}")
+        for name, frac in info["missing_fraction"].items():
+            print(f"    {name:<20} missing {100 * frac:5.1f} %")
         return 0
     info = _model_info(path)
     if args.json:
@@ -149,6 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="summarise a marker file (.trc, .c3d) or a model (.osim, human)")
     p.add_argument("file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--units", choices=["m", "mm", "cm"], help="override the file's declared units")
+    p.add_argument("--axes", help="re-express axes, e.g. 'XZ-Y' (see casmocap.io.axes)")
+    p.add_argument("--keep-zeros", action="store_true", help="keep all-zero samples (default: missing)")
+    p.add_argument("--isolate", action="store_true", help="parse a C3D in a child process")
     p.set_defaults(func=_cmd_info)
 
     p = sub.add_parser("fk", help="marker trajectories of a model moved along a motion")
@@ -193,6 +210,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
+    except BrokenPipeError:  # output piped into e.g. `head`
+        sys.stderr.close()
+        return 0
     except CasmocapError as exc:
         print(f"casmocap {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -29,6 +29,7 @@ from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 
 from casmocap.errors import CoordinateError, MarkerError
+from casmocap.fk import markers_along_motion
 from casmocap.kinematics import Kinematics
 from casmocap.model.human import FOOT_MARKERS, human
 from casmocap.model.model import Model
@@ -135,21 +136,14 @@ def markers_from_motion(
 ) -> MarkerTrajectories:
     """Marker trajectories [m] of a model moved along a motion (all frames in one call).
 
+    The same as :func:`casmocap.fk.markers_along_motion`, with the motion's sampling rate.
+
     Raises:
-        CoordinateError: the motion lacks one of the model's independent coordinates.
+        CoordinateError: the motion lacks one of the model's unlocked independent coordinates.
     """
-    kin = kinematics if kinematics is not None else Kinematics(model)
-    missing = [n for n in model.q_names if n not in motion.names]
-    if missing:
-        raise CoordinateError(
-            f"{motion.source or 'motion'} lacks coordinates {missing} of model '{model.name}': "
-            "give a value for every independent coordinate",
-            coordinate=missing[0],
-        )
-    q = np.column_stack([motion.column(n) for n in model.q_names])
-    positions = kin.markers(q) if len(q) else np.zeros((0, len(model.markers), 3))
+    traj = markers_along_motion(model, motion, kinematics)
     rate = 1.0 / float(np.median(np.diff(motion.times))) if motion.n_frames > 1 else None
-    return MarkerTrajectories(model.marker_names, motion.times, positions, rate=rate)
+    return MarkerTrajectories(traj.names, traj.times, traj.positions, rate=rate)
 
 
 # -- activities of the built-in human -----------------------------------------------------------

@@ -32,12 +32,9 @@ FIXTURE = Path(__file__).parent / "fixtures" / "opensim_marker_errors.json"
 SYNTHETIC_TOLERANCE_M = 1e-6
 #: the fixture's numbers and ours come from the same .mot angles (1e-8 deg): FK agrees to ~1e-10 m
 FIXTURE_TOLERANCE_M = 1e-9
-#: models refused on load, and why: unclamped coupler-dependent coordinates whose ranges are
-#: +-99999.9 rad fail Coordinate's "degrees given as radians" check
-KNOWN_REFUSALS = {
-    "constraintTest_ikOnly.osim": "exceeds 2*pi",
-    "Model_Pose2Sim_Body25b.osim": "exceeds 2*pi",
-}
+#: models refused on load, and why (none: the +-99999.9 rad "no range" sentinels of unclamped
+#: coupler-dependent coordinates are not taken for degrees)
+KNOWN_REFUSALS: dict[str, str] = {}
 
 
 def _q_along(model: Model, motion, rows=None) -> np.ndarray:
@@ -108,7 +105,7 @@ def test_every_shared_model_loads_as_opensim_counts_it_or_is_refused_clearly(dat
         if expected is not None:
             free = [c for c in model.q_names if not model.coordinate(c).locked]
             found = (
-                model.name,
+                model.name.replace(" ", ""),  # OpenSim drops spaces from component names
                 len(model.coordinates),
                 len(free),
                 len(model.markers),

@@ -26,7 +26,8 @@ from casmocap.spatial import Transform
 
 GROUND = "ground"
 
-#: A rotational range bound beyond this [rad] is taken for degrees given as radians.
+#: A rotational range bound beyond this [rad], up to 360, is taken for degrees given as radians.
+#: Larger bounds (OpenSim writes +-99999.9 for "no range") are sentinels, not degrees.
 MAX_PLAUSIBLE_ROTATION_BOUND = 2.0 * np.pi + 1e-3
 
 
@@ -90,7 +91,8 @@ class Coordinate:
         object.__setattr__(self, "range", (lo, hi))
         if not lo <= hi:
             raise ModelError(f"range lower {lo} > upper {hi}: swap the bounds", element=self.name)
-        if self.motion_type is MotionType.ROTATIONAL and max(abs(lo), abs(hi)) > MAX_PLAUSIBLE_ROTATION_BOUND:
+        widest = max(abs(lo), abs(hi))
+        if self.motion_type is MotionType.ROTATIONAL and MAX_PLAUSIBLE_ROTATION_BOUND < widest <= 360.0:
             raise ModelError(
                 f"rotational range ({lo}, {hi}) exceeds 2*pi: it looks like degrees given as "
                 "radians; give the range in radians",
@@ -144,7 +146,7 @@ class Ellipsoid:
     Attributes:
         radii: (3,) ellipsoid radii [m] in the parent offset frame.
         winging_origin: (2,) location of the winging axis in the child frame [m].
-        winging_direction: +1 or -1 (left/right side).
+        winging_direction: orientation of the winging axis [rad] (OpenSim's ``thoracic_wing_direction``).
     """
 
     radii: NDArray[np.float64]

@@ -30,6 +30,8 @@ def load_model(spec: str | Path) -> Model:
             return human(height=height)
         return human()
     path = Path(text)
+    if not path.is_file():
+        raise CasmocapError(f"{path}: no such model file; give an existing .osim or 'human[:HEIGHT]'")
     if path.suffix.lower() == ".osim":
         from casmocap.model.osim import load_osim
 

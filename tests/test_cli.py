@@ -1,0 +1,123 @@
+"""The command line: info, fk, ik, demo, driven through ``casmocap.cli.main``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_io_shared_data import expected_marker_files, within_rounding
+
+from casmocap.cli import main
+from casmocap.io import read_markers, read_motion, write_motion
+from casmocap.io.records import read_rows_csv
+from casmocap.model.human import human
+from casmocap.motion import Motion
+
+
+def _json_out(capsys, argv: list[str]) -> dict:
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_help_lists_the_commands(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for command in ("info", "fk", "ik", "demo"):
+        assert command in out
+
+
+def test_info_json_of_every_shared_marker_file_matches_its_provenance(data_dir, capsys):
+    expected = expected_marker_files(data_dir)
+    assert expected
+    for e in expected:
+        info = _json_out(capsys, ["info", str(e.path), "--json"])
+        assert info["markers"] == e.markers, e.path
+        assert info["frames"] == e.frames, e.path
+        assert within_rounding(info["rate"], e.rate), (e.path, info["rate"], e.rate)
+
+
+def test_info_of_models(data_dir, capsys):
+    info = _json_out(capsys, ["info", str(data_dir / "osim-gait2392-walk" / "subject01_simbody.osim"), "--json"])
+    assert (info["coordinates"], info["bodies"], info["markers"]) == (23, 12, 39)
+    info = _json_out(capsys, ["info", "human", "--json"])
+    model = human()
+    assert (info["coordinates"], info["bodies"], info["markers"]) == (
+        len(model.coordinates), len(model.bodies), len(model.markers),
+    )
+
+
+def test_errors_are_one_line_and_exit_2(tmp_path, capsys):
+    bad = tmp_path / "broken.trc"
+    bad.write_text("not a trc file\n")
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "broken.trc" in err and err.count("\n") == 1
+    assert main(["info", str(tmp_path / "model.xyz")]) == 2
+
+
+def test_fk_output_reads_back_identically(tmp_path, capsys):
+    model = human()
+    rng = np.random.default_rng(3)
+    lo, hi = model.q_bounds()
+    lo = np.where(np.isfinite(lo), lo, -0.5)
+    hi = np.where(np.isfinite(hi), hi, 0.5)
+    q = lo + (hi - lo) * rng.uniform(0.2, 0.8, (5, model.n_q))
+    motion = Motion(model.q_names, np.arange(5) / 100.0, q)
+    write_motion(tmp_path / "m.mot", motion, rotational=model)
+    for units in ("m", "mm"):
+        out = tmp_path / f"fk_{units}.trc"
+        assert main(["fk", "--model", "human", "--motion", str(tmp_path / "m.mot"), "-o", str(out), "--units", units, "--quiet"]) == 0
+        traj = read_markers(out)
+        from casmocap.kinematics import Kinematics
+
+        expected = Kinematics(model).markers(q)
+        assert traj.names == model.marker_names
+        np.testing.assert_allclose(traj.positions, expected, atol=1e-9)
+        np.testing.assert_allclose(traj.times, motion.times, atol=1e-12)
+
+
+def test_fk_reproduces_nimble_markers(data_dir, tmp_path):
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    out = tmp_path / "out.trc"
+    argv = ["fk", "--model", str(folder / "subject01.osim"), "--motion", str(folder / "coordinates.sto"), "-o", str(out), "--quiet"]
+    assert main(argv) == 0
+    ours = read_markers(out)
+    ref = read_markers(folder / "trials" / "walk2" / "markers.trc").select(ours.names)
+    assert np.nanmax(np.abs(ours.positions - ref.positions)) <= 1e-6
+
+
+def test_ik_with_an_opensim_setup_writes_mot_and_records(data_dir, tmp_path):
+    folder = data_dir / "osim-gait2354-walk"
+    setup = folder / "subject01_Setup_IK.xml"
+    out = tmp_path / "walk.mot"
+    # the setup names a model beside it that the pipeline keeps in OutputReference/
+    assert main(["ik", "--setup", str(setup), "--end", "0.5", "-o", str(out), "--quiet"]) == 2
+    model = folder / "OutputReference" / "subject01_simbody.osim"
+    assert main(["ik", "--setup", str(setup), "--model", str(model), "--end", "0.5", "-o", str(out), "--quiet"]) == 0
+    records = read_rows_csv(tmp_path / "walk.frames.csv")
+    assert len(records) == 7  # 0.4 .. 0.5 s at 60 Hz
+    for column in ("frame", "time", "status", "success", "iterations", "wall_ms", "objective_L1",
+                   "marker_rms_mm", "marker_max_mm", "worst_marker", "markers_missing",
+                   "active_limits", "flags"):
+        assert column in records[0]
+    assert all(r["success"] == "1" for r in records)
+    motion = read_motion(out)
+    reference = read_motion(data_dir / "osim-gait2354-walk" / "OutputReference" / "subject01_walk1_ik.mot")
+    # agreement with OpenSim's own reference on the frames solved (degrees in the files)
+    rows = [int(np.argmin(np.abs(reference.times - t))) for t in motion.times]
+    for name in ("hip_flexion_r", "knee_angle_r", "ankle_angle_l", "pelvis_tilt"):
+        assert np.max(np.abs(motion.column(name) - reference.column(name)[rows])) < np.radians(0.1)
+
+
+def test_demo_runs_and_reports_error_against_truth(tmp_path, capsys):
+    assert main(["demo", "-o", str(tmp_path / "demo"), "--frames", "12", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "joint-angle error vs ground truth" in out
+    for name in ("truth.mot", "markers.trc", "reconstructed.mot", "reconstructed.frames.csv"):
+        assert (Path(tmp_path / "demo") / name).is_file()
+    records = read_rows_csv(tmp_path / "demo" / "reconstructed.frames.csv")
+    assert len(records) == 12 and all(r["success"] == "1" for r in records)

@@ -78,11 +78,13 @@ def read_xml(path: str | Path) -> XmlDocument:
     hold Latin-1 characters in their credits) is read as Latin-1, as OpenSim's own reader tolerates.
 
     Raises:
-        FileNotFoundError: no such file.
-        FileFormatError: the file is not well-formed XML.
+        FileFormatError: no such (readable) file, or not well-formed XML.
     """
     file = Path(path)
-    raw = file.read_bytes()
+    try:
+        raw = file.read_bytes()
+    except OSError as exc:
+        raise FileFormatError(file, f"cannot read: {exc.strerror or exc}; check the path") from None
     try:
         raw.decode("utf-8")
         encoding = None  # as the document declares (UTF-8 by default)

@@ -38,8 +38,8 @@ sys.path.insert(0, str(ROOT))
 
 from casmocap.fk import q_from_motion  # noqa: E402
 from casmocap.hierarchy import default_marker_hierarchy, single_level  # noqa: E402
-from casmocap.io import read_markers, read_motion, write_motion  # noqa: E402
 from casmocap.ik.lexicographic import IpoptSettings  # noqa: E402
+from casmocap.io import read_markers, read_motion, write_motion  # noqa: E402
 from casmocap.io.opensim_setup import read_ik_setup  # noqa: E402
 from casmocap.model.osim import load_osim  # noqa: E402
 from casmocap.reconstruct import TrialReconstructor  # noqa: E402

@@ -235,8 +235,8 @@ class Kinematics:
 
     def body_poses(self, q: ArrayLike) -> dict[str, Transform]:
         """World pose of every body at q, by name."""
-        rots, origins = self.body_frames(self._check_q(q))
-        rots, origins = np.asarray(rots), np.asarray(origins)
+        rots_dm, origins_dm = self.body_frames(self._check_q(q))
+        rots, origins = np.asarray(rots_dm), np.asarray(origins_dm)
         return {
             b: Transform(rots[:, 3 * i : 3 * i + 3], origins[i]) for i, b in enumerate(self.model.body_names)
         }

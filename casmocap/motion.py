@@ -17,7 +17,7 @@ from casmocap.errors import CoordinateError, MarkerError
 
 
 def _frozen(a: ArrayLike, dtype: type = float) -> NDArray:
-    arr = np.array(a, dtype=dtype)
+    arr: NDArray = np.array(a, dtype=dtype)
     arr.setflags(write=False)
     return arr
 

@@ -11,7 +11,6 @@ compare them.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import casadi as ca
@@ -40,7 +39,7 @@ def rotation_about_axis(axis: ArrayLike, angle: float) -> Mat3:
     return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
 
 
-def rotation_about_axis_sx(axis: Sequence[float], angle: ca.SX) -> ca.SX:
+def rotation_about_axis_sx(axis: ArrayLike, angle: ca.SX) -> ca.SX:
     """CasADi twin of :func:`rotation_about_axis` for a constant unit axis and symbolic angle."""
     a = np.asarray(axis, dtype=float)
     a = a / np.linalg.norm(a)

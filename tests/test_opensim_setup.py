@@ -139,5 +139,5 @@ def test_other_documents_are_refused(tmp_path):
     scale.write_text('<OpenSimDocument Version="40000"><ScaleTool name="s"/></OpenSimDocument>')
     with pytest.raises(FileFormatError, match="ScaleTool"):
         read_ik_setup(scale)
-    with pytest.raises(FileFormatError, match="absent_tasks.xml"):
+    with pytest.raises(FileFormatError, match=r"absent_tasks\.xml"):
         read_ik_setup(_setup(tmp_path, '<IKTaskSet file="absent_tasks.xml"/>'))

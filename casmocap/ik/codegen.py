@@ -30,7 +30,7 @@ def default_cache_dir() -> Path:
     return Path(base) / "codegen"
 
 
-def _compile(name: str, write_source: Callable[[str], None], directory: Path | None) -> Path | None:
+def _compile(name: str, write_source: Callable[[str], object], directory: Path | None) -> Path | None:
     compiler = shutil.which("gcc") or shutil.which("cc")
     if compiler is None:
         warnings.warn("no C compiler found: using CasADi's SX virtual machine", stacklevel=3)
@@ -45,7 +45,7 @@ def _compile(name: str, write_source: Callable[[str], None], directory: Path | N
         finally:
             os.chdir(cwd)
         source_path = Path(tmp, f"{name}.c")
-        digest = hashlib.sha256(source_path.read_bytes() + ca.__version__.encode()).hexdigest()[:20]
+        digest = hashlib.sha256(source_path.read_bytes() + ca.CasadiMeta.version().encode()).hexdigest()[:20]
         lib = directory / f"{name}_{digest}.so"
         if lib.exists():
             return lib

@@ -113,13 +113,13 @@ class HierarchicalGaussNewton:
         self._buffer, self._eval = self._levels_fn.buffer()
         self._q_in = np.zeros(model.n_q)
         self._p_in = np.zeros(sym.p.shape[0])
-        self._buffer.set_arg(0, memoryview(self._q_in))
-        self._buffer.set_arg(1, memoryview(self._p_in))
+        self._buffer.set_arg(0, memoryview(self._q_in))  # type: ignore[call-arg,arg-type]
+        self._buffer.set_arg(1, memoryview(self._p_in))  # type: ignore[call-arg,arg-type]
         self._outs = []
         for i in range(f.n_out()):
             rows, cols = f.size_out(i)
             out = np.zeros(rows * cols)
-            self._buffer.set_res(i, memoryview(out))
+            self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
             self._outs.append((out, rows, cols))
         lb, ub = model.q_bounds()
         if not cons.joint_limits:

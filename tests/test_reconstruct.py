@@ -1,0 +1,183 @@
+"""Whole trials on the built-in human: the faults of RELIABILITY.md that concern IK.
+
+Each test injects a fault into synthetic data with known ground truth and checks either a flag in
+the per-frame record or a typed error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from casmocap.errors import MarkerError
+from casmocap.fk import q_from_motion
+from casmocap.hierarchy import Hierarchy, Level
+from casmocap.ik.lexicographic import IpoptSettings
+from casmocap.io import read_markers, write_markers
+from casmocap.kinematics import Kinematics
+from casmocap.model.human import PELVIS_FEET_MARKERS, human
+from casmocap.motion import MarkerTrajectories
+from casmocap.reconstruct import TrialReconstructor
+from casmocap.synthetic import add_gap, add_noise, markers_from_motion, walking
+from casmocap.tasks import CenterOfMassTask, MarkerTask, PointTask, PostureTask
+
+
+@pytest.fixture(scope="module")
+def model():
+    return human()
+
+
+@pytest.fixture(scope="module")
+def trial(model):
+    motion = walking(model, 16, 100.0, 1.2, np.random.default_rng(0))
+    return motion, markers_from_motion(model, motion)
+
+
+@pytest.fixture(scope="module")
+def reconstructor(model):
+    return TrialReconstructor(model, method="gauss-newton")
+
+
+def _angle_error_deg(model, q, truth):
+    rot = np.array([model.coordinate(n).is_rotational for n in model.q_names])
+    return np.degrees(np.abs(q - q_from_motion(model, truth))[:, rot])
+
+
+def test_noise_free_trial_is_recovered(model, trial, reconstructor):
+    truth, markers = trial
+    result = reconstructor.run(markers)
+    assert result.success_rate == 1.0
+    assert np.max(_angle_error_deg(model, result.q, truth)) < 1e-3
+    assert all(r.marker_max_mm < 1e-3 for r in result.records)
+
+
+def test_ipopt_and_gauss_newton_paths_agree_on_noisy_data(model, trial):
+    _truth, markers = trial
+    noisy, _ = add_noise(markers, 1e-3, np.random.default_rng(1))
+    short = MarkerTrajectories(noisy.names, noisy.times[:4], noisy.positions[:4])
+    a = TrialReconstructor(model, method="ipopt").run(short)
+    b = TrialReconstructor(model, method="gauss-newton").run(short)
+    assert a.success_rate == b.success_rate == 1.0
+    # the IPOPT path uses the tolerance rule, Gauss-Newton its strict limit: close, not equal
+    assert np.max(np.abs(a.q - b.q)) < np.radians(1.0)
+    for ra, rb in zip(a.records, b.records):
+        assert ra.objectives[0] == pytest.approx(rb.objectives[0], rel=1e-3, abs=1e-9)
+
+
+def test_gap_at_the_start_is_flagged_and_held_by_the_posture_level(model, trial, reconstructor):
+    truth, markers = trial
+    gapped = markers
+    for name in ("RHEE", "RTOE", "RMT5", "RHLX"):
+        gapped, _ = add_gap(gapped, name, 0, 6)
+    result = reconstructor.run(gapped)
+    assert result.success_rate == 1.0
+    assert np.all(np.isfinite(result.q))
+    first = result.records[0]
+    assert set(first.markers_missing) == {"RHEE", "RTOE", "RMT5", "RHLX"}
+    assert first.markers_used == len(model.markers) - 4
+    assert {"subtalar_angle_r", "mtp_angle_r"} <= set(first.unobserved)
+    # the posture level holds what the markers leave free: no "underdetermined" flag
+    assert "underdetermined" not in first.flags
+    later = result.records[10]
+    assert later.markers_missing == () and later.unobserved == ()
+    # observed joints are unaffected by the gap
+    err = _angle_error_deg(model, result.q, truth)
+    assert np.max(err[:, model.q_names.index("knee_angle_l")]) < 1e-3
+
+
+def test_names_missing_on_either_side_are_listed(model, trial, reconstructor):
+    _truth, markers = trial
+    keep = [n for n in markers.names if n != "LFIN"]
+    extra = np.concatenate([markers.select(keep).positions, markers.select(["RASI"]).positions + 0.5], axis=1)
+    data = MarkerTrajectories((*keep, "GHOST"), markers.times, extra)
+    result = reconstructor.run(data)
+    assert result.model_markers_absent == ("LFIN",)
+    assert result.data_markers_unused == ("GHOST",)
+    assert all("LFIN" in r.markers_missing for r in result.records)
+
+
+def test_no_marker_in_common_is_a_typed_error(model, trial, reconstructor):
+    _, markers = trial
+    renamed = MarkerTrajectories(tuple(f"X{n}" for n in markers.names), markers.times, markers.positions)
+    with pytest.raises(MarkerError, match="marker names"):
+        reconstructor.run(renamed)
+
+
+def test_zero_encoded_missing_samples_from_a_file(model, trial, reconstructor, tmp_path):
+    """Vendor (0,0,0) samples read as missing and never pull a marker to the origin."""
+    truth, markers = trial
+    pos = np.array(markers.positions)
+    k = markers.names.index("RKNE")
+    pos[3:6, k] = 0.0
+    path = tmp_path / "zeros.trc"
+    write_markers(path, MarkerTrajectories(markers.names, markers.times, pos), units="mm")
+    result = reconstructor.run(read_markers(path))
+    assert "RKNE" in result.records[4].markers_missing
+    assert np.max(_angle_error_deg(model, result.q, truth)[:, model.q_names.index("knee_angle_r")]) < 0.05
+
+
+def test_failed_frames_are_flagged_and_the_trial_goes_on(model, trial):
+    """With an iteration cap too small for a cold start, early frames fail; they are flagged with
+    IPOPT's status, the trial is completed, and frames after them still solve from the last good
+    posture."""
+    _, markers = trial
+    settings = IpoptSettings(max_iter=3, gauss_newton_max_iter=3, acceptable_tol=1e-12, relaxed_tol=1e-12)
+    result = TrialReconstructor(model, settings=settings).run(markers)
+    statuses = {r.status for r in result.records}
+    assert len(result.records) == markers.n_frames
+    assert any(not r.success for r in result.records)
+    assert "Maximum_Iterations_Exceeded" in statuses
+    for r in result.records:
+        if not r.success:
+            assert "failed" in r.flags and "fallback" in r.flags
+    assert np.all(np.isfinite(result.q))
+
+
+def test_straight_knee_at_its_limit_no_nan_and_continuous(model):
+    """Markers of a knee straightening onto its limit (full extension, a singular posture for the
+    pelvis/feet level) and staying there: no NaN, the limit holds, and the angles stay continuous
+    (no 2*pi jumps) across frames."""
+    kin = Kinematics(model)
+    k = model.q_index("knee_angle_r")
+    lo, _ = model.q_bounds()
+    q = np.tile(model.default_q(), (10, 1))
+    q[:, k] = np.maximum(np.linspace(0.3, lo[k] - 0.15, 10), lo[k])  # straightens, then stays
+    traj = MarkerTrajectories(model.marker_names, np.arange(10) / 100.0, kin.markers(q))
+    result = TrialReconstructor(model, method="gauss-newton").run(traj)
+    assert np.all(np.isfinite(result.q))
+    assert np.all(result.q[:, k] >= lo[k] - 1e-9)
+    # at the singular straight knee the strict pelvis/feet level leaves the knee weakly
+    # determined; the error stays a fraction of a degree
+    assert np.max(np.abs(result.q[:, k] - q[:, k])) < np.radians(0.5)
+    assert np.max(np.abs(np.diff(result.q, axis=0))) < 0.5
+
+
+def test_unreachable_hand_target_leaves_feet_and_balance_unchanged(model):
+    """Priorities on the built-in human: feet (level 1) and balance (level 2) above a hand reach
+    (level 3) out of reach. The higher levels' objectives are the same, within their tolerances,
+    with and without the reach task; the reach is flagged unreachable."""
+    kin = Kinematics(model)
+    q0 = model.default_q()
+    feet = [n for n in PELVIS_FEET_MARKERS if n.endswith(("HEE", "TOE", "MT5"))]
+    positions = dict(zip(model.marker_names, kin.markers(q0)))
+    support = np.mean([positions[n] for n in feet], axis=0)
+    levels_top = (
+        Level((MarkerTask("feet", tuple(feet)),), "feet"),
+        Level((CenterOfMassTask("balance", tuple(support)),), "balance"),
+    )
+    reach = Level((PointTask("reach", "hand_r", (0.0, -0.08, 0.0), (2.0, 1.2, 0.6)),), "reach")
+    rest = Level((PostureTask("rest", weight=1e-3),), "rest")
+    from casmocap.ik.lexicographic import LexicographicSolver
+    from casmocap.tasks import FrameData
+
+    frame = FrameData({n: positions[n] for n in feet})
+    without = LexicographicSolver(model, Hierarchy((*levels_top, rest)), kinematics=kin).solve(frame, q0)
+    with_reach = LexicographicSolver(model, Hierarchy((*levels_top, reach, rest)), kinematics=kin).solve(frame, q0)
+    assert without.success and with_reach.success
+    for k, level in enumerate(levels_top):
+        assert with_reach.objectives[k] <= without.objectives[k] + level.delta(without.objectives[k]) + 1e-12
+    assert "unreachable:reach" in with_reach.flags
+    hand = kin.point_function("hand_r", (0.0, -0.08, 0.0))
+    d_without = np.linalg.norm(np.asarray(hand(without.q)).ravel() - (2.0, 1.2, 0.6))
+    d_with = np.linalg.norm(np.asarray(hand(with_reach.q)).ravel() - (2.0, 1.2, 0.6))
+    assert d_with < d_without - 0.1  # the reach task did act, as far as the higher levels allow

@@ -256,7 +256,8 @@ def _unique(items: list, kind: str) -> tuple:
 
 
 def select(items: Sequence, patterns: Sequence[str] | None, kind: str = "item") -> tuple:
-    """Items whose name matches one of the glob patterns (all when none is given).
+    """Items whose name matches one of the glob patterns (all when none is given), in the order
+    of the patterns.
 
     Raises:
         KeyError: a pattern matches nothing (the message lists the names there are).
@@ -266,7 +267,10 @@ def select(items: Sequence, patterns: Sequence[str] | None, kind: str = "item") 
     for pattern in patterns:
         if not any(fnmatch.fnmatchcase(i.name, pattern) for i in items):
             raise KeyError(f"no {kind} matches '{pattern}'; there are: {[i.name for i in items]}")
-    return tuple(i for i in items if any(fnmatch.fnmatchcase(i.name, p) for p in patterns))
+    chosen: dict[str, object] = {}
+    for pattern in patterns:  # in the order asked for
+        chosen.update({i.name: i for i in items if fnmatch.fnmatchcase(i.name, pattern)})
+    return tuple(chosen.values())
 
 
 # -- running solvers ------------------------------------------------------------------------------
@@ -513,6 +517,7 @@ def compare(
         except ProblemUnavailable as exc:
             outcomes += [Outcome(problem.name, e.name, "unavailable", str(exc)) for e in entrants]
             continue
+        descriptions[problem.name] = data.description or problem.description
         scorer = Scorer(data)
         scorer.set_reference(reference_settings)
         for entrant in entrants:

@@ -1,0 +1,238 @@
+"""The comparison harness end to end on a small subset, and its scoring against known postures.
+
+The scoring is checked with entrants that return known postures (the ground truth, the truth
+moved by a known angle, a posture beyond a joint limit): the harness must find the errors that
+geometry predicts for them, whatever the entrant claims about itself.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from casmocap.benchmark import (
+    EntrantResult,
+    ProblemData,
+    compare,
+    compare_main,
+    load_entrants,
+    load_problems,
+    select,
+    write_results,
+)
+from casmocap.kinematics import Kinematics
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ROOT / "problems"
+SOLVERS = ROOT / "solvers"
+REQUIRED_COLUMNS = (
+    "problem", "solver", "supported", "success_rate", "rms_error_mm", "max_error_mm",
+    "joint_rms_deg", "priority_violation", "time_median_ms", "time_p90_ms", "iterations_median",
+)  # fmt: skip
+LEXICOGRAPHIC = ["casmocap-ipopt-1level", "casmocap-ipopt-levels"]
+
+
+@dataclass(frozen=True)
+class KnownPostures:
+    """Returns the ground truth plus ``offset`` [rad] on every coordinate; claims success and
+    an objective of 0 whatever the postures are."""
+
+    name: str
+    offset: float = 0.0
+
+    def supports(self, problem: ProblemData) -> bool | str:
+        return True if problem.q_truth is not None else "needs a ground truth"
+
+    def run(self, problem: ProblemData) -> EntrantResult:
+        n = problem.n_frames
+        assert problem.q_truth is not None
+        return EntrantResult(problem.q_truth + self.offset, np.ones(n), np.zeros(n),
+                             np.ones(n, dtype=bool), np.zeros((n, 1)))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class WrongShape:
+    name: str = "wrong-shape"
+
+    def supports(self, problem: ProblemData) -> bool | str:
+        return True
+
+    def run(self, problem: ProblemData) -> EntrantResult:
+        return EntrantResult(np.zeros((1, 1)), np.zeros(1), np.zeros(1), np.ones(1, dtype=bool))
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _row(rows: list[dict[str, str]], problem: str, solver: str) -> dict[str, str]:
+    return next(r for r in rows if r["problem"] == problem and r["solver"] == solver)
+
+
+@pytest.fixture(scope="module")
+def registry():
+    return load_problems(PROBLEMS), load_entrants(SOLVERS)
+
+
+def test_registries_hold_the_issue_scenarios_and_entrants(registry):
+    problems, entrants = registry
+    names = {p.name for p in problems}
+    assert {"sine-1d", "planar-2link", "arm-7dof-grid", "human-walk", "human-reach",
+            "arnold2013-subject01", "arnold2013-subject02", "gait2392-walk"} <= names  # fmt: skip
+    solvers = {e.name for e in entrants}
+    assert {"casmocap-ipopt-1level", "casmocap-ipopt-levels", "casmocap-ipopt-1level-codegen",
+            "casmocap-ipopt-levels-codegen", "analytic-limb", "fabrik", "ccd", "dls-priorities",
+            "opensim-ik", "ikpy"} <= solvers  # fmt: skip
+
+
+def test_select_keeps_the_order_asked_for_and_names_what_exists(registry):
+    problems, _ = registry
+    chosen = select(problems, ["planar-*", "sine-1d"], "problem")
+    assert [p.name for p in chosen] == ["planar-2link", "sine-1d"]
+    with pytest.raises(KeyError, match="sine-1d"):
+        select(problems, ["no-such-problem"], "problem")
+
+
+def test_end_to_end_small_subset(registry, tmp_path):
+    problems, entrants = registry
+    chosen = select(problems, ["sine-1d", "planar-2link", "human-walk"])
+    solvers = select(entrants, [*LEXICOGRAPHIC, "opensim-ik"])
+    comparison = compare(chosen, solvers, max_frames=4)
+    written = write_results(comparison, tmp_path)
+    assert (tmp_path / "summary.csv") in written and (tmp_path / "summary.md") in written
+    rows = _read_csv(tmp_path / "summary.csv")
+    assert set(REQUIRED_COLUMNS) <= set(rows[0])
+    assert len(rows) == len(chosen) * len(solvers)  # every combination is listed
+    for problem in ("sine-1d", "planar-2link", "human-walk"):
+        for solver in LEXICOGRAPHIC:
+            row = _row(rows, problem, solver)
+            assert row["supported"] == "yes" and float(row["success_rate"]) == 1.0
+            assert int(row["frames"]) == 4
+            # noise-free targets of a known posture: the truth is recovered
+            assert float(row["joint_rms_deg"]) < 0.1
+            assert float(row["rms_error_mm"]) < 0.1
+            assert float(row["time_p90_ms"]) >= float(row["time_median_ms"]) > 0
+        # OpenSim reads files: the synthetic problems have none, and the table says so
+        row = _row(rows, problem, "opensim-ik")
+        assert row["supported"] == "no" and "data problems only" in row["note"]
+    walk = _row(rows, "human-walk", "casmocap-ipopt-levels")
+    assert float(walk["priority_violation"]) < 1e-6  # levels 2, 3 keep level 1's optimum
+    assert _row(rows, "sine-1d", "casmocap-ipopt-levels")["priority_violation"] == ""  # one level
+    markdown = (tmp_path / "summary.md").read_text()
+    for problem in ("sine-1d", "planar-2link", "human-walk"):
+        assert f"## {problem}" in markdown
+    assert markdown.count("| opensim-ik | no |") == 3
+    frames = _read_csv(tmp_path / "frames.csv")
+    assert len(frames) == 3 * 4 * len(LEXICOGRAPHIC)
+    if any(p.suffix == ".png" for p in written):
+        assert (tmp_path / "human-walk.png").stat().st_size > 0
+
+
+def test_scores_come_from_forward_kinematics_not_from_the_entrant(registry):
+    problems, _ = registry
+    sine = select(problems, ["sine-1d"])
+    delta = np.radians(2.0)
+    comparison = compare(sine, [KnownPostures("truth"), KnownPostures("moved", delta)])
+    truth, moved = (o.summary() for o in comparison.outcomes)
+    assert truth["joint_rms_deg"] == pytest.approx(0.0, abs=1e-12)
+    assert truth["rms_error_mm"] == pytest.approx(0.0, abs=1e-9)
+    # a point at L0 turned by delta about the hinge moves by the chord 2 L0 sin(delta / 2)
+    chord_mm = 2 * 0.5 * np.sin(delta / 2) * 1e3
+    assert moved["joint_rms_deg"] == pytest.approx(2.0, rel=1e-9)
+    assert moved["rms_error_mm"] == pytest.approx(chord_mm, rel=1e-9)
+    assert moved["max_error_mm"] == pytest.approx(chord_mm, rel=1e-9)
+    frame_objectives = comparison.outcomes[1].metrics.level_objectives[:, 0]
+    assert np.allclose(frame_objectives, (chord_mm * 1e-3) ** 2, rtol=1e-9)  # not the claimed 0
+
+
+def test_limit_violation_is_the_excursion_beyond_the_range(registry):
+    problems, _ = registry
+    sine = select(problems, ["sine-1d"])
+    data = sine[0].load()
+    beyond = 0.05  # the truth peaks at 1.3 rad; the hinge stops at pi/2
+    offset = np.pi / 2 - 1.3 + beyond
+    outcome = compare(sine, [KnownPostures("beyond", offset)]).outcomes[0]
+    peak = float(np.max(data.q_truth))
+    assert outcome.summary()["limit_violation"] == pytest.approx(peak + offset - np.pi / 2)
+    assert outcome.summary()["limit_violation"] == pytest.approx(beyond, abs=1e-3)
+
+
+def test_priority_violation_of_one_level_exceeds_the_hierarchy_on_the_arm(registry):
+    problems, entrants = registry
+    arm = select(problems, ["arm-7dof-grid"])
+    comparison = compare(arm, select(entrants, LEXICOGRAPHIC), max_frames=12)
+    flat, levels = (o.summary() for o in comparison.outcomes)
+    # one weighted level trades wrist error for fingertip error; the hierarchy does not
+    assert levels["priority_violation"] < 1e-5
+    assert flat["priority_violation"] > 10 * levels["priority_violation"]
+    assert levels["joint_rms_deg"] is None  # a redundant arm has no ground-truth posture
+
+
+def test_entrant_errors_and_unavailable_data_are_rows_not_crashes(registry, tmp_path, monkeypatch):
+    problems, _ = registry
+    monkeypatch.setenv("CASMOCAP_DATA", str(tmp_path / "absent"))
+    chosen = select(problems, ["sine-1d", "gait2392-walk"])
+    comparison = compare(chosen, [WrongShape()])
+    wrong, unavailable = (o.summary() for o in comparison.outcomes)
+    assert wrong["supported"] is False and wrong["note"].startswith("error: SolverError")
+    assert "q has shape (1, 1)" in wrong["note"]
+    assert unavailable["supported"] is False and unavailable["note"].startswith("unavailable")
+    assert "CASMOCAP_DATA" in unavailable["note"]
+
+
+def test_results_without_matplotlib_skip_plots_with_a_note(registry, tmp_path, monkeypatch):
+    problems, _ = registry
+    comparison = compare(select(problems, ["sine-1d"]), [KnownPostures("truth")])
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now fails
+    monkeypatch.setitem(sys.modules, "matplotlib.figure", None)
+    monkeypatch.setitem(sys.modules, "matplotlib.backends.backend_agg", None)
+    written = write_results(comparison, tmp_path)
+    assert not any(p.suffix == ".png" for p in written)
+    assert "matplotlib is not installed" in (tmp_path / "summary.md").read_text()
+
+
+def test_compare_main_filters_and_writes(tmp_path, capsys):
+    out = tmp_path / "results"
+    args = ["--problems", str(PROBLEMS), "--solvers", str(SOLVERS), "-o", str(out),
+            "-p", "sine-1d", "-s", "casmocap-ipopt-levels", "-s", "ikpy", "--no-plots"]  # fmt: skip
+    assert compare_main(args) == 0
+    rows = _read_csv(out / "summary.csv")
+    assert [(r["problem"], r["solver"]) for r in rows] == [
+        ("sine-1d", "casmocap-ipopt-levels"),
+        ("sine-1d", "ikpy"),
+    ]
+    assert compare_main([*args[:6], "-p", "nothing-like-this"]) == 2
+    assert "nothing-like-this" in capsys.readouterr().err
+
+
+def test_ikpy_chain_reproduces_the_model_kinematics():
+    pytest.importorskip("ikpy")
+    from problems.arm import HAND_M, arm_model
+    from solvers.ikpy_peer import build_chain
+
+    rng = np.random.default_rng(7)
+    model = arm_model()
+    kin = Kinematics(model)
+    chain = build_chain(model, "hand", (0.0, -HAND_M, 0.0))
+    fingertip = kin.point_function("hand", (0.0, -HAND_M, 0.0))
+    lo, hi = model.q_bounds()
+    for q in lo + (hi - lo) * rng.random((20, model.n_q)):
+        frame = chain.chain.forward_kinematics(chain.to_full(model, q))
+        assert np.allclose(frame[:3, 3], np.asarray(fingertip(q)).ravel(), atol=1e-12)
+
+
+def test_data_problem_recovers_the_arnold_ground_truth(registry, data_dir):
+    problems, entrants = registry
+    subject = select(problems, ["arnold2013-subject01"])
+    comparison = compare(subject, select(entrants, ["casmocap-ipopt-1level"]), max_frames=3)
+    row = comparison.outcomes[0].summary()
+    assert row["supported"] is True and row["success_rate"] == 1.0
+    assert row["joint_rms_deg"] < 0.1  # PROVENANCE: OpenSim at 1e-6 lands 0.03-0.09 deg away
+    data = subject[0].load(3)
+    assert data.files is not None and data.files.time_range == (data.times[0], data.times[-1])

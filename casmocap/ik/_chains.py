@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from casmocap.errors import UnsupportedProblem
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind, Joint, JointType
-from casmocap.model.functions import Constant
+from casmocap.model.functions import Constant, Linear
 from casmocap.model.model import Model
 from casmocap.spatial import rotation_about_axis_sx
 
@@ -126,7 +126,8 @@ def euler_angles(axes: ArrayLike, rotation: ArrayLike, branch: int = 1) -> NDArr
 
     With 3 axes the decomposition is exact (away from gimbal lock: the middle angle is found from
     ``a1 . R a3 = a1 . R(a2, t2) a3``, then ``t1`` and ``t3`` by single-axis angles); ``branch``
-    (+1 or -1) picks one of its two solutions. With fewer axes the result is a projection: 1 axis
+    +1 gives the solution whose middle angle is smaller in magnitude (|t2| <= pi/2 for orthogonal
+    axes), -1 the other one. With fewer axes the result is a projection: 1 axis
     maximises ``trace(R(a1, t)' rotation)``; 2 axes map ``a2`` exactly where ``rotation`` maps
     it (when reachable) and then the best angle about ``a2``.
 
@@ -161,7 +162,12 @@ def euler_angles(axes: ArrayLike, rotation: ArrayLike, branch: int = 1) -> NDArr
     b, c = a1 @ (a3 - a3_par), a1 @ np.cross(a2, a3)
     rhs = np.einsum("i,...ij,j->...", a1, r, a3) - a1 @ a3_par
     t_plus, t_minus, _ = solve_trig(b, c, rhs)
-    t2 = t_plus if branch >= 0 else t_minus
+    principal = np.abs(t_plus) <= np.abs(t_minus)
+    t2 = (
+        np.where(principal, t_plus, t_minus)
+        if branch >= 0
+        else np.where(principal, t_minus, t_plus)
+    )
     r2 = rotation_matrices(a2, t2)
     t1 = angle_about_axis(a1, r2 @ a3, r @ a3)
     rest = np.swapaxes(rotation_matrices(a1, t1) @ r2, -1, -2) @ r
@@ -180,7 +186,9 @@ def joints_between(model: Model, ancestor: str, body: str) -> tuple[Joint, ...]:
     node = body
     while node != ancestor:
         if node == GROUND:
-            raise UnsupportedProblem(f"body '{ancestor}' is not an ancestor of '{body}' in model '{model.name}'")
+            raise UnsupportedProblem(
+                f"body '{ancestor}' is not an ancestor of '{body}' in model '{model.name}'"
+            )
         joint = model.joint_of_body(node)
         path.append(joint)
         node = joint.parent
@@ -191,13 +199,29 @@ def _is_zero_constant(function: object) -> bool:
     return isinstance(function, Constant) and float(function.value) == 0.0
 
 
+def axis_sign(function: object) -> float | None:
+    """+1 or -1 when an axis function is the identity or its negative (OpenSim writes the identity
+    as a LinearFunction with slope 1 and intercept 0); None for any other function."""
+    if function is None:
+        return 1.0
+    if (
+        isinstance(function, Linear)
+        and float(function.intercept) == 0.0
+        and abs(function.slope) == 1.0
+    ):
+        return float(function.slope)
+    return None
+
+
 def _check_axes(model: Model, joint: Joint, purpose: str) -> None:
     """Only rotations driven one-to-one by independent coordinates (and zero constants)."""
     if joint.type is JointType.ELLIPSOID:
-        raise UnsupportedProblem(f"{purpose}: joint '{joint.name}' is an ellipsoid (scapulothoracic) joint, not axes")
+        raise UnsupportedProblem(
+            f"{purpose}: joint '{joint.name}' is an ellipsoid (scapulothoracic) joint, not axes"
+        )
     for i, axis in enumerate(joint.axes):
         if axis.kind is AxisKind.TRANSLATION:
-            if axis.coordinates and axis.function is None:
+            if axis.coordinates and axis_sign(axis.function) is not None:
                 continue  # a prismatic coordinate: only AxisSet accepts it
             if not axis.coordinates and _is_zero_constant(axis.function):
                 continue
@@ -206,7 +230,7 @@ def _check_axes(model: Model, joint: Joint, purpose: str) -> None:
                 f"({type(axis.function).__name__}) or a constant offset; this method needs joints "
                 "that rotate about fixed centres: use the lexicographic or Jacobian solver"
             )
-        if axis.function is not None and axis.coordinates:
+        if axis.coordinates and axis_sign(axis.function) is None:
             raise UnsupportedProblem(
                 f"{purpose}: joint '{joint.name}' rotates about axis {i} by a coupling function "
                 f"({type(axis.function).__name__}) of '{axis.coordinates[0]}'; this method needs "
@@ -276,15 +300,19 @@ def rotation_group(model: Model, joints: Sequence[Joint], purpose: str) -> Rotat
     for joint in joints:
         _check_axes(model, joint, purpose)
         if any(ax.kind is AxisKind.TRANSLATION and ax.coordinates for ax in joint.axes):
-            raise UnsupportedProblem(f"{purpose}: joint '{joint.name}' translates; this method needs rotations only")
+            raise UnsupportedProblem(
+                f"{purpose}: joint '{joint.name}' translates; this method needs rotations only"
+            )
         accumulated = accumulated @ joint.frame_in_parent.rotation
         for axis in joint.axes:
             if axis.kind is AxisKind.ROTATION:
                 if axis.coordinates:
-                    axes.append(accumulated @ axis.axis)
+                    axes.append(accumulated @ axis.axis * axis_sign(axis.function))
                     names.append(axis.coordinates[0])
                 else:  # a constant rotation folds into the accumulated frame
-                    value = float(axis.function.value) if isinstance(axis.function, Constant) else 0.0
+                    value = (
+                        float(axis.function.value) if isinstance(axis.function, Constant) else 0.0
+                    )
                     accumulated = accumulated @ rotation_matrices(axis.axis, value)
         accumulated = accumulated @ joint.frame_in_child.rotation.T
     idx = np.array([model.q_index(n) for n in names], dtype=np.intp)
@@ -348,7 +376,7 @@ def axis_set(kin: Kinematics, joints: Sequence[Joint], purpose: str) -> AxisSet:
         centre = origin_parent + rotation_parent @ ca.DM(joint.frame_in_parent.translation)
         for axis in joint.axes:
             if axis.kind is AxisKind.TRANSLATION and axis.coordinates:
-                d = rotation_f @ ca.DM(axis.axis)
+                d = rotation_f @ ca.DM(axis.axis * axis_sign(axis.function))
                 directions.append(d)
                 pivots.append(centre)
                 indices.append(model.q_index(axis.coordinates[0]))
@@ -364,12 +392,13 @@ def axis_set(kin: Kinematics, joints: Sequence[Joint], purpose: str) -> AxisSet:
                 accumulated = accumulated @ rotation_about_axis_sx(axis.axis, value)
                 continue
             i = model.q_index(axis.coordinates[0])
-            directions.append(accumulated @ ca.DM(axis.axis))
+            signed = axis.axis * axis_sign(axis.function)
+            directions.append(accumulated @ ca.DM(signed))
             pivots.append(centre)
             indices.append(i)
             rotation_flags.append(True)
             bodies.append(joint.child)
-            accumulated = accumulated @ rotation_about_axis_sx(axis.axis, q[i])
+            accumulated = accumulated @ rotation_about_axis_sx(signed, q[i])
     n = len(indices)
     moves = np.zeros((n, n), dtype=bool)
     below = {b: descendants(model, b) for b in set(bodies)}

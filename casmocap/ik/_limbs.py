@@ -68,7 +68,9 @@ def _centre(poses: dict[str, Transform], joint: Joint) -> NDArray[np.float64]:
     return parent.apply(joint.frame_in_parent.translation)
 
 
-def _passes_through(poses: dict, group: RotationGroup, joint: Joint, q: NDArray, point: NDArray) -> bool:
+def _passes_through(
+    poses: dict, group: RotationGroup, joint: Joint, q: NDArray, point: NDArray
+) -> bool:
     rotation_parent = np.eye(3) if joint.parent == GROUND else poses[joint.parent].rotation
     centre = _centre(poses, joint)
     angles = q[group.q_indices]
@@ -128,7 +130,9 @@ def model_limb(kin: Kinematics, end_body: str, purpose: str) -> ModelLimb:
     rotation_p = np.eye(3) if parent == GROUND else poses[parent].rotation
     reference = np.cross(wrist - s, rotation_u @ hinge.axes[0])
     if np.linalg.norm(reference) < 1e-9 * max(np.linalg.norm(wrist - s), 1e-300):
-        raise UnsupportedProblem(f"{purpose}: the hinge axis of '{hinge_joint.name}' lies along the limb")
+        raise UnsupportedProblem(
+            f"{purpose}: the hinge axis of '{hinge_joint.name}' lies along the limb"
+        )
     reference = rotation_p.T @ (reference / np.linalg.norm(reference))
     end = poses[end_body]
     return ModelLimb(
@@ -154,7 +158,9 @@ def _evaluate(limb: ModelLimb, rotation_p: NDArray, s: NDArray, w: NDArray, thet
               distal_fixed: NDArray) -> _Candidates:  # fmt: skip
     """Limb coordinates for hinge angles (T,) and swivels (T, M): (P, D, T, M, n)."""
     geo = limb.geometry
-    rotation_u = np.stack([geo.upper_rotations(s, w, t, swivels[i], reference) for i, t in enumerate(thetas)])
+    rotation_u = np.stack(
+        [geo.upper_rotations(s, w, t, swivels[i], reference) for i, t in enumerate(thetas)]
+    )
     relative = rotation_p.T @ rotation_u @ limb.proximal.tail.T
     proximal = np.stack([euler_angles(limb.proximal.axes, relative, b) for b in (1, -1)])
     rotation_l = rotation_u @ (rotation_matrices(geo.hinge_axis, thetas) @ limb.hinge.tail)[:, None]
@@ -195,7 +201,11 @@ def limb_candidates(
     rotation_p = np.eye(3) if parent == GROUND else poses[parent].rotation
     s = _centre(poses, limb.proximal_joint)
     reference = rotation_p @ limb.reference_in_parent
-    w = target_origin if target_rotation is None else target_origin + target_rotation @ limb.wrist_in_end
+    w = (
+        target_origin
+        if target_rotation is None
+        else target_origin + target_rotation @ limb.wrist_in_end
+    )
     d = float(np.linalg.norm(w - s))
     d_min, d_max = limb.geometry.distance_range(limb.hinge.lower[0], limb.hinge.upper[0])
     if not d_min <= d <= d_max:
@@ -210,7 +220,9 @@ def limb_candidates(
     distal_fixed = q0[limb.distal.q_indices]
 
     def evaluate(swivels: NDArray) -> _Candidates:
-        return _evaluate(limb, rotation_p, s, w, thetas, swivels, reference, target_rotation, distal_fixed)
+        return _evaluate(
+            limb, rotation_p, s, w, thetas, swivels, reference, target_rotation, distal_fixed
+        )
 
     if target_rotation is not None and limb.distal.size == 2:
         swivels, expressible = _orientation_swivels(limb, s, w, thetas, reference, target_rotation)
@@ -251,7 +263,9 @@ def limb_candidates(
     return chosen, flags
 
 
-def _lower_at_zero_swivel(limb: ModelLimb, s: NDArray, w: NDArray, thetas: NDArray, reference: NDArray) -> NDArray:
+def _lower_at_zero_swivel(
+    limb: ModelLimb, s: NDArray, w: NDArray, thetas: NDArray, reference: NDArray
+) -> NDArray:
     """Lower-body rotations P (T, 3, 3) with ``rotation_lower(swivel) = R(u, swivel) @ P``."""
     geo = limb.geometry
     upper0 = np.stack([geo.upper_rotations(s, w, t, 0.0, reference) for t in thetas])
@@ -259,7 +273,12 @@ def _lower_at_zero_swivel(limb: ModelLimb, s: NDArray, w: NDArray, thetas: NDArr
 
 
 def _orientation_swivels(
-    limb: ModelLimb, s: NDArray, w: NDArray, thetas: NDArray, reference: NDArray, rotation_end: NDArray
+    limb: ModelLimb,
+    s: NDArray,
+    w: NDArray,
+    thetas: NDArray,
+    reference: NDArray,
+    rotation_end: NDArray,
 ) -> tuple[NDArray[np.float64], bool]:
     """Swivels (T, 2) at which a 2-DOF distal group reaches the end orientation, and whether any
     does (else the swivels that come closest)."""

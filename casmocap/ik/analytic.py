@@ -69,7 +69,9 @@ class TwoLinkSolution:
     target_xy: NDArray[np.float64]
 
 
-def two_link_planar(l1: float, l2: float, target_xy: ArrayLike, elbow: Elbow = 1) -> TwoLinkSolution:
+def two_link_planar(
+    l1: float, l2: float, target_xy: ArrayLike, elbow: Elbow = 1
+) -> TwoLinkSolution:
     """Closed-form IK of a planar 2-link chain based at the origin.
 
     The end point is ``l1 (cos t1, sin t1) + l2 (cos(t1 + t2), sin(t1 + t2))``.
@@ -106,7 +108,9 @@ class ReachResult:
     reachable: NDArray[np.bool_]
 
 
-def reach(shoulder_pos: ArrayLike, upper_len: float, lower_len: float, target_pos: ArrayLike) -> ReachResult:
+def reach(
+    shoulder_pos: ArrayLike, upper_len: float, lower_len: float, target_pos: ArrayLike
+) -> ReachResult:
     """Analytic reach test of a 2-segment limb: the workspace is the shell ``|l1 - l2| <= r <= l1 + l2``.
 
     A target outside is moved radially onto the shell (the nearest reachable point). A target at
@@ -233,7 +237,9 @@ class AnalyticLimbSolver:
             self.limbs.append(limb)
         used = [i for limb in self.limbs for i in limb.q_indices]
         if len(used) != len(set(used)):
-            raise UnsupportedProblem("analytic limb IK: two tasks drive the same limb; give one per limb")
+            raise UnsupportedProblem(
+                "analytic limb IK: two tasks drive the same limb; give one per limb"
+            )
         self.evaluator = TaskEvaluator(self.kin, self.tasks)
 
     def solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
@@ -243,7 +249,9 @@ class AnalyticLimbSolver:
         poses = self.kin.body_poses(q0)
         p = self.evaluator.parameters(frame)
         flags: list[str] = []
-        allowed = np.zeros(len(self.tasks))  # objective of a task whose residuals are all at tolerance
+        allowed = np.zeros(
+            len(self.tasks)
+        )  # objective of a task whose residuals are all at tolerance
         offset = 0
         for i, (task, limb) in enumerate(zip(self.tasks, self.limbs)):
             values = p[offset : offset + task.n_params(self.model)]

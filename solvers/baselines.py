@@ -24,8 +24,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
+import numpy as np
+
 from casmocap.benchmark import EntrantResult, ProblemData, solve_frames
+from casmocap.errors import UnsupportedProblem
 from casmocap.hierarchy import Hierarchy
+from casmocap.model.elements import GROUND, JointType
+from casmocap.tasks import PointTask
 
 Scope = Literal["all-levels", "top-level"]
 
@@ -90,3 +95,73 @@ ENTRANTS = (
     BaselineEntrant("ccd", "casmocap.ik.ccd", "CCDSolver"),
     BaselineEntrant("dls-priorities", "casmocap.ik.jacobian", "DampedLeastSquaresSolver"),
 )
+
+
+@dataclass(frozen=True)
+class TwoLinkEntrant:
+    """The planar 2-link closed form (:func:`casmocap.ik.analytic.two_link_planar`) on a model that
+    is exactly such a chain: two hinges about z from ground, the second at ``(l1, 0, 0)`` of the
+    first body, one point task at ``(l2, 0, 0)`` of the second body. The elbow branch is the sign
+    of the elbow's range (a range across 0 picks the branch of the starting posture)."""
+
+    name: str = "analytic-2link"
+
+    def _geometry(self, problem: ProblemData) -> tuple[float, float, str, int]:
+        from casmocap.ik.analytic import two_link_planar  # noqa: F401  (availability check)
+
+        model, tasks = problem.model, problem.hierarchy.tasks
+        if len(model.joints) != 2 or len(tasks) != 1 or not isinstance(tasks[0], PointTask):
+            raise UnsupportedProblem(
+                "the 2-link closed form needs a 2-joint model and one point task"
+            )
+        first, second = model.joints_in_order
+        task = tasks[0]
+        planar = all(
+            j.type is JointType.HINGE and np.allclose(j.axes[0].axis, (0, 0, 1))
+            and np.allclose(j.frame_in_parent.rotation, np.eye(3)) and j.frame_in_child.is_identity()
+            for j in (first, second)
+        )  # fmt: skip
+        l1_vec, l2_vec = second.frame_in_parent.translation, np.asarray(task.point_in_body)
+        if not (planar and first.parent == GROUND and first.frame_in_parent.is_identity()
+                and task.body == second.child and l1_vec[0] > 0 and l2_vec[0] > 0
+                and np.allclose(l1_vec[1:], 0) and np.allclose(l2_vec[1:], 0)):  # fmt: skip
+            raise UnsupportedProblem(
+                "the model is not a planar 2-link chain along x with hinges about z"
+            )
+        lo, hi = model.coordinate(second.coordinates[0]).range
+        start = problem.q_initial if problem.q_initial is not None else model.default_q()
+        elbow = (
+            1
+            if lo >= 0
+            else -1
+            if hi <= 0
+            else (1 if start[model.q_index(second.coordinates[0])] >= 0 else -1)
+        )
+        return float(l1_vec[0]), float(l2_vec[0]), task.name, elbow
+
+    def supports(self, problem: ProblemData) -> bool | str:
+        try:
+            self._geometry(problem)
+        except ImportError as exc:
+            return f"casmocap.ik.analytic is not available ({exc})"
+        return True
+
+    def run(self, problem: ProblemData) -> EntrantResult:
+        from casmocap.ik.analytic import two_link_planar
+
+        l1, l2, task, elbow = self._geometry(problem)
+        model, n = problem.model, problem.n_frames
+        q, times, reached = np.zeros((n, model.n_q)), np.zeros(n), np.zeros(n, dtype=bool)
+        shoulder, elbow_name = (j.coordinates[0] for j in model.joints_in_order)
+        for i, frame in enumerate(problem.frames):
+            target = np.asarray(frame.targets[task], dtype=float)
+            t0 = time.perf_counter()
+            solution = two_link_planar(l1, l2, target[:2], elbow)  # type: ignore[arg-type]
+            times[i] = (time.perf_counter() - t0) * 1e3
+            q[i, model.q_index(shoulder)] = float(solution.theta1)
+            q[i, model.q_index(elbow_name)] = float(solution.theta2)
+            reached[i] = bool(solution.reached)
+        return EntrantResult(q, times, np.ones(n), reached, notes=("closed form",))
+
+
+ENTRANTS = (*ENTRANTS, TwoLinkEntrant())

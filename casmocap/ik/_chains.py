@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from casmocap.errors import UnsupportedProblem
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind, Joint, JointType
-from casmocap.model.functions import Constant, Linear
+from casmocap.model.functions import Constant, Linear, Scaled
 from casmocap.model.model import Model
 from casmocap.spatial import rotation_about_axis_sx
 
@@ -210,6 +210,9 @@ def axis_sign(function: object) -> float | None:
         and abs(function.slope) == 1.0
     ):
         return float(function.slope)
+    if isinstance(function, Scaled) and abs(function.scale) == 1.0:
+        inner = axis_sign(function.inner)
+        return None if inner is None else inner * float(function.scale)
     return None
 
 

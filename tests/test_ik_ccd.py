@@ -1,0 +1,101 @@
+"""CCD: FK round trips on points and markers, monotone objective, limits, refusals."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from itertools import pairwise
+
+import numpy as np
+import pytest
+
+from casmocap.errors import UnsupportedProblem
+from casmocap.ik.base import Solver
+from casmocap.ik.ccd import CCDSettings, CCDSolver
+from casmocap.kinematics import Kinematics
+from casmocap.model.human import human
+from casmocap.model.osim import load_osim
+from casmocap.tasks import FrameData, MarkerTask, PointTask, PostureTask
+from tests._models import leg_model, random_q
+
+
+def _fixed_root(model):
+    root = {c for j in model.joints if j.parent == "ground" for c in j.coordinates}
+    return replace(
+        model, coordinates=tuple(replace(c, locked=c.name in root) for c in model.coordinates)
+    )
+
+
+@pytest.fixture(scope="module")
+def arm():
+    model = _fixed_root(human())
+    return model, Kinematics(model)
+
+
+def test_fk_of_ik_reaches_hand_targets(arm):
+    model, kin = arm
+    rng = np.random.default_rng(21)
+    for _ in range(10):
+        target = kin.body_poses(random_q(model, rng, margin=0.2))["hand_r"].translation
+        solver = CCDSolver(
+            model, [PointTask("hand", "hand_r", target=tuple(target))], kinematics=kin
+        )
+        assert isinstance(solver, Solver)
+        result = solver.solve(FrameData(), model.default_q())
+        assert result.success, result.status
+        reached = kin.body_poses(result.q)["hand_r"].translation
+        assert np.linalg.norm(reached - target) < solver.settings.tolerance
+        lo, hi = model.q_bounds()
+        assert np.all(result.q >= lo - 1e-12) and np.all(result.q <= hi + 1e-12)
+
+
+def test_fk_of_ik_matches_markers_of_a_leg_with_free_root():
+    model = leg_model()
+    kin = Kinematics(model)
+    settings = CCDSettings(tolerance=1e-5, max_sweeps=3000)
+    solver = CCDSolver(model, [MarkerTask("m", model.marker_names)], settings, kin)
+    rng = np.random.default_rng(22)
+    q_true = random_q(model, rng, margin=0.25)
+    start = q_true + rng.normal(scale=0.03, size=model.n_q)
+    result = solver.solve(FrameData(dict(zip(model.marker_names, kin.markers(q_true)))), start)
+    assert result.success, (result.status, result.iterations)
+    rms = np.sqrt(np.mean(np.sum((kin.markers(result.q) - kin.markers(q_true)) ** 2, axis=1)))
+    assert rms < 1e-5
+
+
+def test_each_sweep_never_increases_the_objective(arm):
+    model, kin = arm
+    rng = np.random.default_rng(23)
+    target = kin.body_poses(random_q(model, rng))["hand_l"].translation + np.array([0.4, 0.3, 0.0])
+    tasks = [PointTask("hand", "hand_l", target=tuple(target))]
+    objectives = []
+    for sweeps in range(1, 8):
+        solver = CCDSolver(model, tasks, CCDSettings(max_sweeps=sweeps, min_improvement=0.0), kin)
+        objectives.append(solver.solve(FrameData(), model.default_q()).levels[0].objective)
+    assert all(b <= a + 1e-15 for a, b in pairwise(objectives))
+
+
+def test_missing_markers_are_ignored():
+    model = leg_model()
+    kin = Kinematics(model)
+    rng = np.random.default_rng(24)
+    q_true = random_q(model, rng, margin=0.25)
+    markers = dict(zip(model.marker_names, kin.markers(q_true)))
+    markers["TOE"] = np.full(3, np.nan)
+    solver = CCDSolver(
+        model,
+        [MarkerTask("m", model.marker_names)],
+        CCDSettings(tolerance=1e-4, max_sweeps=3000),
+        kin,
+    )
+    result = solver.solve(FrameData(markers), q_true + 0.02)
+    assert np.isfinite(result.q).all()
+    assert result.levels[0].objective < 1e-7 * len(markers)
+
+
+def test_refuses_what_it_cannot_express(data_dir):
+    model = leg_model()
+    with pytest.raises(UnsupportedProblem, match="'rest'"):
+        CCDSolver(model, [PostureTask("rest")])
+    gait = load_osim(data_dir / "osim-gait2392-walk" / "subject01_simbody.osim")
+    with pytest.raises(UnsupportedProblem, match="knee_r"):
+        CCDSolver(gait, [PointTask("heel", "calcn_r")])

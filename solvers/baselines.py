@@ -12,7 +12,9 @@ module is not there to import.
 takes a hierarchy gets it whole, one that takes tasks gets them all, and rejects what it cannot
 weigh), or the top level's tasks only (``top-level``, for closed-form methods that solve one
 target per limb; the lower levels are then not attempted, and the table's priority columns say
-what that costs).
+what that costs), or every tracking task (markers, points, frames) of every level in one set,
+without the posture and coordinate tasks (``tracking``, for methods that only move points toward
+targets: CCD, FABRIK).
 """
 
 from __future__ import annotations
@@ -28,11 +30,11 @@ import numpy as np
 
 from casmocap.benchmark import EntrantResult, ProblemData, solve_frames
 from casmocap.errors import UnsupportedProblem
-from casmocap.hierarchy import Hierarchy
+from casmocap.hierarchy import Hierarchy, Level
 from casmocap.model.elements import GROUND, JointType
-from casmocap.tasks import PointTask
+from casmocap.tasks import CoordinateTask, PointTask, PostureTask
 
-Scope = Literal["all-levels", "top-level"]
+Scope = Literal["all-levels", "top-level", "tracking"]
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,11 @@ class BaselineEntrant:
         hierarchy = problem.hierarchy
         if self.scope == "top-level":
             hierarchy = replace(hierarchy, levels=hierarchy.levels[:1])
+        elif self.scope == "tracking":
+            kept = tuple(
+                t for t in hierarchy.tasks if not isinstance(t, (PostureTask, CoordinateTask))
+            )
+            hierarchy = replace(hierarchy, levels=(Level(kept, "tracking"),))
         params = list(inspect.signature(cls).parameters)
         takes_hierarchy = len(params) > 1 and "hierarch" in params[1]
         what: Hierarchy | tuple = hierarchy if takes_hierarchy else hierarchy.tasks
@@ -85,15 +92,18 @@ class BaselineEntrant:
         solver, setup_s = self._build(problem)
         result = solve_frames(solver, problem, setup_s)
         levels = len(problem.hierarchy.levels)
-        note = "level 1 only" if self.scope == "top-level" and levels > 1 else f"{self.scope}"
+        notes = {"top-level": "level 1 only" if levels > 1 else "all tasks",
+                 "tracking": "tracking tasks of every level in one set, no posture task",
+                 "all-levels": "the problem's hierarchy"}  # fmt: skip
+        note = notes[self.scope]
         return replace(result, notes=(note,))
 
 
 ENTRANTS = (
     BaselineEntrant("analytic-limb", "casmocap.ik.analytic", "AnalyticLimbSolver", "top-level"),
-    BaselineEntrant("fabrik", "casmocap.ik.fabrik", "FabrikSolver"),
-    BaselineEntrant("ccd", "casmocap.ik.ccd", "CCDSolver"),
-    BaselineEntrant("dls-priorities", "casmocap.ik.jacobian", "DampedLeastSquaresSolver"),
+    BaselineEntrant("fabrik", "casmocap.ik.fabrik", "FabrikSolver", "tracking"),
+    BaselineEntrant("ccd", "casmocap.ik.ccd", "CCDSolver", "tracking"),
+    BaselineEntrant("dls-priorities", "casmocap.ik.jacobian", "JacobianSolver"),
 )
 
 

@@ -482,15 +482,18 @@ class Comparison:
         return [o.summary() for o in self.outcomes]
 
 
-def _supported(entrant: Entrant, problem: ProblemData) -> str | None:
-    """None when supported, else the reason."""
+def _supported(entrant: Entrant, problem: ProblemData) -> tuple[str, str] | None:
+    """None when supported, else (status, reason): ``unsupported``, or ``error`` when the check
+    itself raised something else than ImportError / UnsupportedProblem."""
     try:
         answer = entrant.supports(problem)
     except (ImportError, UnsupportedProblem) as exc:
-        return f"{type(exc).__name__}: {exc}"
+        return "unsupported", f"{type(exc).__name__}: {exc}"
+    except Exception as exc:  # a broken entrant is reported, the comparison goes on
+        return "error", f"supports() raised {type(exc).__name__}: {exc}"[:300]
     if answer is True:
         return None
-    return answer if isinstance(answer, str) and answer else "not supported"
+    return "unsupported", answer if isinstance(answer, str) and answer else "not supported"
 
 
 def compare(
@@ -523,9 +526,9 @@ def compare(
         for entrant in entrants:
             if progress is not None:
                 progress(f"{problem.name} x {entrant.name}")
-            reason = _supported(entrant, data)
-            if reason is not None:
-                outcomes.append(Outcome(problem.name, entrant.name, "unsupported", reason))
+            refusal = _supported(entrant, data)
+            if refusal is not None:
+                outcomes.append(Outcome(problem.name, entrant.name, *refusal))
                 continue
             try:
                 result = entrant.run(data)

@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from casmocap.fk import q_from_motion  # noqa: E402
-from casmocap.hierarchy import default_marker_hierarchy, single_level  # noqa: E402
+from casmocap.hierarchy import default_marker_hierarchy, pelvis_feet_hierarchy, single_level  # noqa: E402
 from casmocap.ik.lexicographic import IpoptSettings  # noqa: E402
 from casmocap.io import read_markers, read_motion, write_motion  # noqa: E402
 from casmocap.io.opensim_setup import read_ik_setup  # noqa: E402
@@ -124,8 +124,9 @@ def arnold_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
         configs = [
             ("casmocap single level, IPOPT", single_level(model, used), "ipopt", ["--single-level"]),
             ("casmocap single level, Gauss-Newton", single_level(model, used), "gauss-newton", ["--single-level", "--method", "gauss-newton"]),
-            ("casmocap 3 levels, IPOPT", default_marker_hierarchy(model, used), "ipopt", []),
-            ("casmocap 3 levels, Gauss-Newton", default_marker_hierarchy(model, used), "gauss-newton", ["--method", "gauss-newton"]),
+            ("casmocap default 2 levels, IPOPT", default_marker_hierarchy(model, used), "ipopt", []),
+            ("casmocap default 2 levels, Gauss-Newton", default_marker_hierarchy(model, used), "gauss-newton", ["--method", "gauss-newton"]),
+            ("casmocap pelvis/feet 3 levels, IPOPT", pelvis_feet_hierarchy(model, used), "ipopt", ["--pelvis-feet"]),
         ]
         for label, hierarchy, method, cli in configs:
             result, walls, iters, _ = run_casmocap(model, traj, hierarchy, method)
@@ -148,7 +149,7 @@ def arnold_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
             print(r.line())
         if with_opensim:
             os_ref = next(r for r in rows if "1e-06" in r.label)
-            for r in rows[:4]:
+            for r in rows[:5]:
                 print(f"  {r.label}: {os_ref.ms_median / r.ms_median:5.1f}x faster per frame than OpenSim at 1e-6, "
                       f"{os_ref.wall_s / r.wall_s:5.1f}x faster whole command")
         out[subject] = [r.__dict__ for r in rows]
@@ -171,16 +172,19 @@ def gait2392_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
     for label, h, method in (
         ("casmocap setup (1 level), IPOPT", hierarchy, "ipopt"),
         ("casmocap setup (1 level), Gauss-Newton", hierarchy, "gauss-newton"),
-        ("casmocap 3 levels, IPOPT", default_marker_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "ipopt"),
-        ("casmocap 3 levels, Gauss-Newton", default_marker_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "gauss-newton"),
+        ("casmocap default 2 levels, IPOPT", default_marker_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "ipopt"),
+        ("casmocap default 2 levels, Gauss-Newton", default_marker_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "gauss-newton"),
+        ("casmocap pelvis/feet 3 levels, IPOPT", pelvis_feet_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "ipopt"),
     ):
         result, walls, iters, _ = run_casmocap(model, traj, h, method, start, end)
         path = tmp / f"g2392_{len(ours)}.mot"
         write_motion(path, result.motion, rotational=model)
         ours[label] = path
         cli = ["ik", "--setup", str(setup_path), "-o", str(tmp / "g2392_cli.mot"), "--quiet"]
-        if "3 levels" in label:
+        if "levels" in label:
             cli = ["ik", str(markers_path), "--model", str(model_path), "--start", "0.5", "--end", "2.5", "-o", str(tmp / "g2392_cli.mot"), "--quiet"]
+            if "pelvis" in label:
+                cli.append("--pelvis-feet")
         if method == "gauss-newton":
             cli += ["--method", "gauss-newton"]
         rows.append(Row(label, ms_median=float(np.median(walls)), ms_p90=float(np.percentile(walls, 90)), iterations=float(np.median(iters)), wall_s=command_wall(cli), success=result.success_rate))

@@ -133,6 +133,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     run = IKRun(
         markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
         start=args.start, end=args.end, output=args.output, single_level=args.single_level,
+        pelvis_feet=args.pelvis_feet,
         codegen=args.codegen, method=args.method, hessian=args.hessian,
     )
     summary = run_ik(run, progress=not args.quiet)
@@ -180,8 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("markers", nargs="?", help="marker file (.trc, .c3d); default: from --setup")
     p.add_argument("--model", help=".osim file or 'human[:HEIGHT]'; default: from --setup")
     p.add_argument("--setup", help="OpenSim InverseKinematicsTool setup XML")
-    p.add_argument("--hierarchy", help="hierarchy TOML (default: pelvis/feet, other markers, posture)")
-    p.add_argument("--single-level", action="store_true", help="all markers in one level (OpenSim's problem)")
+    p.add_argument("--hierarchy", help="hierarchy TOML (default: all markers, then hold the posture)")
+    levels = p.add_mutually_exclusive_group()
+    levels.add_argument("--single-level", action="store_true", help="all markers in one level (OpenSim's problem)")
+    levels.add_argument("--pelvis-feet", action="store_true", help="pelvis/feet markers, other markers, hold posture")
     p.add_argument("--start", type=float, help="first time [s]")
     p.add_argument("--end", type=float, help="last time [s]")
     p.add_argument("-o", "--output", help="output .mot (default: from --setup, else MARKERS.mot)")
@@ -197,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_ik)
 
+    sub.add_parser("compare", help="run problems x solvers, write tables and plots (see compare --help)")
+
     p = sub.add_parser("demo", help="generate a synthetic trial on the built-in human and reconstruct it")
     p.add_argument("-o", "--output", default="casmocap-demo", help="output folder")
     p.add_argument("--frames", type=int, default=60)
@@ -207,6 +212,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "compare":  # its own parser: casmocap.benchmark.compare_main
+        from casmocap.benchmark import compare_main
+
+        try:
+            return compare_main(argv[1:])
+        except CasmocapError as exc:
+            print(f"casmocap compare: error: {exc}", file=sys.stderr)
+            return 2
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))

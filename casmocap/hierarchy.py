@@ -237,23 +237,60 @@ def default_marker_hierarchy(
     markers: Sequence[str] | None = None,
     marker_weights: dict[str, float] | None = None,
     posture_weight: float = 1e-4,
-    first_level_tolerance: float | None = None,
-    regularization: float = 1e-6,
+    regularization: float = 1e-10,
 ) -> Hierarchy:
-    """The default for marker reconstruction: 1 pelvis and feet markers, 2 all other markers,
-    3 rest posture (it fills in DOF that missing markers leave unobserved).
+    """The default for marker reconstruction: 1 every marker, 2 hold the previous posture.
 
-    Every level keeps the strict default tolerance. ``first_level_tolerance`` [m] loosens level 1:
-    its absolute tolerance becomes ``first_level_tolerance**2 * sum of its weights``, so that the
-    thigh and shank markers of level 2 may trade up to that much error per pelvis/foot marker (the
-    pelvis and feet alone nearly determine each leg). Measured on Arnold2013 it costs accuracy:
-    the rest posture then also moves within that allowance (0.08 deg mean, 0.66 deg at an ankle,
-    against 0.002 deg strict), which is why it is off by default.
+    Level 2 acts only where the markers leave freedom (a segment whose markers are missing, a
+    weakly observed DOF): it holds such a coordinate where it was in the previous frame (the rest
+    posture on the first frame), and it cannot spoil the marker fit beyond level 1's tolerance.
+
+    This replaces the pelvis/feet-first hierarchy (:func:`pelvis_feet_hierarchy`) as the default
+    on measurement (benchmarks/robustness.py, Arnold2013 subject01, 120 frames): with 1 mm noise,
+    0.39 deg joint RMS for this hierarchy against 0.75 deg for pelvis/feet first; with 20 % of
+    marker samples missing, 0.016 deg against 2.8 deg when the lowest level pulls unobserved
+    coordinates to the rest posture instead of holding them.
 
     Args:
         markers: markers to use (default: every model marker).
         marker_weights: per-marker weights.
-        posture_weight: weight of the rest-posture task [1/rad^2].
+        posture_weight: weight of the hold task [1/rad^2].
+        regularization: weight of ``||q - q_prev||^2`` in every level.
+    """
+    names = tuple(markers if markers is not None else model.marker_names)
+    weights = {m: w for m, w in (marker_weights or {}).items() if m in names}
+    return Hierarchy(
+        (
+            Level((MarkerTask("markers", names, 1.0, weights),), "markers"),
+            Level((PostureTask("hold_posture", weight=posture_weight, reference="previous"),), "hold_posture"),
+        ),
+        regularization=regularization,
+    )
+
+
+def pelvis_feet_hierarchy(
+    model: Model,
+    markers: Sequence[str] | None = None,
+    marker_weights: dict[str, float] | None = None,
+    posture_weight: float = 1e-4,
+    first_level_tolerance: float | None = None,
+    regularization: float = 1e-6,
+) -> Hierarchy:
+    """1 pelvis and feet markers, 2 all other markers, 3 hold the previous posture.
+
+    The classic "root and contacts first" order. Every level keeps the strict default tolerance.
+    ``first_level_tolerance`` [m] loosens level 1: its absolute tolerance becomes
+    ``first_level_tolerance**2 * sum of its weights``, so that the thigh and shank markers of
+    level 2 may trade up to that much error per pelvis/foot marker (the pelvis and feet alone
+    nearly determine each leg, 6 constraints on about 6 DOF, and a straight knee makes them
+    singular). Measured on Arnold2013 it costs accuracy, since the lowest level then also moves
+    within that allowance (0.08 deg mean, 0.66 deg at an ankle, against 0.002 deg strict); it is
+    off by default.
+
+    Args:
+        markers: markers to use (default: every model marker).
+        marker_weights: per-marker weights.
+        posture_weight: weight of the hold task [1/rad^2].
         first_level_tolerance: marker-error equivalent of level 1's tolerance [m]; None: strict.
         regularization: weight of ``||q - q_prev||^2`` [objective units/rad^2]: it keeps the DOF
             that level 1 leaves nearly free from jumping between IK branches (measured on the
@@ -276,7 +313,9 @@ def default_marker_hierarchy(
     if rest:
         w_rest = {m: weights[m] for m in rest if m in weights}
         levels.append(Level((MarkerTask("other_markers", rest, 1.0, w_rest),), "other_markers"))
-    levels.append(Level((PostureTask("rest_posture", weight=posture_weight),), "rest_posture"))
+    levels.append(
+        Level((PostureTask("hold_posture", weight=posture_weight, reference="previous"),), "hold_posture")
+    )
     return Hierarchy(tuple(levels), regularization=regularization)
 
 
@@ -303,6 +342,8 @@ def _task_from_table(model: Model, table: dict[str, Any], where: str) -> Task:
         table.setdefault("name", "markers")
         table["marker_weights"] = table.pop("weights", {})
     table.setdefault("name", kind)
+    if kind == "posture" and "reference" in table and table["reference"] not in ("rest", "previous"):
+        raise HierarchyError(f"{where}: posture reference must be 'rest' or 'previous'")
     for key in ("markers", "coordinates"):
         if isinstance(table.get(key), list):
             table[key] = tuple(table[key])

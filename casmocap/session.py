@@ -19,7 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from casmocap.errors import CasmocapError
-from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, load_hierarchy, single_level
+from casmocap.hierarchy import (
+    Hierarchy,
+    default_marker_hierarchy,
+    load_hierarchy,
+    pelvis_feet_hierarchy,
+    single_level,
+)
 from casmocap.ik.gauss_newton import GaussNewtonSettings
 from casmocap.ik.lexicographic import IpoptSettings
 from casmocap.io import read_markers, write_motion
@@ -43,6 +49,7 @@ class IKRun:
     end: float | None = None
     output: str | Path | None = None
     single_level: bool = False
+    pelvis_feet: bool = False
     codegen: bool = False
     method: str = "ipopt"
     hessian: str | None = None
@@ -122,6 +129,8 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         hierarchy = hierarchy_from_setup(model, setup)
     elif run.single_level:
         hierarchy = single_level(model, [m for m in model.marker_names if m in trajectories.names])
+    elif run.pelvis_feet:
+        hierarchy = pelvis_feet_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
     else:
         hierarchy = default_marker_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
     start, end = run.start, run.end

@@ -22,7 +22,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -32,6 +32,8 @@ from casmocap.errors import HierarchyError, MarkerError
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.spatial import axis_vector, rigid_fit, rotation_error_vector_sx
+
+PostureReference = Literal["rest", "previous"]
 
 
 @dataclass(frozen=True)
@@ -309,18 +311,29 @@ class CoordinateTask(Task):
 
 @dataclass(frozen=True)
 class PostureTask(Task):
-    """Attraction to a rest posture: r = q - q_rest over the chosen coordinates.
+    """Attraction to a reference posture: r = q - q_ref over the chosen coordinates.
 
     Attributes:
         coordinates: coordinates attracted (default: every rotational independent coordinate
             except the root's, i.e. those of joints whose parent is not ground).
         rest: rest values by name (default: the model defaults).
+        reference: ``"rest"``: attract to ``rest``; ``"previous"``: attract to the previous
+            frame's posture (``FrameData.q_previous``; the rest posture when there is none). As the
+            lowest priority of marker reconstruction, ``"previous"`` holds a coordinate whose
+            markers are missing where it last was, instead of pulling it to the rest posture.
     """
 
     name: str
     coordinates: tuple[str, ...] | None = None
     rest: Mapping[str, float] = field(default_factory=dict)
     weight: float = 1.0
+    reference: PostureReference = "rest"
+
+    def __post_init__(self) -> None:
+        if self.reference not in ("rest", "previous"):
+            raise HierarchyError(
+                f"posture task '{self.name}': reference {self.reference!r} is not 'rest' or 'previous'"
+            )
 
     def selected(self, model: Model) -> tuple[str, ...]:
         if self.coordinates is not None:
@@ -347,8 +360,12 @@ class PostureTask(Task):
 
     def values(self, model: Model, frame: FrameData) -> NDArray[np.float64]:
         names = self.selected(model)
-        rest = frame.targets.get(self.name, self.rest)
-        values = [float(rest.get(n, model.coordinate(n).default)) for n in names]
+        if self.reference == "previous" and frame.q_previous is not None:
+            q_prev = np.asarray(frame.q_previous, dtype=float)
+            values = [float(q_prev[model.q_index(n)]) for n in names]
+        else:
+            rest = frame.targets.get(self.name, self.rest)
+            values = [float(rest.get(n, model.coordinate(n).default)) for n in names]
         return np.concatenate([values, np.full(len(names), self.weight)])
 
 

@@ -11,6 +11,7 @@ from casmocap.hierarchy import (
     Hierarchy,
     Level,
     default_marker_hierarchy,
+    pelvis_feet_hierarchy,
     single_level,
 )
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
@@ -97,18 +98,24 @@ def test_lower_level_never_spoils_higher_level(model, kin):
     assert r2.objectives[2] <= both.objectives(r1.q, FrameData())[2] + 1e-12
 
 
-def test_default_hierarchy_recovers_noise_free_posture(model, kin):
+@pytest.mark.parametrize("kind", ["default", "pelvis_feet"])
+def test_marker_hierarchies_recover_noise_free_posture(model, kin, kind):
     rng = np.random.default_rng(3)
-    h = default_marker_hierarchy(model)
-    assert [lv.name for lv in h.levels] == ["pelvis_feet", "other_markers", "rest_posture"]
+    if kind == "default":
+        h = default_marker_hierarchy(model)
+        assert [lv.name for lv in h.levels] == ["markers", "hold_posture"]
+    else:
+        h = pelvis_feet_hierarchy(model)
+        assert [lv.name for lv in h.levels] == ["pelvis_feet", "other_markers", "hold_posture"]
     solver = LexicographicSolver(model, h, kinematics=kin)
     q_true = random_q(model, rng)
-    result = solver.solve(frame_data_from_markers(model.marker_names, kin.markers(q_true)), q_true + 0.03)
+    frame = frame_data_from_markers(model.marker_names, kin.markers(q_true), q_previous=q_true + 0.03)
+    result = solver.solve(frame, q_true + 0.03)
     assert result.success, result.status
-    # the posture level may move q only within the marker levels' tolerances
+    # the hold level may move q only within the marker levels' tolerances
     assert np.max(np.abs(result.q - q_true)) < 2e-3
-    assert result.objectives[0] <= h.levels[0].absolute_tolerance
-    assert result.objectives[1] <= h.levels[0].absolute_tolerance + h.levels[1].absolute_tolerance
+    for k in range(len(h.levels) - 1):
+        assert result.objectives[k] <= sum(lv.absolute_tolerance for lv in h.levels[: k + 1])
 
 
 def test_joint_limits_hold_and_are_reported(model, kin):

@@ -13,6 +13,7 @@ from casmocap.hierarchy import (
     Level,
     default_marker_hierarchy,
     load_hierarchy,
+    pelvis_feet_hierarchy,
     single_level,
     symbolic_levels,
     task_parameters,
@@ -144,6 +145,9 @@ weight = 1e-3
 
 def test_default_hierarchy_levels(model):
     h = default_marker_hierarchy(model)
+    assert h.levels[0].tasks[0].markers == model.marker_names
+    assert isinstance(h.levels[1].tasks[0], PostureTask) and h.levels[1].tasks[0].reference == "previous"
+    h = pelvis_feet_hierarchy(model)
     first = set(h.levels[0].tasks[0].markers)
     assert {"RASI", "LASI", "SACR", "HEE", "TOE", "MT5"} == first
     assert "KNE" in h.levels[1].tasks[0].markers
@@ -189,3 +193,16 @@ def test_gauss_newton_never_spoils_a_higher_level(model, kin):
 def test_frame_data_missing_marker_is_nan():
     frame = FrameData({"A": np.array([1.0, 2.0, 3.0])})
     assert np.isnan(frame.marker("B")).all()
+
+
+def test_hold_posture_follows_the_previous_frame(model):
+    task = PostureTask("hold", coordinates=("knee_angle", "hip_flex"), reference="previous")
+    q_prev = model.default_q()
+    q_prev[model.q_index("knee_angle")] = -0.7
+    values = task.values(model, FrameData(q_previous=q_prev))
+    assert values[0] == pytest.approx(-0.7)
+    assert values[1] == pytest.approx(model.coordinate("hip_flex").default)
+    # no previous frame: the rest posture
+    assert task.values(model, FrameData())[0] == pytest.approx(model.coordinate("knee_angle").default)
+    with pytest.raises(HierarchyError):
+        PostureTask("bad", reference="yesterday")

@@ -68,14 +68,20 @@ class GaussNewtonSettings:
     fallback: bool = True
 
 
-def _lexicographically_better(new: NDArray, old: NDArray) -> bool:
-    for f_new, f_old in zip(new, old):
-        eps = 1e-14 + 1e-10 * abs(f_old)
-        if f_new < f_old - eps:
-            return True
-        if f_new > f_old + eps:
-            return False
-    return True  # equal within tolerance on every level
+def _judge(new: NDArray, old: NDArray, allowed: NDArray) -> int:
+    """Lexicographic comparison with the tolerance rule: +1 take the step, 0 stationary, -1 reject.
+
+    Levels are compared from the highest: a level that rises above ``allowed`` (its best value so
+    far plus its tolerance delta_j, the rule of the IPOPT path) rejects the step; a level that
+    improves accepts it; a level within its window defers to the levels below it.
+    """
+    eps = 1e-14 + 1e-10 * np.abs(old)
+    for j in range(len(new)):
+        if new[j] > old[j] + eps[j] and new[j] > allowed[j]:
+            return -1
+        if new[j] < old[j] - eps[j]:
+            return 1
+    return 0
 
 
 class HierarchicalGaussNewton:
@@ -199,6 +205,12 @@ class HierarchicalGaussNewton:
         rs, js = self._evaluate(q, p)
         f = np.array([r @ r for r in rs])
         lam = st.damping
+        f_best = f.copy()
+        levels = self.hierarchy.levels
+
+        def deltas(values: NDArray) -> NDArray:
+            return np.array([lv.delta(float(v)) for lv, v in zip(levels, values)])
+
         converged = False
         iterations = 0
         while iterations < st.max_iter:
@@ -219,7 +231,12 @@ class HierarchicalGaussNewton:
             q_new = np.clip(q + dq, self._lb, self._ub)
             rs_new, js_new = self._evaluate(q_new, p)
             f_new = np.array([r @ r for r in rs_new])
-            if _lexicographically_better(f_new, f):
+            verdict = _judge(f_new, f, f_best + deltas(f_best))
+            if verdict == 0:
+                converged = True
+                break
+            if verdict > 0:
+                f_best = np.minimum(f_best, f_new)
                 small_change = np.all(np.abs(f_new - f) <= st.objective_rtol * np.maximum(f, 1e-30))
                 q, rs, js, f = q_new, rs_new, js_new, f_new
                 lam = max(lam / 10.0, st.damping)

@@ -206,10 +206,10 @@ class HierarchicalGaussNewton:
         f = np.array([r @ r for r in rs])
         lam = st.damping
         f_best = f.copy()
-        levels = self.hierarchy.levels
+        hierarchy_levels = self.hierarchy.levels
 
         def deltas(values: NDArray) -> NDArray:
-            return np.array([lv.delta(float(v)) for lv, v in zip(levels, values)])
+            return np.array([lv.delta(float(v)) for lv, v in zip(hierarchy_levels, values)])
 
         converged = False
         iterations = 0

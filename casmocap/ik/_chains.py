@@ -216,6 +216,22 @@ def axis_sign(function: object) -> float | None:
     return None
 
 
+def _identity_sign(joint: Joint, index: int, purpose: str) -> float:
+    """The :func:`axis_sign` of axis ``index`` of a joint that :func:`_check_axes` accepted.
+
+    Raises:
+        UnsupportedProblem: the axis function is not the identity or its negative.
+    """
+    sign = axis_sign(joint.axes[index].function)
+    if sign is None:
+        raise UnsupportedProblem(
+            f"{purpose}: joint '{joint.name}' axis {index} is driven by a coupling function "
+            f"({type(joint.axes[index].function).__name__}); this method needs one coordinate "
+            "per axis: use the lexicographic or Jacobian solver"
+        )
+    return sign
+
+
 def _check_axes(model: Model, joint: Joint, purpose: str) -> None:
     """Only rotations driven one-to-one by independent coordinates (and zero constants)."""
     if joint.type is JointType.ELLIPSOID:
@@ -307,10 +323,10 @@ def rotation_group(model: Model, joints: Sequence[Joint], purpose: str) -> Rotat
                 f"{purpose}: joint '{joint.name}' translates; this method needs rotations only"
             )
         accumulated = accumulated @ joint.frame_in_parent.rotation
-        for axis in joint.axes:
+        for index, axis in enumerate(joint.axes):
             if axis.kind is AxisKind.ROTATION:
                 if axis.coordinates:
-                    axes.append(accumulated @ axis.axis * axis_sign(axis.function))
+                    axes.append(accumulated @ axis.axis * _identity_sign(joint, index, purpose))
                     names.append(axis.coordinates[0])
                 else:  # a constant rotation folds into the accumulated frame
                     value = (
@@ -377,9 +393,9 @@ def axis_set(kin: Kinematics, joints: Sequence[Joint], purpose: str) -> AxisSet:
         rotation_parent, origin_parent = kin.frame_function(joint.parent)(q)
         rotation_f = rotation_parent @ ca.DM(joint.frame_in_parent.rotation)
         centre = origin_parent + rotation_parent @ ca.DM(joint.frame_in_parent.translation)
-        for axis in joint.axes:
+        for index, axis in enumerate(joint.axes):
             if axis.kind is AxisKind.TRANSLATION and axis.coordinates:
-                d = rotation_f @ ca.DM(axis.axis * axis_sign(axis.function))
+                d = rotation_f @ ca.DM(axis.axis * _identity_sign(joint, index, purpose))
                 directions.append(d)
                 pivots.append(centre)
                 indices.append(model.q_index(axis.coordinates[0]))
@@ -387,15 +403,15 @@ def axis_set(kin: Kinematics, joints: Sequence[Joint], purpose: str) -> AxisSet:
                 bodies.append(joint.child)
                 centre = centre + d * q[model.q_index(axis.coordinates[0])]
         accumulated = rotation_f
-        for axis in joint.axes:
+        for index, axis in enumerate(joint.axes):
             if axis.kind is not AxisKind.ROTATION:
                 continue
             if not axis.coordinates:
                 value = float(axis.function.value) if isinstance(axis.function, Constant) else 0.0
-                accumulated = accumulated @ rotation_about_axis_sx(axis.axis, value)
+                accumulated = accumulated @ ca.DM(rotation_matrices(axis.axis, value))
                 continue
             i = model.q_index(axis.coordinates[0])
-            signed = axis.axis * axis_sign(axis.function)
+            signed = axis.axis * _identity_sign(joint, index, purpose)
             directions.append(accumulated @ ca.DM(signed))
             pivots.append(centre)
             indices.append(i)

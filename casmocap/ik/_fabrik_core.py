@@ -78,10 +78,10 @@ def fabrik(
     lengths[movable] = np.linalg.norm(p[movable] - p[parent[movable]], axis=1)
     pulled = np.zeros(n, dtype=bool)  # nodes with an effector below them
     for e in eff:
-        node = e
+        node = int(e)
         while node >= 0 and not pulled[node]:
             pulled[node] = True
-            node = parent[node]
+            node = int(parent[node])
     children: list[list[int]] = [[] for _ in range(n)]
     for i in movable:
         children[parent[i]].append(int(i))
@@ -92,13 +92,13 @@ def fabrik(
         before = p[eff].copy()
         # forward stage: effectors to targets, then toward the base
         p[eff] = goal
-        for i in range(n - 1, -1, -1):
-            if fixed[i] or not pulled[i] or i in eff:
+        for node in range(n - 1, -1, -1):
+            if fixed[node] or not pulled[node] or node in eff:
                 continue
             proposals = [
-                p[c] + lengths[c] * _unit(p[i] - p[c])[0] for c in children[i] if pulled[c]
+                p[c] + lengths[c] * _unit(p[node] - p[c])[0] for c in children[node] if pulled[c]
             ]
-            p[i] = np.mean(proposals, axis=0)
+            p[node] = np.mean(proposals, axis=0)
         # backward stage: from the fixed base outward, with joint constraints
         p[fixed] = base
         for i in movable:

@@ -129,7 +129,7 @@ def model_limb(kin: Kinematics, end_body: str, purpose: str) -> ModelLimb:
     parent = proximal_joint.parent
     rotation_p = np.eye(3) if parent == GROUND else poses[parent].rotation
     reference = np.cross(wrist - s, rotation_u @ hinge.axes[0])
-    if np.linalg.norm(reference) < 1e-9 * max(np.linalg.norm(wrist - s), 1e-300):
+    if np.linalg.norm(reference) < 1e-9 * max(float(np.linalg.norm(wrist - s)), 1e-300):
         raise UnsupportedProblem(
             f"{purpose}: the hinge axis of '{hinge_joint.name}' lies along the limb"
         )

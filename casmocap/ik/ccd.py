@@ -93,10 +93,15 @@ def targets_and_weights(tasks: Sequence[Task], model: Model, p: NDArray) -> tupl
         if isinstance(task, PointTask):
             targets.append(values[0:3][None])
             weights.append(values[3:4])
-        else:
+        elif isinstance(task, MarkerTask):
             n = len(task.markers)
             targets.append(values[: 3 * n].reshape(n, 3))
             weights.append(values[3 * n :])
+        else:
+            raise UnsupportedProblem(
+                f"task '{task.name}' ({type(task).__name__}) has no effector points "
+                "(PointTask, MarkerTask)"
+            )
     return np.concatenate(targets), np.concatenate(weights)
 
 

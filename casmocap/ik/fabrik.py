@@ -44,7 +44,7 @@ from casmocap.ik._chains import (
     wrap_angle,
 )
 from casmocap.ik._evaluation import TaskEvaluator
-from casmocap.ik._fabrik_core import fabrik
+from casmocap.ik._fabrik_core import Constraint, fabrik
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.ccd import effectors_of, targets_and_weights
 from casmocap.kinematics import Kinematics
@@ -78,10 +78,12 @@ class FabrikSettings:
 
 
 @dataclass(frozen=True)
-class _Node:
-    joint: Joint | None  # None for an effector point
-    body: str  # the body whose bone ends here: child of ``joint``, or the effector's body
-    group: RotationGroup | None
+class _JointNode:
+    """A joint centre: the point where the bone of ``joint``'s parent body ends."""
+
+    joint: Joint
+    body: str  # the child body of ``joint``
+    group: RotationGroup
 
 
 class FabrikSolver:
@@ -127,17 +129,19 @@ class FabrikSolver:
                     f"FABRIK: effector body '{b}' lies above effector bodies {below}"
                 )
         self.base = base
+        # points: the joint centres (nodes 0 .. n_joints-1), then one per effector
         self.nodes = [
-            _Node(j, j.child, rotation_group(model, [j], f"FABRIK ('{j.name}')")) for j in ordered
+            _JointNode(j, j.child, rotation_group(model, [j], f"FABRIK ('{j.name}')"))
+            for j in ordered
         ]
-        self.nodes += [_Node(None, e.body, None) for e in self.effectors]
-        index = {n.joint.name: i for i, n in enumerate(self.nodes) if n.joint is not None}
+        n_joints = len(self.nodes)
+        index = {n.joint.name: i for i, n in enumerate(self.nodes)}
         self.parents = np.array(
             [index[model.joint_of_body(n.joint.parent).name] if n.joint.parent in moved_bodies else -1
-             for n in self.nodes if n.joint is not None]
+             for n in self.nodes]
             + [index[model.joint_of_body(e.body).name] for e in self.effectors]
         )  # fmt: skip
-        self.effector_nodes = np.arange(len(ordered), len(self.nodes))
+        self.effector_nodes = np.arange(n_joints, n_joints + len(self.effectors))
         # a bone of zero length (radius and ulna share the elbow centre) carries no direction: the
         # bones below it belong to the nearest body above with a bone of non-zero length
         rest_points = self._points(self.kin.body_poses(model.default_q()))
@@ -154,24 +158,23 @@ class FabrikSolver:
             if np.linalg.norm(rest_points[i] - rest_points[owner]) >= 1e-12:
                 self._children.setdefault(self.nodes[owner].body, []).append(i)
         self._owner = {i: b for b, kids in self._children.items() for i in kids}
-        self._node_of_body = {n.body: n for n in self.nodes if n.joint is not None}
+        self._node_of_body = {n.body: n for n in self.nodes}
         # a 3-rotation body whose bone ends at a hinge: (hinge body, the hinge's child node)
         self._hinge_below: dict[str, tuple[str, int]] = {}
         for body, kids in self._children.items():
-            below = self.nodes[kids[0]]
-            if self._node_of_body[body].group.size == 3 and below.joint is not None:
-                lower = below.body
+            if self._node_of_body[body].group.size == 3 and kids[0] < n_joints:
+                lower = self.nodes[kids[0]].body
                 if lower in self._children and self._node_of_body[lower].group.size == 1:
                     self._hinge_below[body] = (lower, self._children[lower][0])
         self.lower, self.upper = model.q_bounds()
         self._cones = {
             n.joint.name: self._cone_half_angle(n, rest_points)
-            for n in self.nodes if n.group and n.group.size >= 2 and n.body in self._children
+            for n in self.nodes if n.group.size >= 2 and n.body in self._children
         }  # fmt: skip
 
     # -- geometry at q_initial --------------------------------------------------------------------
     def _points(self, poses: dict[str, Transform]) -> NDArray[np.float64]:
-        out = [_centre(poses, n.joint) for n in self.nodes if n.joint is not None]
+        out = [_centre(poses, n.joint) for n in self.nodes]
         out += [poses[e.body].apply(e.point) for e in self.effectors]
         return np.array(out)
 
@@ -180,7 +183,7 @@ class FabrikSolver:
         centre = _centre(poses, self.model.joint_of_body(body))
         return (points[self._children[body]] - centre) @ poses[body].rotation
 
-    def _cone_half_angle(self, node: _Node, rest_points: NDArray) -> float:
+    def _cone_half_angle(self, node: _JointNode, rest_points: NDArray) -> float:
         joint, group = node.joint, node.group
         if joint.name in self.settings.cone_half_angles:
             return float(self.settings.cone_half_angles[joint.name])
@@ -204,9 +207,7 @@ class FabrikSolver:
         p = self.evaluator.parameters(frame)
         targets, weights = targets_and_weights(self.tasks, self.model, p)
         seen = weights > 0
-        rotations = {
-            n.body: poses[n.body].rotation.copy() for n in self.nodes if n.joint is not None
-        }
+        rotations = {n.body: poses[n.body].rotation.copy() for n in self.nodes}
         bones = {b: self._bone_in_body(b, points, poses) for b in self._children}
         constrain = self._constraint(poses, rotations, bones) if st.constraints else None
         result = fabrik(points, self.parents, self.effector_nodes[seen], targets[seen],
@@ -224,7 +225,12 @@ class FabrikSolver:
         level = LevelStats(float(objectives.sum()), status, success, result.iterations)
         return IKResult(q, success, status, result.iterations, wall, (level,), tuple(flags))
 
-    def _constraint(self, poses, rotations, bones):
+    def _constraint(
+        self,
+        poses: dict[str, Transform],
+        rotations: dict[str, NDArray[np.float64]],
+        bones: dict[str, NDArray[np.float64]],
+    ) -> Constraint:
         """The per-bone constraint callback of one solve; it also tracks body orientations."""
 
         def parent_rotation(joint: Joint) -> NDArray:
@@ -269,13 +275,16 @@ class FabrikSolver:
         return constrain
 
     def _coordinates(
-        self, positions: NDArray, q0: NDArray, poses: dict[str, Transform], bones, tracked
-    ) -> NDArray:
+        self,
+        positions: NDArray[np.float64],
+        q0: NDArray[np.float64],
+        poses: dict[str, Transform],
+        bones: dict[str, NDArray[np.float64]],
+        tracked: dict[str, NDArray[np.float64]],
+    ) -> NDArray[np.float64]:
         q = q0.copy()
         actual: dict[str, Transform] = {}
         for node in self.nodes:
-            if node.joint is None:
-                continue
             joint, group = node.joint, node.group
             parent = actual.get(joint.parent) or (
                 Transform.identity() if joint.parent == GROUND else poses[joint.parent]

@@ -123,13 +123,13 @@ class JacobianSolver:
         self._buffer, self._eval = function.buffer()
         self._q_in = np.zeros(model.n_q)
         self._p_in = np.zeros(sym.p.shape[0])
-        self._buffer.set_arg(0, memoryview(self._q_in))
-        self._buffer.set_arg(1, memoryview(self._p_in))
+        self._buffer.set_arg(0, memoryview(self._q_in))  # type: ignore[call-arg,arg-type]
+        self._buffer.set_arg(1, memoryview(self._p_in))  # type: ignore[call-arg,arg-type]
         self._outs: list[tuple[NDArray[np.float64], int, int]] = []
         for i in range(function.n_out()):
             rows, cols = function.size_out(i)
             out = np.zeros(rows * cols)
-            self._buffer.set_res(i, memoryview(out))
+            self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
             self._outs.append((out, rows, cols))
         lower, upper = model.q_bounds()
         if not self.settings.joint_limits:

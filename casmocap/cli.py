@@ -194,8 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="Hessian given to IPOPT (default: the library's measured choice)",
     )
     p.add_argument(
-        "--method", default="ipopt", choices=["ipopt", "gauss-newton"],
-        help="IPOPT per level, or the hierarchical Gauss-Newton fast path (IPOPT fallback)",
+        "--method", default="gauss-newton", choices=["ipopt", "gauss-newton"],
+        help="hierarchical Gauss-Newton fast path with IPOPT fallback (default), or IPOPT per level",
     )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_ik)

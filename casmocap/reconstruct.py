@@ -29,7 +29,8 @@ from casmocap.motion import MarkerTrajectories, Motion
 from casmocap.tasks import CoordinateTask, FrameData, PostureTask
 
 #: ``ipopt``: one IPOPT NLP per level (the reference formulation); ``gauss-newton``: the
-#: hierarchical Gauss-Newton fast path, IPOPT where it does not converge.
+#: hierarchical Gauss-Newton fast path, IPOPT where it does not converge or where level 0 has
+#: constraints (the default: the same optimum, measured 2-3x faster; BENCHMARKS.md).
 Method = Literal["ipopt", "gauss-newton"]
 
 RECORD_COLUMNS = (
@@ -135,7 +136,7 @@ class TrialReconstructor:
         model: Model,
         hierarchy: Hierarchy | None = None,
         settings: IpoptSettings | None = None,
-        method: Method = "ipopt",
+        method: Method = "gauss-newton",
         gauss_newton: GaussNewtonSettings | None = None,
     ):
         self.model = model
@@ -328,7 +329,7 @@ def reconstruct(
     trajectories: MarkerTrajectories,
     hierarchy: Hierarchy | None = None,
     settings: IpoptSettings | None = None,
-    method: Method = "ipopt",
+    method: Method = "gauss-newton",
     **options: Any,
 ) -> Reconstruction:
     """Reconstruct a trial in one call (see :meth:`TrialReconstructor.run` for ``options``)."""

@@ -51,7 +51,7 @@ class IKRun:
     single_level: bool = False
     pelvis_feet: bool = False
     codegen: bool = False
-    method: str = "ipopt"
+    method: str = "gauss-newton"
     hessian: str | None = None
 
 

@@ -12,6 +12,7 @@ import pytest
 from casmocap.errors import MarkerError
 from casmocap.fk import q_from_motion
 from casmocap.hierarchy import Hierarchy, Level
+from casmocap.ik.gauss_newton import GaussNewtonSettings
 from casmocap.ik.lexicographic import IpoptSettings
 from casmocap.io import read_markers, write_markers
 from casmocap.kinematics import Kinematics
@@ -116,13 +117,15 @@ def test_zero_encoded_missing_samples_from_a_file(model, trial, reconstructor, t
     assert np.max(_angle_error_deg(model, result.q, truth)[:, model.q_names.index("knee_angle_r")]) < 0.05
 
 
-def test_failed_frames_are_flagged_and_the_trial_goes_on(model, trial):
+@pytest.mark.parametrize("method", ["ipopt", "gauss-newton"])
+def test_failed_frames_are_flagged_and_the_trial_goes_on(model, trial, method):
     """With an iteration cap too small for a cold start, early frames fail; they are flagged with
     IPOPT's status, the trial is completed, and frames after them still solve from the last good
     posture."""
     _, markers = trial
     settings = IpoptSettings(max_iter=3, gauss_newton_max_iter=3, acceptable_tol=1e-12, relaxed_tol=1e-12)
-    result = TrialReconstructor(model, settings=settings).run(markers)
+    gn = GaussNewtonSettings(max_iter=1)  # the fast path gives up at once: IPOPT takes over
+    result = TrialReconstructor(model, settings=settings, method=method, gauss_newton=gn).run(markers)
     statuses = {r.status for r in result.records}
     assert len(result.records) == markers.n_frames
     assert any(not r.success for r in result.records)

@@ -38,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from casmocap.fk import q_from_motion  # noqa: E402
 from casmocap.hierarchy import default_marker_hierarchy, pelvis_feet_hierarchy, single_level  # noqa: E402
+from casmocap.ik.gauss_newton import GaussNewtonSettings  # noqa: E402
 from casmocap.ik.lexicographic import IpoptSettings  # noqa: E402
 from casmocap.io import read_markers, read_motion, write_motion  # noqa: E402
 from casmocap.io.opensim_setup import read_ik_setup  # noqa: E402
@@ -101,7 +102,10 @@ SETTINGS = IpoptSettings()
 
 
 def run_casmocap(model, trajectories, hierarchy, method, start=None, end=None):
-    rec = TrialReconstructor(model, hierarchy, SETTINGS, method=method)
+    codegen = method.endswith("+c")
+    rec = TrialReconstructor(
+        model, hierarchy, SETTINGS, method=method.replace("+c", ""), gauss_newton=GaussNewtonSettings(codegen=codegen)
+    )
     t0 = time.perf_counter()
     result = rec.run(trajectories, start=start, end=end)
     wall = time.perf_counter() - t0 + rec.setup_seconds
@@ -123,16 +127,17 @@ def arnold_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
         rows: list[Row] = []
         configs = [
             ("casmocap single level, IPOPT", single_level(model, used), "ipopt", ["--single-level"]),
-            ("casmocap single level, Gauss-Newton", single_level(model, used), "gauss-newton", ["--single-level", "--method", "gauss-newton"]),
+            ("casmocap single level, Gauss-Newton", single_level(model, used), "gauss-newton", ["--single-level"]),
+            ("casmocap single level, Gauss-Newton + C", single_level(model, used), "gauss-newton+c", ["--single-level", "--codegen"]),
             ("casmocap default 2 levels, IPOPT", default_marker_hierarchy(model, used), "ipopt", []),
-            ("casmocap default 2 levels, Gauss-Newton", default_marker_hierarchy(model, used), "gauss-newton", ["--method", "gauss-newton"]),
+            ("casmocap default 2 levels, Gauss-Newton", default_marker_hierarchy(model, used), "gauss-newton", []),
             ("casmocap pelvis/feet 3 levels, IPOPT", pelvis_feet_hierarchy(model, used), "ipopt", ["--pelvis-feet"]),
         ]
         for label, hierarchy, method, cli in configs:
             result, walls, iters, _ = run_casmocap(model, traj, hierarchy, method)
             rms = coordinate_errors(model, result.q, truth, traj.times)
             mean, worst, worst_name, pelvis = summarise_errors(model, rms)
-            wall = command_wall(["ik", str(markers_path), "--model", str(model_path), "-o", str(tmp / f"{subject}.mot"), "--quiet", *cli])
+            wall = command_wall(["ik", str(markers_path), "--model", str(model_path), "-o", str(tmp / f"{subject}.mot"), "--quiet", "--method", method.replace("+c", ""), *cli])
             rows.append(Row(label, mean, worst, worst_name, pelvis, float(np.median(walls)), float(np.percentile(walls, 90)), float(np.median(iters)), wall, result.success_rate))
         if with_opensim:
             for accuracy in (1e-6, 1e-5):
@@ -149,7 +154,7 @@ def arnold_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
             print(r.line())
         if with_opensim:
             os_ref = next(r for r in rows if "1e-06" in r.label)
-            for r in rows[:5]:
+            for r in rows[:6]:
                 print(f"  {r.label}: {os_ref.ms_median / r.ms_median:5.1f}x faster per frame than OpenSim at 1e-6, "
                       f"{os_ref.wall_s / r.wall_s:5.1f}x faster whole command")
         out[subject] = [r.__dict__ for r in rows]
@@ -172,6 +177,7 @@ def gait2392_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
     for label, h, method in (
         ("casmocap setup (1 level), IPOPT", hierarchy, "ipopt"),
         ("casmocap setup (1 level), Gauss-Newton", hierarchy, "gauss-newton"),
+        ("casmocap setup (1 level), Gauss-Newton + C", hierarchy, "gauss-newton+c"),
         ("casmocap default 2 levels, IPOPT", default_marker_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "ipopt"),
         ("casmocap default 2 levels, Gauss-Newton", default_marker_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "gauss-newton"),
         ("casmocap pelvis/feet 3 levels, IPOPT", pelvis_feet_hierarchy(model, [m for m in model.marker_names if m in traj.names]), "ipopt"),
@@ -185,8 +191,9 @@ def gait2392_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
             cli = ["ik", str(markers_path), "--model", str(model_path), "--start", "0.5", "--end", "2.5", "-o", str(tmp / "g2392_cli.mot"), "--quiet"]
             if "pelvis" in label:
                 cli.append("--pelvis-feet")
-        if method == "gauss-newton":
-            cli += ["--method", "gauss-newton"]
+        cli += ["--method", method.replace("+c", "")]
+        if method.endswith("+c"):
+            cli.append("--codegen")
         rows.append(Row(label, ms_median=float(np.median(walls)), ms_p90=float(np.percentile(walls, 90)), iterations=float(np.median(iters)), wall_s=command_wall(cli), success=result.success_rate))
     reference = folder / "OutputReference" / "subject01_walk1_ik.mot"
     print(f"\n### Gait2392 walk with its setup, {start}-{end} s\n")

@@ -141,7 +141,7 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     output = run.output or (setup.output_motion_file if setup is not None else None)
     output = Path(output) if output is not None else Path(marker_spec).with_suffix(".mot")
     st = settings or IpoptSettings()
-    if run.codegen:
+    if run.codegen and run.method == "ipopt":  # the fast path compiles its own functions
         st = replace(st, codegen=True)
     if run.hessian is not None:
         if run.hessian not in ("exact", "gauss-newton"):

@@ -200,7 +200,9 @@ def gait2392_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
     if with_opensim:
         res = opensim_peer.run_opensim_ik(model_path, markers_path, output_dir=tmp / "os_g2392", setup=setup_path, time_range=(start, end))
         rows.append(Row(f"OpenSim {res.opensim_version.split('-')[0]} (setup, accuracy {res.accuracy:g})", ms_median=res.timings.per_frame_s * 1e3, wall_s=res.timings.wall_s, success=1.0))
-        candidates = {"OpenSim 4.6 output": res.motion_path, "OutputReference": reference, **ours}
+        # only the entries that solve the setup's own problem (its weights and coordinate tasks)
+        setup_entries = {k: v for k, v in ours.items() if k.startswith("casmocap setup")}
+        candidates = {"OpenSim 4.6 output": res.motion_path, "OutputReference": reference, **setup_entries}
         coordinate_term = {}
         objectives = {}
         for name, path in candidates.items():
@@ -226,7 +228,7 @@ def gait2392_section(data: Path, with_opensim: bool, tmp: Path) -> dict:
             print(f"| {name} | {np.median(obj):.8g} | {le_os}/{n} | {le_ref}/{n} | {excess:+.2e} |")
         out["objectives"] = {k: v.tolist() for k, v in objectives.items()}
         os_motion = res.motion
-        for label, path in ours.items():
+        for label, path in setup_entries.items():
             m = read_motion(path, rotational=model)
             rms = opensim_peer.coordinate_rms_errors(m, read_motion(reference, rotational=model), [n for n in model.q_names])
             rot = [math.degrees(v) for n, v in rms.items() if model.coordinate(n).is_rotational]

@@ -14,6 +14,7 @@ from casmocap.ik.jacobian import JacobianMethod, JacobianSettings, JacobianSolve
 from casmocap.kinematics import Kinematics
 from casmocap.model import Body, Marker, Model, joints
 from casmocap.model.human import human
+from casmocap.spatial import Transform
 from casmocap.tasks import CustomTask, FrameData, MarkerTask, PointTask, PostureTask
 from tests._models import leg_model, random_q
 
@@ -154,3 +155,87 @@ def test_refuses_constraints_it_cannot_express():
     )
     with pytest.raises(UnsupportedProblem, match="floor"):
         JacobianSolver(model, hierarchy)
+
+
+def _planar_two_link(shoulder_range: tuple[float, float]) -> tuple[Model, PointTask]:
+    """Shoulder and elbow hinges about z (links 0.4 m and 0.3 m), elbow bent one way."""
+    j1, c1 = joints.hinge("shoulder", "ground", "upper", "shoulder", range=shoulder_range)
+    j2, c2 = joints.hinge("elbow", "upper", "fore", "elbow", range=(0.05, 2.8), default=0.5,
+                          frame_in_parent=Transform.from_xyz((0.4, 0.0, 0.0)))  # fmt: skip
+    model = Model("planar", (Body("upper", 1.0), Body("fore", 1.0)), (j1, j2), c1 + c2)
+    return model, PointTask("tip", "fore", (0.3, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("method", list(JacobianMethod))
+def test_success_always_means_the_fk_error_meets_epsilon(method):
+    """Random reachable targets from the rest posture: the shoulder (range (-pi, pi)) often has to
+    cross +-pi; whatever the outcome, a success is never claimed above epsilon."""
+    model, task = _planar_two_link((-np.pi, np.pi))
+    kin = Kinematics(model)
+    settings = JacobianSettings(method=method)
+    solver = JacobianSolver(model, [task], settings, kin)
+    assert (
+        solver.periodic[model.q_index("shoulder")] and not solver.periodic[model.q_index("elbow")]
+    )
+    rng = np.random.default_rng(21)
+    crossed = 0
+    for _ in range(40):
+        q_true = np.array([rng.uniform(-np.pi, np.pi), rng.uniform(0.1, 2.75)])
+        target = kin.point_function("fore", (0.3, 0.0, 0.0))(q_true).full().ravel()
+        frame = FrameData(targets={"tip": tuple(target)})
+        result = solver.solve(frame, model.default_q())
+        error = np.linalg.norm(kin.point_function("fore", (0.3, 0.0, 0.0))(result.q).full().ravel()
+                               - target)  # fmt: skip
+        if result.success:
+            assert error <= settings.epsilon
+        else:
+            assert error > settings.epsilon and result.status != "Converged"
+        assert np.all(result.q >= -np.pi) and np.all(result.q <= np.pi)
+        crossed += abs(q_true[0]) > np.pi - 0.5
+        # the elbow range makes the solution unique and the full-turn shoulder has no wall
+        assert result.success
+        np.testing.assert_allclose(result.q, q_true, atol=1e-6)
+    assert crossed > 0  # some targets needed the shoulder across +-pi
+
+
+@pytest.mark.parametrize("method", list(JacobianMethod))
+def test_a_stop_against_a_joint_limit_is_not_a_success(method):
+    """With the shoulder limited to (-1, 1) rad, a target that needs 2.5 rad is out of reach: the
+    iteration ends on a vanishing step at the limit, far from the target."""
+    model, task = _planar_two_link((-1.0, 1.0))
+    kin = Kinematics(model)
+    point = kin.point_function("fore", (0.3, 0.0, 0.0))
+    target = point(np.array([2.5, 1.0])).full().ravel()
+    result = JacobianSolver(model, [task], JacobianSettings(method=method), kin).solve(
+        FrameData(targets={"tip": tuple(target)}), model.default_q()
+    )
+    assert not result.success
+    assert result.status in ("Unreachable", "Maximum_Iterations_Exceeded")
+    assert "unreachable:" + "tasks" in result.flags or "not_converged" in result.flags
+    assert "limit_active" in result.flags
+    assert np.linalg.norm(point(result.q).full().ravel() - target) > 0.01
+    assert not result.levels[0].success
+
+
+def test_unreachable_target_with_a_posture_level_fails_only_on_the_target_level():
+    base = human()
+    root = set(base.joints_in_order[0].coordinates)  # the free joint of the pelvis, held
+    model = replace(
+        base, coordinates=tuple(replace(c, locked=c.name in root) for c in base.coordinates)
+    )
+    kin = Kinematics(model)
+    rng = np.random.default_rng(22)
+    q_start = model.default_q()
+    q_hand = random_q(model, rng, margin=0.35)
+    q_hand[[model.q_index(c) for c in root]] = q_start[[model.q_index(c) for c in root]]
+    hand = kin.body_poses(q_hand)["hand_r"].translation
+    for target, reachable in ((hand, True), (hand + np.array([1.5, 0.5, 0.0]), False)):
+        solver = JacobianSolver(model, _hand_hierarchy(target, True), JacobianSettings(), kin)
+        result = solver.solve(FrameData(), q_start)
+        reached = np.linalg.norm(kin.body_poses(result.q)["hand_r"].translation - target)
+        assert result.success == reachable
+        assert result.success == (reached <= solver.settings.epsilon)
+        if not reachable:  # a vanishing step, or the damped iteration still creeping at the cap
+            assert "unreachable:hand" in result.flags or "not_converged" in result.flags
+            assert "unreachable:rest" not in result.flags
+            assert not result.levels[0].success

@@ -18,6 +18,17 @@ damped least squares methods", sec. 5-6; Buss & Kim 2005 for the clamping).
 Joint limits by clamping and re-projection (Baerlocher & Boulic 2004, sec. 4): a coordinate whose
 step would cross its limit is set at the limit, its column leaves the Jacobians (its motion moves
 to the task errors as a known displacement) and the step is recomputed, until no coordinate crosses.
+A rotational coordinate whose range spans a full turn and that only drives rotation axes one to
+one (a hinge with the default range (-pi, pi]) is periodic: its posture at ``q + 2 pi`` is the same,
+so a step across its bound wraps around instead of stopping there.
+
+Success means that the result meets the method's own tolerance: every level that holds a target
+(anything but posture and coordinate references, whose error is by design the price of the
+levels above) has its weighted error norm at or below ``epsilon`` at the returned posture. An
+iteration that stops on a vanishing step with a target level above ``epsilon`` (an unreachable
+target, a local minimum against a joint limit, a singularity) is reported as ``Unreachable``,
+flagged ``unreachable:<level>``, and is not a success; one that reaches the iteration cap is
+``Maximum_Iterations_Exceeded``, flagged ``not_converged``.
 
 Residuals and Jacobians of all levels come from one compiled CasADi Function per iteration,
 evaluated through ``Function.buffer()`` into preallocated NumPy arrays.
@@ -36,10 +47,16 @@ from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
 from casmocap.hierarchy import Hierarchy, Level, symbolic_levels, task_parameters
+from casmocap.ik._chains import axis_sign
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.kinematics import Kinematics
+from casmocap.model.elements import AxisKind, MotionType
 from casmocap.model.model import Model
-from casmocap.tasks import FrameData, Task
+from casmocap.tasks import CoordinateTask, FrameData, PostureTask, Task
+
+#: Tasks that attract toward a reference posture: their level's error is not held to ``epsilon``.
+REFERENCE_TASKS = (PostureTask, CoordinateTask)
+FULL_TURN_RAD = 2.0 * np.pi
 
 
 class JacobianMethod(Enum):
@@ -57,7 +74,8 @@ class JacobianSettings:
         method: pseudo-inverse or damped least squares.
         damping: lambda of damped least squares [residual units, m for markers].
         max_error: clamp on each level's task-space error norm per iteration [residual units].
-        epsilon: converged when every level's error norm is below this [residual units] ...
+        epsilon: success needs every target level's weighted error norm at or below this
+            [residual units]; the iteration stops when every level's is ...
         step_tol: ... or when the largest step component is below this [rad or m].
         max_iter: iteration cap.
         rank_tol: singular values below ``rank_tol`` times the largest count as zero.
@@ -136,6 +154,11 @@ class JacobianSolver:
             free = lower < upper
             lower[free], upper[free] = -np.inf, np.inf
         self.lower, self.upper = lower, upper
+        self.periodic = _periodic_coordinates(model) & np.isfinite(lower)
+        self.target_levels = np.array(
+            [not all(isinstance(t, REFERENCE_TASKS) for t in lv.tasks) for lv in hierarchy.levels],
+            dtype=bool,
+        )
 
     # -- numerics ---------------------------------------------------------------------------------
     def evaluate(
@@ -189,7 +212,7 @@ class JacobianSolver:
                 dq = dq + inverse @ (e - jac @ dq)
                 projector = projector - row_space @ row_space.T
             target = q + dq
-            crossing = free & ((target < self.lower) | (target > self.upper))
+            crossing = free & ~self.periodic & ((target < self.lower) | (target > self.upper))
             if not crossing.any():
                 return dq
             clamped |= crossing
@@ -197,6 +220,13 @@ class JacobianSolver:
                 np.clip(target[crossing], self.lower[crossing], self.upper[crossing]) - q[crossing]
             )
         return fixed_step
+
+    def apply_step(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``q + dq`` (n_q,) within the ranges: periodic coordinates wrap, the others are clamped."""
+        moved = q + dq
+        turns = np.floor((moved - self.lower) / FULL_TURN_RAD)
+        wrapped = np.where(self.periodic, moved - turns * FULL_TURN_RAD, moved)
+        return np.clip(wrapped, self.lower, self.upper)
 
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """Objective of each level (K,) at posture q for this frame."""
@@ -212,24 +242,71 @@ class JacobianSolver:
         p = task_parameters(self.model, self.hierarchy, frame)
         q = np.clip(np.asarray(q_initial, dtype=float), self.lower, self.upper)
         residuals, jacobians = self.evaluate(q, p)
-        converged, iterations = False, 0
+        stopped, iterations = False, 0
         while iterations < st.max_iter:
-            if all(float(np.linalg.norm(r)) < st.epsilon for r in residuals):
-                converged = True
+            if all(float(np.linalg.norm(r)) <= st.epsilon for r in residuals):
+                stopped = True
                 break
             dq = self.step(q, residuals, jacobians)
             iterations += 1
-            q = np.clip(q + dq, self.lower, self.upper)
+            q = self.apply_step(q, dq)
             residuals, jacobians = self.evaluate(q, p)
             if float(np.max(np.abs(dq), initial=0.0)) < st.step_tol:
-                converged = True
+                stopped = True
                 break
         objectives = [float(r @ r) for r in residuals]
-        status = "Converged" if converged else "Maximum_Iterations_Exceeded"
-        levels = tuple(LevelStats(f, status, converged, iterations) for f in objectives)
-        flags = [] if converged else ["failed"]
+        met = [
+            bool(float(np.linalg.norm(r)) <= st.epsilon) or not target
+            for r, target in zip(residuals, self.target_levels)
+        ]
+        success = stopped and all(met)
+        flags: list[str] = []
+        if success:
+            status = "Converged"
+        elif stopped:
+            status = "Unreachable"
+            flags += [
+                f"unreachable:{lv.name}" for lv, ok in zip(self.hierarchy.levels, met) if not ok
+            ]
+        else:
+            status = "Maximum_Iterations_Exceeded"
+            flags.append("not_converged")
+        levels = tuple(
+            LevelStats(
+                f, status if not ok or not stopped else "Converged", stopped and ok, iterations
+            )
+            for f, ok in zip(objectives, met)
+        )
         free = self.lower < self.upper
         if np.any(free & ((q <= self.lower + 1e-9) | (q >= self.upper - 1e-9))):
             flags.append("limit_active")
         wall = (time.perf_counter() - t0) * 1e3
-        return IKResult(q, converged, status, iterations, wall, levels, tuple(flags))
+        return IKResult(q, success, status, iterations, wall, levels, tuple(flags))
+
+
+def _periodic_coordinates(model: Model) -> NDArray[np.bool_]:
+    """Coordinates (n_q,) whose range spans a full turn and that only drive rotation axes one to one.
+
+    For such a coordinate ``q`` and ``q + 2 pi`` give the same posture.
+    """
+    lower, upper = model.q_bounds()
+    full_turn = upper - lower >= FULL_TURN_RAD * (1.0 - 1e-12)
+    rotational = np.array(
+        [model.coordinate(n).motion_type is MotionType.ROTATIONAL for n in model.q_names],
+        dtype=bool,
+    )
+    one_to_one = np.ones(model.n_q, dtype=bool)
+    coupled = {name for cp in model.couplers for name in cp.independent}
+    for joint in model.joints:
+        for axis in joint.axes:
+            for name in axis.coordinates:
+                if name not in model.q_names:
+                    continue
+                if (
+                    axis.kind is not AxisKind.ROTATION
+                    or len(axis.coordinates) != 1
+                    or axis_sign(axis.function) is None
+                    or name in coupled
+                ):
+                    one_to_one[model.q_index(name)] = False
+    return full_turn & rotational & one_to_one

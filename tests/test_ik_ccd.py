@@ -99,3 +99,44 @@ def test_refuses_what_it_cannot_express(data_dir):
     gait = load_osim(data_dir / "osim-gait2392-walk" / "subject01_simbody.osim")
     with pytest.raises(UnsupportedProblem, match="knee_r"):
         CCDSolver(gait, [PointTask("heel", "calcn_r")])
+
+
+def _reference_sweep(solver: CCDSolver, q, targets, weights):
+    """One CCD sweep by definition: every axis update from the forward kinematics of the current q."""
+    q = q.copy()
+    axes = solver.axes
+    for j in range(axes.size - 1, -1, -1):
+        moved = solver._moves_point[j] & (weights > 0)
+        if not solver._active[j] or not moved.any():
+            continue
+        directions, pivots = (np.asarray(a).T for a in axes.function(q))
+        points = np.array([solver.kin.point_function(e.body, e.point)(q).full().ravel()
+                           for e in solver.effectors])  # fmt: skip
+        n, c, i = directions[j], pivots[j], axes.q_indices[j]
+        if axes.is_rotation[j]:
+            u, v = points[moved] - c, targets[moved] - c
+            delta = np.arctan2(weights[moved] @ (np.cross(u, v) @ n),
+                               weights[moved] @ (np.sum(u * v, 1) - (u @ n) * (v @ n)))  # fmt: skip
+        else:
+            delta = weights[moved] @ ((targets[moved] - points[moved]) @ n) / weights[moved].sum()
+        q[i] = np.clip(q[i] + delta, solver.lower[i], solver.upper[i])
+    return q
+
+
+def test_compiled_sweep_equals_the_sweep_by_definition():
+    model = leg_model()  # free root: translation and rotation axes
+    kin = Kinematics(model)
+    solver = CCDSolver(model, [MarkerTask("m", model.marker_names)], kinematics=kin)
+    rng = np.random.default_rng(25)
+    for _ in range(3):
+        q_true = random_q(model, rng, margin=0.25)
+        targets = kin.markers(q_true)
+        weights = rng.uniform(0.5, 2.0, len(targets))
+        weights[rng.integers(len(targets))] = 0.0  # a missing marker
+        start = np.clip(q_true + rng.normal(scale=0.2, size=model.n_q), *model.q_bounds())
+        solver._sweep.set_task(targets, weights)
+        q_next, objective = solver._sweep(start)
+        np.testing.assert_allclose(q_next, _reference_sweep(solver, start, targets, weights),
+                                   atol=1e-10)  # fmt: skip
+        expected = weights @ np.sum((kin.markers(q_next) - targets) ** 2, axis=1)
+        np.testing.assert_allclose(objective, expected, rtol=1e-10, atol=1e-15)

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import angle_about_axis, axis_set, descendants, rotation_matrices
+from casmocap.ik._chains import axis_set, descendants
 from casmocap.ik._evaluation import TaskEvaluator
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.kinematics import Kinematics
@@ -120,6 +120,35 @@ def chain_joints(model: Model, bodies: Sequence[str]) -> tuple[Joint, ...]:
     )  # fmt: skip
 
 
+class _CompiledSweep:
+    """The sweep Function evaluated through ``Function.buffer()`` into preallocated arrays."""
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._buffer, self._eval = function.buffer()
+        n_q = function.size1_in(0)
+        self._q = np.zeros(n_q)
+        self._targets = np.zeros(function.numel_in(1))
+        self._weights = np.zeros(function.numel_in(2))
+        self._q_next = np.zeros(n_q)
+        self._objective = np.zeros(1)
+        for index, array in enumerate((self._q, self._targets, self._weights)):
+            self._buffer.set_arg(index, memoryview(array))  # type: ignore[call-arg,arg-type]
+        for index, array in enumerate((self._q_next, self._objective)):
+            self._buffer.set_res(index, memoryview(array))  # type: ignore[call-arg,arg-type]
+
+    def set_task(self, targets: NDArray[np.float64], weights: NDArray[np.float64]) -> None:
+        """Targets (n, 3) [m] and weights (n,) of the effectors for the next sweeps."""
+        self._targets[:] = targets.reshape(-1)  # (n, 3) row-major = (3, n) column-major
+        self._weights[:] = weights
+
+    def __call__(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        """One sweep from q (n_q,): (next q (n_q,), objective there [weighted m^2])."""
+        self._q[:] = q
+        self._eval()
+        return self._q_next.copy(), float(self._objective[0])
+
+
 class CCDSolver:
     """CCD on a Model (see the module docstring).
 
@@ -150,14 +179,69 @@ class CCDSolver:
             dtype=bool,
         ).reshape(self.axes.size, len(self.effectors))
         self._active = ~(self.lower[self.axes.q_indices] >= self.upper[self.axes.q_indices])
-        q = ca.SX.sym("q", model.n_q)
-        points = [self.kin.point_function(e.body, e.point)(q) for e in self.effectors]
-        self._points = ca.Function("effector_points", [q], [ca.horzcat(*points)])
+        self._sweep = _CompiledSweep(self._sweep_function())
 
-    def _state(self, q: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    def _sweep_function(self) -> ca.Function:
+        """One CCD sweep as a CasADi Function ``(q, targets (3, n), weights (n,)) -> (q, objective)``.
+
+        The sweep starts from the forward kinematics of ``q`` (effector points, axis directions
+        and pivots), visits the active axes distal first, and applies each clamped closed-form
+        update as a rigid motion to the points and axes below it; the objective is evaluated by
+        forward kinematics of the new ``q``. Built once, evaluated per sweep through a buffer.
+        """
+        n_q, n_e = self.model.n_q, len(self.effectors)
+        q = ca.SX.sym("q", n_q)
+        targets = ca.SX.sym("targets", 3, n_e)
+        weights = ca.SX.sym("weights", n_e)
+        effector_points = ca.Function(
+            "effector_points",
+            [q],
+            [ca.horzcat(*[self.kin.point_function(e.body, e.point)(q) for e in self.effectors])],
+        )
         directions, pivots = self.axes.function(q)
-        points = np.asarray(self._points(q)).T
-        return np.asarray(directions).T.copy(), np.asarray(pivots).T.copy(), points
+        points = effector_points(q)
+        coordinates = [q[i] for i in range(n_q)]
+        for j in range(self.axes.size - 1, -1, -1):  # distal axes first (Wang & Chen 1991)
+            cols = np.flatnonzero(self._moves_point[j]).tolist()
+            if not self._active[j] or not cols:
+                continue
+            i = int(self.axes.q_indices[j])
+            n, c = directions[:, j], pivots[:, j]
+            w = weights[cols]
+            if self.axes.is_rotation[j]:
+                u = points[:, cols] - ca.repmat(c, 1, len(cols))
+                v = targets[:, cols] - ca.repmat(c, 1, len(cols))
+                sin_part = ca.dot(n, ca.cross(u, v) @ w)
+                cos_part = ca.dot(ca.sum1(u * v).T - ((n.T @ u) * (n.T @ v)).T, w)
+                delta = ca.atan2(sin_part, cos_part)
+            else:
+                total = ca.sum1(w)
+                shift = ca.dot((n.T @ (targets[:, cols] - points[:, cols])).T, w)
+                delta = ca.if_else(total > 0, shift / ca.if_else(total > 0, total, 1.0), 0.0)
+            clamped = ca.fmin(ca.fmax(coordinates[i] + delta, self.lower[i]), self.upper[i])
+            delta = clamped - coordinates[i]
+            coordinates[i] = clamped
+            below = np.flatnonzero(self.axes.moves_axis[j]).tolist()
+            if self.axes.is_rotation[j]:
+                k = ca.skew(n)
+                rotation = ca.SX.eye(3) + ca.sin(delta) * k + (1.0 - ca.cos(delta)) * (k @ k)
+                points[:, cols] = rotation @ (points[:, cols] - ca.repmat(c, 1, len(cols))) + c
+                if below:
+                    pivots[:, below] = (
+                        rotation @ (pivots[:, below] - ca.repmat(c, 1, len(below))) + c
+                    )
+                    directions[:, below] = rotation @ directions[:, below]
+            else:
+                points[:, cols] = points[:, cols] + ca.repmat(delta * n, 1, len(cols))
+                if below:
+                    pivots[:, below] = pivots[:, below] + ca.repmat(delta * n, 1, len(below))
+        q_new = ca.vertcat(*coordinates)
+        error = effector_points(q_new) - targets
+        objective = ca.dot(ca.sum1(error * error).T, weights)
+        return ca.Function(
+            "ccd_sweep", [q, targets, weights], [q_new, objective],
+            ["q", "targets", "weights"], ["q_next", "objective"],
+        )  # fmt: skip
 
     def solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
         t0 = time.perf_counter()
@@ -166,53 +250,22 @@ class CCDSolver:
         targets, weights = targets_and_weights(self.tasks, self.model, p)
         q = np.clip(np.asarray(q_initial, dtype=float), self.lower, self.upper)
         total_weight = max(float(weights.sum()), 1e-300)
-
-        def objective(points: NDArray) -> float:
-            return float(weights @ np.sum((points - targets) ** 2, axis=1))
-
-        directions, pivots, points = self._state(q)
-        previous = objective(points)
+        sweep = self._sweep
+        sweep.set_task(targets, weights)
+        previous = float(self.evaluator.objectives(q, p).sum())
         sweeps, converged = 0, previous / total_weight <= st.tolerance**2
-        order = [j for j in range(self.axes.size - 1, -1, -1) if self._active[j]]
         while not converged and sweeps < st.max_sweeps:
             sweeps += 1
-            for j in order:  # distal axes first (Wang & Chen 1991)
-                moved = self._moves_point[j] & (weights > 0)
-                if not moved.any():
-                    continue
-                n, c, i = directions[j], pivots[j], self.axes.q_indices[j]
-                if self.axes.is_rotation[j]:
-                    delta = float(
-                        angle_about_axis(n, points[moved] - c, targets[moved] - c, weights[moved])
-                    )
-                else:
-                    delta = float(
-                        weights[moved]
-                        @ ((targets[moved] - points[moved]) @ n)
-                        / weights[moved].sum()
-                    )
-                delta = float(np.clip(q[i] + delta, self.lower[i], self.upper[i]) - q[i])
-                if delta == 0.0:
-                    continue
-                q[i] += delta
-                below = self.axes.moves_axis[j]
-                if self.axes.is_rotation[j]:
-                    rotation = rotation_matrices(n, delta)
-                    points[self._moves_point[j]] = (
-                        points[self._moves_point[j]] - c
-                    ) @ rotation.T + c
-                    pivots[below] = (pivots[below] - c) @ rotation.T + c
-                    directions[below] = directions[below] @ rotation.T
-                else:
-                    points[self._moves_point[j]] += delta * n
-                    pivots[below] += delta * n
-            directions, pivots, points = self._state(q)  # re-synchronise with the model's FK
-            current = objective(points)
+            q_next, current = sweep(q)
+            if current > previous:  # round-off only: an exact CCD sweep never increases it
+                break
+            q = q_next
             converged = current / total_weight <= st.tolerance**2
             if previous - current <= st.min_improvement * max(previous, 1e-300):
                 break
             previous = current
         objectives = self.evaluator.objectives(q, p)
+        converged = bool(objectives.sum() / total_weight <= st.tolerance**2)
         status = (
             "Converged" if converged else "Stalled" if sweeps < st.max_sweeps else "Maximum_Sweeps"
         )

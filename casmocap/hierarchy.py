@@ -246,10 +246,10 @@ def default_marker_hierarchy(
     posture on the first frame), and it cannot spoil the marker fit beyond level 1's tolerance.
 
     This replaces the pelvis/feet-first hierarchy (:func:`pelvis_feet_hierarchy`) as the default
-    on measurement (benchmarks/robustness.py, Arnold2013 subject01, 120 frames): with 1 mm noise,
-    0.39 deg joint RMS for this hierarchy against 0.75 deg for pelvis/feet first; with 20 % of
-    marker samples missing, 0.016 deg against 2.8 deg when the lowest level pulls unobserved
-    coordinates to the rest posture instead of holding them.
+    on measurement (benchmarks/robustness.py, Arnold2013 subject01, 120 frames, IPOPT): with 1 mm
+    noise, 0.38 deg joint RMS for this hierarchy against 0.58 deg for pelvis/feet first; with 20 %
+    of marker samples missing, 0.02 deg against 1.26 deg. A lowest level that pulls unobserved
+    coordinates to the rest posture instead of holding them gave 2.8 deg at 20 % missing.
 
     Args:
         markers: markers to use (default: every model marker).

@@ -1,0 +1,60 @@
+"""C code generation: compiled once, cached by a hash of the problem, same results as the SX VM."""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+import numpy as np
+import pytest
+from _models import leg_model, random_q
+
+from casmocap.hierarchy import default_marker_hierarchy, single_level
+from casmocap.ik.gauss_newton import GaussNewtonSettings, HierarchicalGaussNewton
+from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
+from casmocap.kinematics import Kinematics
+from casmocap.tasks import frame_data_from_markers
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="no C compiler")
+
+
+@pytest.fixture()
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CASMOCAP_CACHE", str(tmp_path))
+    return tmp_path / "codegen"
+
+
+def test_compiled_gauss_newton_equals_the_vm_and_is_cached(cache):
+    model = leg_model()
+    kin = Kinematics(model)
+    h = default_marker_hierarchy(model)
+    rng = np.random.default_rng(0)
+    q_true = random_q(model, rng)
+    pos = kin.markers(q_true) + rng.normal(0, 1e-3, (len(model.markers), 3))
+    frame = frame_data_from_markers(model.marker_names, pos)
+    compiled = HierarchicalGaussNewton(model, h, GaussNewtonSettings(codegen=True), kinematics=kin)
+    libraries = sorted(cache.glob("*.so"))
+    assert len(libraries) == 1
+    plain = HierarchicalGaussNewton(model, h, kinematics=kin)
+    a, b = compiled.solve(frame, q_true), plain.solve(frame, q_true)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-10)
+    t0 = time.perf_counter()
+    HierarchicalGaussNewton(model, h, GaussNewtonSettings(codegen=True), kinematics=kin)
+    assert time.perf_counter() - t0 < 1.0  # the cached library is loaded, not rebuilt
+    assert sorted(cache.glob("*.so")) == libraries
+
+
+def test_compiled_ipopt_equals_the_vm(cache):
+    model = leg_model()
+    kin = Kinematics(model)
+    h = single_level(model)
+    rng = np.random.default_rng(1)
+    q_true = random_q(model, rng)
+    pos = kin.markers(q_true) + rng.normal(0, 1e-3, (len(model.markers), 3))
+    frame = frame_data_from_markers(model.marker_names, pos)
+    compiled = LexicographicSolver(model, h, IpoptSettings(codegen=True), kin)
+    assert len(list(cache.glob("*.so"))) == 1
+    plain = LexicographicSolver(model, h, kinematics=kin)
+    a, b = compiled.solve(frame, q_true), plain.solve(frame, q_true)
+    assert a.success and b.success
+    np.testing.assert_allclose(a.q, b.q, atol=1e-8)

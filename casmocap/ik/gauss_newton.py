@@ -29,17 +29,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
+from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_function
-from casmocap.ik.lexicographic import (
-    REACHABILITY_TASKS,
-    UNREACHABLE_THRESHOLD_M2,
-    IpoptSettings,
-    LexicographicSolver,
-)
+from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
-from casmocap.tasks import FrameData, objective_of
+from casmocap.tasks import FrameData
 
 
 @dataclass(frozen=True)
@@ -127,22 +123,10 @@ class HierarchicalGaussNewton:
             out = np.zeros(rows * cols)
             self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
             self._outs.append((out, rows, cols))
-        lb, ub = model.q_bounds()
-        if not cons.joint_limits:
-            unlocked = np.array([not model.coordinate(n).locked for n in model.q_names])
-            lb[unlocked], ub[unlocked] = -np.inf, np.inf
-        for i, name in enumerate(model.q_names):  # a full-turn range is no limit
-            c = model.coordinate(name)
-            if c.is_rotational and not c.locked and c.range[1] - c.range[0] >= 2 * np.pi - 1e-6:
-                lb[i], ub[i] = -np.inf, np.inf
-        self._lb, self._ub = lb, ub
-        self._fixed = lb >= ub
+        self._lb, self._ub = solver_bounds(model, hierarchy)
+        self._fixed = self._lb >= self._ub
         self._ipopt: LexicographicSolver | None = None
-        self._target_tasks = [i for i, t in enumerate(hierarchy.tasks) if isinstance(t, REACHABILITY_TASKS)]
-        flat = [t for tt in sym.terms for t in tt]
-        self._task_objectives = ca.Function(
-            "task_objectives", [sym.q, sym.p], [ca.vertcat(*[objective_of([t]) for t in flat])]
-        )
+        self._reach = ReachCheck(hierarchy, sym)
 
     # -- helpers ----------------------------------------------------------------------------------
     def _ipopt_solver(self) -> LexicographicSolver:
@@ -155,9 +139,7 @@ class HierarchicalGaussNewton:
             self._ipopt.reset_warm_start()
 
     def active_limits(self, q: NDArray, tol: float = 1e-6) -> tuple[str, ...]:
-        free = self._lb < self._ub
-        hit = free & ((q <= self._lb + tol) | (q >= self._ub - tol))
-        return tuple(n for n, h in zip(self.model.q_names, hit) if h)
+        return limits_hit(self.model, self._lb, self._ub, q, tol)
 
     def _evaluate(self, q: NDArray, p: NDArray) -> tuple[list[NDArray], list[NDArray]]:
         self._q_in[:] = q
@@ -258,25 +240,11 @@ class HierarchicalGaussNewton:
         levels = tuple(LevelStats(float(fk), status, converged, iterations) for fk in f)
         if not converged:
             flags.append("failed")
-        flags.extend(self._unreachable(q, p))
+        flags.extend(self._reach.flags(q, p))
         if self.active_limits(q):
             flags.append("limit_active")
         wall = (time.perf_counter() - t0) * 1e3
         return IKResult(q, converged, status, iterations, wall, levels, tuple(dict.fromkeys(flags)))
-
-    def _unreachable(self, q: NDArray, p: NDArray) -> list[str]:
-        if not self._target_tasks:
-            return []
-        per_task = self._ipopt_task_objectives(q, p)
-        out = []
-        for i in self._target_tasks:
-            task = self.hierarchy.tasks[i]
-            if task.weight > 0 and per_task[i] / task.weight > UNREACHABLE_THRESHOLD_M2:
-                out.append(f"unreachable:{task.name}")
-        return out
-
-    def _ipopt_task_objectives(self, q: NDArray, p: NDArray) -> NDArray:
-        return np.asarray(self._task_objectives(q, p)).reshape(-1)
 
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """F_1..F_K at posture q for this frame."""

@@ -34,26 +34,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
+from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_nlp
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
-from casmocap.tasks import (
-    CenterOfMassTask,
-    FrameData,
-    FramePoseTask,
-    GazeTask,
-    PointTask,
-    TaskTerms,
-    objective_of,
-)
+from casmocap.tasks import FrameData, TaskTerms, objective_of
 
 HessianKind = Literal["gauss-newton", "exact"]
 
-#: An effector task whose squared residual (per unit weight) stays above this is flagged
-#: ``unreachable`` [m^2]: (1 mm)^2.
-UNREACHABLE_THRESHOLD_M2 = 1e-6
-REACHABILITY_TASKS = (PointTask, FramePoseTask, CenterOfMassTask, GazeTask)
 
 
 @dataclass(frozen=True)
@@ -255,26 +244,12 @@ class LexicographicSolver:
         self._objectives = ca.Function(
             "objectives", [q, p_all], [ca.vertcat(*[objective_of(tt) for tt in terms])]
         )
-        flat_terms = [t for tt in terms for t in tt]
-        self._task_objectives = ca.Function(
-            "task_objectives", [q, p_all], [ca.vertcat(*[objective_of([t]) for t in flat_terms])]
-        )
-        self._target_tasks = [
-            i for i, t in enumerate(hierarchy.tasks) if isinstance(t, REACHABILITY_TASKS)
-        ]
+        self._reach = ReachCheck(hierarchy, sym)
         self._levels = [
             _LevelProblem(self.kin, hierarchy, k, terms, q, p_all[: int(self._level_param_end[k])], self.settings)
             for k in range(len(hierarchy.levels))
         ]
-        self._lb, self._ub = model.q_bounds()
-        if not hierarchy.constraints.joint_limits:
-            unlocked = np.array([not model.coordinate(n).locked for n in model.q_names], dtype=bool)
-            self._lb[unlocked], self._ub[unlocked] = -np.inf, np.inf
-        # a range spanning a full turn is no limit: leave it free so angles stay continuous
-        for i, name in enumerate(model.q_names):
-            c = model.coordinate(name)
-            if c.is_rotational and not c.locked and c.range[1] - c.range[0] >= 2 * np.pi - 1e-6:
-                self._lb[i], self._ub[i] = -np.inf, np.inf
+        self._lb, self._ub = solver_bounds(model, hierarchy)
         self._warm: list[_WarmStart | None] = [None] * len(self._levels)
 
     @property
@@ -323,24 +298,12 @@ class LexicographicSolver:
         status = next((s.status for s in stats if not s.success), stats[-1].status)
         if not success:
             flags.append("failed")
-        flags.extend(self._unreachable(q, p_tasks))
+        flags.extend(self._reach.flags(q, p_tasks))
         at_limit = self.active_limits(q)
         if at_limit:
             flags.append("limit_active")
         wall = (time.perf_counter() - t0) * 1e3
         return IKResult(q, success, status, total_iter, wall, tuple(stats), tuple(dict.fromkeys(flags)))
-
-    def _unreachable(self, q: NDArray, p_tasks: NDArray) -> list[str]:
-        """``unreachable:<task>`` for effector tasks left with a residual above the threshold."""
-        if not self._target_tasks:
-            return []
-        per_task = np.asarray(self._task_objectives(q, p_tasks)).reshape(-1)
-        out = []
-        for i in self._target_tasks:
-            task = self.hierarchy.tasks[i]
-            if task.weight > 0 and per_task[i] / task.weight > UNREACHABLE_THRESHOLD_M2:
-                out.append(f"unreachable:{task.name}")
-        return out
 
     def _keep_if_better(
         self, k: int, q: NDArray, q_before: NDArray, p_tasks: NDArray, f_star: NDArray, delta: NDArray
@@ -353,9 +316,7 @@ class LexicographicSolver:
 
     def active_limits(self, q: NDArray[np.float64], tol: float = 1e-6) -> tuple[str, ...]:
         """Names of free coordinates at (within ``tol`` of) a joint limit."""
-        free = self._lb < self._ub
-        hit = free & ((q <= self._lb + tol) | (q >= self._ub - tol))
-        return tuple(n for n, h in zip(self.model.q_names, hit) if h)
+        return limits_hit(self.model, self._lb, self._ub, q, tol)
 
     def _bounds(self, lp: _LevelProblem, q: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
         lb, ub = self._lb.copy(), self._ub.copy()

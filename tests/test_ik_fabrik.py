@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from casmocap.errors import UnsupportedProblem
 from casmocap.ik._chains import angle_about_axis, rotation_matrices
 from casmocap.ik._fabrik_core import fabrik
-from casmocap.ik.fabrik import FabrikSolver
+from casmocap.ik.fabrik import FabrikSettings, FabrikSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model.human import human
 from casmocap.tasks import FrameData, MarkerTask, PointTask, PostureTask
-from tests._models import random_q
+from tests._models import leg_model, random_q
 
 
 def _chain(rng, n=5):
@@ -136,3 +138,65 @@ def test_refuses_what_it_cannot_express():
         FabrikSolver(model, [MarkerTask("m", ("RASI", "LASI", "RHEE", "RTOE"))])
     with pytest.raises(UnsupportedProblem, match="lies above"):
         FabrikSolver(model, [PointTask("a", "humerus_r"), PointTask("b", "hand_r")])
+
+
+def _fixed_root(model):
+    root = {c for j in model.joints if j.parent == "ground" for c in j.coordinates}
+    return replace(
+        model, coordinates=tuple(replace(c, locked=c.name in root) for c in model.coordinates)
+    )
+
+
+@pytest.fixture(scope="module")
+def fixed_human():
+    model = _fixed_root(human())
+    return model, Kinematics(model)
+
+
+@pytest.fixture(scope="module")
+def fixed_leg():
+    model = _fixed_root(leg_model())
+    return model, Kinematics(model)
+
+
+@pytest.mark.parametrize(
+    ("which", "body", "point"),
+    [
+        ("leg", "foot", (0.0, 0.0, 0.0)),  # the ankle centre: hip 3 + knee hinge
+        ("leg", "foot", (0.17, -0.05, 0.0)),  # the toe: the ankle joins in
+        ("human", "hand_r", (0.0, 0.0, 0.0)),  # trunk and arm from the pelvis
+        ("human", "foot_r", (0.1, -0.03, 0.0)),  # leg from the pelvis
+    ],
+)
+def test_fk_of_ik_reaches_targets_of_random_in_limit_postures(request, which, body, point):
+    model, kin = request.getfixturevalue(f"fixed_{which}")
+    solver = FabrikSolver(model, [PointTask("e", body, point)], kinematics=kin)
+    effector = kin.point_function(body, point)
+    lo, hi = model.q_bounds()
+    rng = np.random.default_rng(36)
+    reached = 0
+    for _ in range(20):
+        q_true = random_q(model, rng, margin=0.1)
+        q_true[lo >= hi] = model.default_q()[lo >= hi]
+        target = effector(q_true).full().ravel()
+        result = solver.solve(FrameData(targets={"e": tuple(target)}), model.default_q())
+        distance = np.linalg.norm(effector(result.q).full().ravel() - target)
+        assert np.all(result.q >= lo - 1e-12) and np.all(result.q <= hi + 1e-12)
+        assert result.success == (distance <= np.sqrt(3) * solver.settings.tolerance)
+        reached += result.success
+    assert reached == 20
+
+
+def test_without_the_joint_space_finish_success_still_comes_from_forward_kinematics(fixed_leg):
+    model, kin = fixed_leg
+    settings = FabrikSettings(refine_iterations=0)
+    solver = FabrikSolver(model, [PointTask("e", "foot", (0.17, -0.05, 0.0))], settings, kin)
+    effector = kin.point_function("foot", (0.17, -0.05, 0.0))
+    rng = np.random.default_rng(37)
+    for _ in range(5):
+        target = effector(random_q(model, rng, margin=0.1)).full().ravel()
+        result = solver.solve(FrameData(targets={"e": tuple(target)}), model.default_q())
+        distance = np.linalg.norm(effector(result.q).full().ravel() - target)
+        assert "refined" not in result.flags
+        assert result.success == (distance <= np.sqrt(3) * settings.tolerance)
+        assert result.iterations <= settings.max_iter

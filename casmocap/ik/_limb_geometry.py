@@ -14,6 +14,11 @@ Tolani, Goswami & Badler 2000, "Real-time inverse kinematics techniques for anth
 limbs", Graphical Models 62:353; Kallmann 2008, "Analytical inverse kinematics with body posture
 control", Computer Animation and Virtual Worlds 19:79). It is measured about ``u = (W - S)/|W - S|``
 from the projection of a reference direction to the projection of ``E - S``, right-handed.
+
+For point methods (FABRIK) that place the joint centres first and the segment orientations after,
+:func:`twist_for_hinge` turns the upper segment about its own bone so that the hinge axis is normal
+to the plane of the two bones, choosing between the two such twists (opposite bending directions)
+by the ranges of the hinge and of the proximal joint.
 """
 
 from __future__ import annotations
@@ -23,7 +28,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from casmocap.ik._chains import angle_about_axis, minimal_rotation, rotation_matrices, solve_trig
+from casmocap.ik._chains import (
+    RotationGroup,
+    angle_about_axis,
+    euler_angles,
+    minimal_rotation,
+    rotation_matrices,
+    solve_trig,
+)
 
 
 @dataclass(frozen=True)
@@ -114,3 +126,55 @@ def swivel_angle(
     u = line / np.linalg.norm(line, axis=-1, keepdims=True)
     ref = np.broadcast_to(np.asarray(reference, dtype=float), u.shape)
     return angle_about_axis(u, ref, np.asarray(elbow_pos, dtype=float) - s)
+
+
+@dataclass(frozen=True)
+class HingeBelow:
+    """The hinge at the end of a 3-rotation body's bone, and the bone of the hinge's child."""
+
+    group: RotationGroup
+    bone_in_child: NDArray[np.float64]  # (3,) in the hinge's child body frame [m]
+
+
+def limit_excess(group: RotationGroup, relative: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Smallest summed range excess (...,) [rad] of the angles that write ``relative`` (..., 3, 3),
+    over both Euler branches."""
+    angles = np.stack([euler_angles(group.axes, relative, branch) for branch in (1, -1)])
+    excess = np.maximum(group.lower - angles, 0.0) + np.maximum(angles - group.upper, 0.0)
+    return np.min(np.sum(excess, axis=-1), axis=0)
+
+
+def twist_for_hinge(
+    rotation: NDArray[np.float64],
+    bone: NDArray[np.float64],
+    toward: NDArray[np.float64],
+    hinge: HingeBelow,
+    group: RotationGroup,
+    rotation_parent: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``rotation`` (3, 3) of a 3-rotation body turned about its unit ``bone`` so that the hinge
+    below can bend its child bone along ``toward`` (3,).
+
+    The two twists that make the hinge axis normal to ``toward`` bend the hinge in opposite
+    directions. The one taken puts the hinge angle and the body's own joint angles (``group``,
+    below the parent body's ``rotation_parent``) within their ranges, or closest to them (summed
+    excess [rad]); on a tie the smaller twist. Returns ``rotation`` when ``toward`` is along the
+    bone (any twist serves).
+    """
+    axis = rotation @ hinge.group.axes[0]
+    par = (bone @ axis) * bone
+    plus, minus, feasible = solve_trig(
+        (axis - par) @ toward, np.cross(bone, axis) @ toward, -(par @ toward)
+    )
+    if not feasible:
+        return rotation
+    twists = np.array([float(plus), float(minus)])
+    turned = rotation_matrices(bone, twists) @ rotation  # (2, 3, 3)
+    hinge_axes = turned @ hinge.group.axes[0]
+    at_zero = turned @ (hinge.group.tail @ hinge.bone_in_child)
+    angles = angle_about_axis(hinge_axes, at_zero, np.broadcast_to(toward, at_zero.shape))
+    excess = np.maximum(hinge.group.lower[0] - angles, 0.0)
+    excess += np.maximum(angles - hinge.group.upper[0], 0.0)
+    excess += limit_excess(group, rotation_parent.T @ turned @ group.tail.T)
+    best = min(range(2), key=lambda k: (float(excess[k]), abs(float(twists[k]))))
+    return turned[best]

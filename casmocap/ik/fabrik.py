@@ -17,6 +17,11 @@ the model provides its points and constraints and gets joint coordinates back:
   angles (Euler angles for 3 rotations, the two rotations that take the bone direction exactly
   where it must go for 2, the angle about the axis for 1), clamped to the ranges. Each joint uses
   its parent's actual rotation, so clamping errors do not accumulate unseen.
+- A joint-space finish (``refine_iterations``, 0 to turn it off): the conversion to angles and the
+  clamping move the effectors off FABRIK's points, so a few bounded Levenberg-Marquardt
+  iterations on the effector errors over the chain's coordinates
+  (:class:`~casmocap.ik._evaluation.PointRefiner`) start from the converted posture; the result
+  is flagged ``refined`` when they ran.
 
 What is reported (objective, success) comes from the forward kinematics of the returned q, never
 from FABRIK's points.
@@ -43,8 +48,9 @@ from casmocap.ik._chains import (
     solve_trig,
     wrap_angle,
 )
-from casmocap.ik._evaluation import TaskEvaluator
+from casmocap.ik._evaluation import PointRefiner, TaskEvaluator
 from casmocap.ik._fabrik_core import Constraint, fabrik
+from casmocap.ik._limb_geometry import HingeBelow, twist_for_hinge
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.ccd import effectors_of, targets_and_weights
 from casmocap.kinematics import Kinematics
@@ -62,19 +68,22 @@ class FabrikSettings:
         base_body: the fixed body (default: the root body, the child of ground).
         tolerance: FABRIK stops when every effector is this close [m]; success is judged on FK.
         stall: ... or when no effector moves more than this per iteration [m].
-        max_iter: iteration cap.
+        max_iter: iteration cap (with joint constraints the point iteration creeps: on the test
+            leg 32 mm after 50 iterations and 8 mm after 200; the joint-space finish takes over).
         constraints: apply the joint constraints during the iteration.
         cone_half_angles: override of a joint's cone half-angle [rad], by joint name.
         cone_samples: grid size per coordinate for the cone half-angles.
+        refine_iterations: cap on the joint-space finish (0: FABRIK's posture as converted).
     """
 
     base_body: str | None = None
     tolerance: float = 1e-6
     stall: float = 1e-12
-    max_iter: int = 200
+    max_iter: int = 40
     constraints: bool = True
     cone_half_angles: Mapping[str, float] = field(default_factory=dict)
     cone_samples: int = 15
+    refine_iterations: int = 30
 
 
 @dataclass(frozen=True)
@@ -167,6 +176,11 @@ class FabrikSolver:
                 if lower in self._children and self._node_of_body[lower].group.size == 1:
                     self._hinge_below[body] = (lower, self._children[lower][0])
         self.lower, self.upper = model.q_bounds()
+        chain = np.concatenate([n.group.q_indices for n in self.nodes]).astype(np.intp)
+        chain = chain[self.lower[chain] < self.upper[chain]]
+        self.refiner = PointRefiner(
+            self.kin, [(e.body, e.point) for e in self.effectors], chain, self.lower, self.upper
+        )
         self._cones = {
             n.joint.name: self._cone_half_angle(n, rest_points)
             for n in self.nodes if n.group.size >= 2 and n.body in self._children
@@ -213,17 +227,25 @@ class FabrikSolver:
         result = fabrik(points, self.parents, self.effector_nodes[seen], targets[seen],
                         constrain=constrain, tolerance=st.tolerance, stall=st.stall, max_iter=st.max_iter)  # fmt: skip
         q = self._coordinates(result.positions, q0, poses, bones, rotations)
+        iterations = result.iterations
+        flags: list[str] = []
+        if st.refine_iterations > 0 and seen.any():
+            finish = self.refiner.refine(q, targets, weights, st.tolerance, st.refine_iterations)
+            if finish.iterations:
+                q, iterations = finish.q, iterations + finish.iterations
+                flags.append("refined")
         objectives = self.evaluator.objectives(q, p)
         allowed = 3.0 * weights.sum() * st.tolerance**2
         success = bool(objectives.sum() <= allowed)
-        flags = [] if success else ["not_reached"]
+        if not success:
+            flags.append("not_reached")
         free = self.lower < self.upper
         if np.any(free & ((q <= self.lower + 1e-12) | (q >= self.upper - 1e-12))):
             flags.append("limit_active")
         status = "Converged" if success else "Target_Not_Reached"
         wall = (time.perf_counter() - t0) * 1e3
-        level = LevelStats(float(objectives.sum()), status, success, result.iterations)
-        return IKResult(q, success, status, result.iterations, wall, (level,), tuple(flags))
+        level = LevelStats(float(objectives.sum()), status, success, iterations)
+        return IKResult(q, success, status, iterations, wall, (level,), tuple(flags))
 
     def _constraint(
         self,
@@ -267,8 +289,11 @@ class FabrikSolver:
                 if hinge is not None:  # twist so that the hinge below can bend toward its child
                     lower, k = hinge
                     joint_end = positions[self.parents[i]] + np.linalg.norm(bone) * direction
-                    rotation = _twist_for_hinge(rotation, direction, self._node_of_body[lower].group,
-                                                positions[k] - joint_end)  # fmt: skip
+                    rotation = twist_for_hinge(
+                        rotation, direction, positions[k] - joint_end,
+                        HingeBelow(self._node_of_body[lower].group, bones[lower][0]),
+                        group, rotation_parent,
+                    )  # fmt: skip
                 rotations[owner.body] = rotation
             return direction
 
@@ -342,25 +367,6 @@ def _aim(group: RotationGroup, bone_at_zero: NDArray, bone_wanted: NDArray) -> N
         t1 = float(angle_about_axis(e1, rotation_matrices(e2, t2) @ w0, w))
         out.append([t1, t2])
     return np.array(out)
-
-
-def _twist_for_hinge(
-    rotation: NDArray, bone: NDArray, hinge: RotationGroup, toward: NDArray
-) -> NDArray:
-    """``rotation`` turned about the unit ``bone`` so that the hinge axis is normal to ``toward``.
-
-    Of the two twists, the smaller one is taken. Returns ``rotation`` when ``toward`` is along
-    the bone (any twist serves).
-    """
-    axis = rotation @ hinge.axes[0]
-    par = (bone @ axis) * bone
-    plus, minus, feasible = solve_trig(
-        (axis - par) @ toward, np.cross(bone, axis) @ toward, -(par @ toward)
-    )
-    if not feasible:
-        return rotation
-    twist = float(plus) if abs(plus) <= abs(minus) else float(minus)
-    return rotation_matrices(bone, twist) @ rotation
 
 
 def _perpendicular(v: NDArray) -> NDArray:

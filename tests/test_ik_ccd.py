@@ -12,8 +12,10 @@ from casmocap.errors import UnsupportedProblem
 from casmocap.ik.base import Solver
 from casmocap.ik.ccd import CCDSettings, CCDSolver
 from casmocap.kinematics import Kinematics
+from casmocap.model import Body, Model, joints
 from casmocap.model.human import human
 from casmocap.model.osim import load_osim
+from casmocap.spatial import Transform
 from casmocap.tasks import FrameData, MarkerTask, PointTask, PostureTask
 from tests._models import leg_model, random_q
 
@@ -140,3 +142,29 @@ def test_compiled_sweep_equals_the_sweep_by_definition():
                                    atol=1e-10)  # fmt: skip
         expected = weights @ np.sum((kin.markers(q_next) - targets) ** 2, axis=1)
         np.testing.assert_allclose(objective, expected, rtol=1e-10, atol=1e-15)
+
+
+def test_full_turn_hinge_wraps_instead_of_stopping_at_pi():
+    """A shoulder hinge with the default range (-pi, pi) reaches a target behind it by turning
+    through +-pi; a limited shoulder stops at its limit and does not claim success."""
+    for shoulder_range, target_angle in (((-np.pi, np.pi), 3.0), ((-1.0, 1.0), 2.5)):
+        j1, c1 = joints.hinge("shoulder", "ground", "upper", "shoulder", range=shoulder_range)
+        j2, c2 = joints.hinge("elbow", "upper", "fore", "elbow", range=(0.05, 2.8), default=0.5,
+                              frame_in_parent=Transform.from_xyz((0.4, 0.0, 0.0)))  # fmt: skip
+        model = Model("planar", (Body("upper", 1.0), Body("fore", 1.0)), (j1, j2), c1 + c2)
+        kin = Kinematics(model)
+        effector = kin.point_function("fore", (0.3, 0.0, 0.0))
+        target = effector(np.array([target_angle, 1.0])).full().ravel()
+        task = PointTask("tip", "fore", (0.3, 0.0, 0.0), target=tuple(target))
+        result = CCDSolver(model, [task], kinematics=kin).solve(
+            FrameData(),
+            np.array([-2.5, 0.5]),  # turning through 0 would be the long way round
+        )
+        distance = np.linalg.norm(effector(result.q).full().ravel() - target)
+        assert result.success == (distance <= 1e-6)
+        lo, hi = model.q_bounds()
+        assert np.all(result.q >= lo - 1e-12) and np.all(result.q <= hi + 1e-12)
+        if shoulder_range[1] > 3.0:
+            assert result.success
+        else:
+            assert not result.success and "limit_active" in result.flags

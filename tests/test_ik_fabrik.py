@@ -12,7 +12,9 @@ from casmocap.ik._chains import angle_about_axis, rotation_matrices
 from casmocap.ik._fabrik_core import fabrik
 from casmocap.ik.fabrik import FabrikSettings, FabrikSolver
 from casmocap.kinematics import Kinematics
+from casmocap.model import Body, Model, joints
 from casmocap.model.human import human
+from casmocap.spatial import Transform
 from casmocap.tasks import FrameData, MarkerTask, PointTask, PostureTask
 from tests._models import leg_model, random_q
 
@@ -200,3 +202,23 @@ def test_without_the_joint_space_finish_success_still_comes_from_forward_kinemat
         assert "refined" not in result.flags
         assert result.success == (distance <= np.sqrt(3) * settings.tolerance)
         assert result.iterations <= settings.max_iter
+
+
+def test_planar_two_link_from_ground_reaches_targets_across_the_full_turn():
+    """Default base: ground (the root joint is a hinge, not a floating base), so the shoulder
+    takes part; its range (-pi, pi) is a full turn that the finish wraps across."""
+    j1, c1 = joints.hinge("shoulder", "ground", "upper", "shoulder")
+    j2, c2 = joints.hinge("elbow", "upper", "fore", "elbow", range=(0.05, 2.8), default=0.5,
+                          frame_in_parent=Transform.from_xyz((0.4, 0.0, 0.0)))  # fmt: skip
+    model = Model("planar", (Body("upper", 1.0), Body("fore", 1.0)), (j1, j2), c1 + c2)
+    kin = Kinematics(model)
+    solver = FabrikSolver(model, [PointTask("tip", "fore", (0.3, 0.0, 0.0))], kinematics=kin)
+    assert solver.base == "ground"
+    effector = kin.point_function("fore", (0.3, 0.0, 0.0))
+    rng = np.random.default_rng(38)
+    for shoulder in np.concatenate([rng.uniform(-np.pi, np.pi, 15), [3.1, -3.1]]):
+        q_true = np.array([shoulder, rng.uniform(0.1, 2.75)])
+        target = effector(q_true).full().ravel()
+        result = solver.solve(FrameData(targets={"tip": tuple(target)}), model.default_q())
+        assert result.success
+        np.testing.assert_allclose(result.q, q_true, atol=1e-5)  # the elbow range: one solution

@@ -28,13 +28,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from casmocap.errors import UnsupportedProblem
 from casmocap.kinematics import Kinematics
-from casmocap.model.elements import GROUND, AxisKind, Joint, JointType
+from casmocap.model.elements import GROUND, AxisKind, Joint, JointType, MotionType
 from casmocap.model.functions import Constant, Linear, Scaled
 from casmocap.model.model import Model
 from casmocap.spatial import rotation_about_axis_sx
 
 #: Solutions of the trigonometric equation are accepted this far beyond its amplitude (round-off).
 TRIG_FEASIBILITY_RTOL = 1e-12
+FULL_TURN_RAD = 2.0 * np.pi
 
 
 # -- primitives -------------------------------------------------------------------------------
@@ -432,3 +433,40 @@ def axis_set(kin: Kinematics, joints: Sequence[Joint], purpose: str) -> AxisSet:
     function = ca.Function("axes_in_world", [q], [dirs, pivs], ["q"], ["directions", "pivots"])
     return AxisSet(np.array(indices, dtype=np.intp), np.array(rotation_flags, dtype=bool),
                    tuple(bodies), moves, function)  # fmt: skip
+
+
+def periodic_coordinates(model: Model) -> NDArray[np.bool_]:
+    """Coordinates (n_q,) whose range spans a full turn and that only drive rotation axes one to one.
+
+    For such a coordinate ``q`` and ``q + 2 pi`` give the same posture.
+    """
+    lower, upper = model.q_bounds()
+    full_turn = np.isfinite(lower) & np.isfinite(upper)
+    full_turn &= upper - lower >= FULL_TURN_RAD * (1.0 - 1e-12)
+    rotational = np.array(
+        [model.coordinate(n).motion_type is MotionType.ROTATIONAL for n in model.q_names],
+        dtype=bool,
+    )
+    one_to_one = np.ones(model.n_q, dtype=bool)
+    coupled = {name for cp in model.couplers for name in cp.independent}
+    for joint in model.joints:
+        for axis in joint.axes:
+            for name in axis.coordinates:
+                if name not in model.q_names:
+                    continue
+                if (
+                    axis.kind is not AxisKind.ROTATION
+                    or len(axis.coordinates) != 1
+                    or axis_sign(axis.function) is None
+                    or name in coupled
+                ):
+                    one_to_one[model.q_index(name)] = False
+    return full_turn & rotational & one_to_one
+
+
+def wrap_periodic(
+    q: NDArray[np.float64], lower: NDArray[np.float64], periodic: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """q (n,) with its periodic coordinates wrapped into ``[lower, lower + 2 pi)`` [rad]."""
+    turns = np.floor((q - lower) / FULL_TURN_RAD)
+    return np.where(periodic, q - turns * FULL_TURN_RAD, q)

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.hierarchy import Hierarchy, Level, symbolic_levels, task_parameters
+from casmocap.ik._chains import wrap_periodic
 from casmocap.kinematics import Kinematics
 from casmocap.tasks import FrameData, Task, objective_of
 
@@ -83,11 +84,13 @@ class PointRefiner:
         points: effector points as (body, point in body (3,) [m]).
         q_indices: the coordinates it may move (k,); the others keep their values.
         lower, upper: coordinate bounds (n_q,) [rad, m].
+        periodic: coordinates (n_q,) that wrap around their full-turn range instead of stopping
+            at its ends (:func:`~casmocap.ik._chains.periodic_coordinates`).
     """
 
     def __init__(self, kin: Kinematics, points: Sequence[tuple[str, NDArray[np.float64]]],
                  q_indices: NDArray[np.intp], lower: NDArray[np.float64],
-                 upper: NDArray[np.float64]):  # fmt: skip
+                 upper: NDArray[np.float64], periodic: NDArray[np.bool_]):  # fmt: skip
         q = ca.SX.sym("q", kin.model.n_q)
         positions = ca.vertcat(*[kin.point_function(body, p)(q) for body, p in points])
         jacobian = ca.jacobian(positions, q)[:, [int(i) for i in q_indices]]
@@ -96,6 +99,10 @@ class PointRefiner:
         )
         self.q_indices = np.asarray(q_indices, dtype=np.intp)
         self.lower, self.upper = lower[self.q_indices], upper[self.q_indices]
+        self.periodic = periodic[self.q_indices]
+        # the active set only stops at bounds that are walls
+        self._wall_lower = np.where(self.periodic, -np.inf, self.lower)
+        self._wall_upper = np.where(self.periodic, np.inf, self.upper)
         self.n_points = len(points)
 
     def _evaluate(self, q: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
@@ -119,7 +126,7 @@ class PointRefiner:
             if best.max_distance <= tolerance:
                 break
             x = origin[self.q_indices]
-            at_lower, at_upper = x <= self.lower, x >= self.upper
+            at_lower, at_upper = x <= self._wall_lower, x >= self._wall_upper
             if not (at_lower.any() or at_upper.any()):
                 continue
             start = origin.copy()
@@ -158,12 +165,16 @@ class PointRefiner:
                 step = np.zeros(len(x))
                 step[free] = -np.linalg.solve(a.T @ a + damping * np.eye(int(free.sum())),
                                               gradient[free])  # fmt: skip
-                out = free & (((x <= self.lower) & (step < 0)) | ((x >= self.upper) & (step > 0)))
+                out = free & (
+                    ((x <= self._wall_lower) & (step < 0)) | ((x >= self._wall_upper) & (step > 0))
+                )
                 if not out.any():
                     break
                 free &= ~out
             trial = q.copy()
-            trial[self.q_indices] = np.clip(x + step, self.lower, self.upper)
+            trial[self.q_indices] = np.clip(
+                wrap_periodic(x + step, self.lower, self.periodic), self.lower, self.upper
+            )
             r_new, j_new, c_new, d_new = state(trial)
             if c_new < cost:
                 q, residual, jac, cost, distance = trial, r_new, j_new, c_new, d_new

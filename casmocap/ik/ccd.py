@@ -11,7 +11,7 @@ minimises the effector error with every other coordinate fixed. For a rotation a
     delta = atan2(sum_i w_i n . (u_i x v_i), sum_i w_i (u_i . v_i - (n . u_i)(n . v_i)))
 
 and for a translation along ``n`` it is the weighted mean of ``n . (t_i - e_i)``. The update is then
-clamped to the coordinate's range and applied, as a rigid motion, to every effector point and
+clamped to the coordinate's range (wrapped, for a full-turn hinge coordinate) and applied, as a rigid motion, to every effector point and
 axis below it: sequential over axes (the method's nature), vectorised over points and axes.
 
 Effectors are points on bodies: :class:`PointTask` targets and the markers of a
@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import axis_set, descendants
+from casmocap.ik._chains import FULL_TURN_RAD, axis_set, descendants, periodic_coordinates
 from casmocap.ik._evaluation import TaskEvaluator
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.kinematics import Kinematics
@@ -179,6 +179,7 @@ class CCDSolver:
             dtype=bool,
         ).reshape(self.axes.size, len(self.effectors))
         self._active = ~(self.lower[self.axes.q_indices] >= self.upper[self.axes.q_indices])
+        self._periodic = periodic_coordinates(model) & self.settings.joint_limits
         self._sweep = _CompiledSweep(self._sweep_function())
 
     def _sweep_function(self) -> ca.Function:
@@ -218,9 +219,14 @@ class CCDSolver:
                 total = ca.sum1(w)
                 shift = ca.dot((n.T @ (targets[:, cols] - points[:, cols])).T, w)
                 delta = ca.if_else(total > 0, shift / ca.if_else(total > 0, total, 1.0), 0.0)
-            clamped = ca.fmin(ca.fmax(coordinates[i] + delta, self.lower[i]), self.upper[i])
-            delta = clamped - coordinates[i]
-            coordinates[i] = clamped
+            if self._periodic[i]:  # a full-turn hinge: wrap into its range, turn by delta
+                moved = coordinates[i] + delta
+                turns = ca.floor((moved - self.lower[i]) / FULL_TURN_RAD)
+                coordinates[i] = moved - turns * FULL_TURN_RAD
+            else:
+                clamped = ca.fmin(ca.fmax(coordinates[i] + delta, self.lower[i]), self.upper[i])
+                delta = clamped - coordinates[i]
+                coordinates[i] = clamped
             below = np.flatnonzero(self.axes.moves_axis[j]).tolist()
             if self.axes.is_rotation[j]:
                 k = ca.skew(n)

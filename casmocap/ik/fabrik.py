@@ -43,6 +43,7 @@ from casmocap.ik._chains import (
     euler_angles,
     joints_between,
     minimal_rotation,
+    periodic_coordinates,
     rotation_group,
     rotation_matrices,
     solve_trig,
@@ -54,7 +55,7 @@ from casmocap.ik._limb_geometry import HingeBelow, twist_for_hinge
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.ccd import effectors_of, targets_and_weights
 from casmocap.kinematics import Kinematics
-from casmocap.model.elements import GROUND, Joint
+from casmocap.model.elements import GROUND, AxisKind, Joint
 from casmocap.model.model import Model
 from casmocap.spatial import Transform, rigid_fit
 from casmocap.tasks import FrameData, Task
@@ -65,7 +66,9 @@ class FabrikSettings:
     """Settings of :class:`FabrikSolver`.
 
     Attributes:
-        base_body: the fixed body (default: the root body, the child of ground).
+        base_body: the fixed body (default: the root body when its joint translates, a free
+            floating root held at ``q_initial``; ground otherwise, so that a root hinge or ball
+            joint takes part).
         tolerance: FABRIK stops when every effector is this close [m]; success is judged on FK.
         stall: ... or when no effector moves more than this per iteration [m].
         max_iter: iteration cap (with joint constraints the point iteration creeps: on the test
@@ -124,12 +127,16 @@ class FabrikSolver:
                 f"FABRIK moves one effector point per end body; bodies {dup} carry several "
                 "(use the Jacobian or lexicographic solver for marker sets)"
             )
-        base = self.settings.base_body or _root_of(model, bodies[0])
+        base = self.settings.base_body or _default_base(model, bodies[0])
         joints: dict[str, Joint] = {}
         for b in bodies:
             for j in joints_between(model, base, b):
                 joints[j.name] = j
         ordered = [j for j in model.joints_in_order if j.name in joints]
+        if not ordered:
+            raise UnsupportedProblem(
+                f"FABRIK: no joint between the base body '{base}' and the effector bodies {bodies}"
+            )
         moved_bodies = {j.child for j in ordered}
         for b in bodies:
             below = [c for c in bodies if c != b and b in _ancestors(model, c)]
@@ -179,8 +186,9 @@ class FabrikSolver:
         chain = np.concatenate([n.group.q_indices for n in self.nodes]).astype(np.intp)
         chain = chain[self.lower[chain] < self.upper[chain]]
         self.refiner = PointRefiner(
-            self.kin, [(e.body, e.point) for e in self.effectors], chain, self.lower, self.upper
-        )
+            self.kin, [(e.body, e.point) for e in self.effectors], chain, self.lower, self.upper,
+            periodic_coordinates(model),
+        )  # fmt: skip
         self._cones = {
             n.joint.name: self._cone_half_angle(n, rest_points)
             for n in self.nodes if n.group.size >= 2 and n.body in self._children
@@ -388,8 +396,11 @@ def _ancestors(model: Model, body: str) -> set[str]:
     return out
 
 
-def _root_of(model: Model, body: str) -> str:
+def _default_base(model: Model, body: str) -> str:
+    """The root body above ``body`` when its joint translates (a floating base), else ground."""
     node = body
     while model.joint_of_body(node).parent != GROUND:
         node = model.joint_of_body(node).parent
-    return node
+    root_joint = model.joint_of_body(node)
+    translates = any(ax.kind is AxisKind.TRANSLATION and ax.coordinates for ax in root_joint.axes)
+    return node if translates else GROUND

@@ -47,16 +47,14 @@ from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
 from casmocap.hierarchy import Hierarchy, Level, symbolic_levels, task_parameters
-from casmocap.ik._chains import axis_sign
+from casmocap.ik._chains import periodic_coordinates, wrap_periodic
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.kinematics import Kinematics
-from casmocap.model.elements import AxisKind, MotionType
 from casmocap.model.model import Model
 from casmocap.tasks import CoordinateTask, FrameData, PostureTask, Task
 
 #: Tasks that attract toward a reference posture: their level's error is not held to ``epsilon``.
 REFERENCE_TASKS = (PostureTask, CoordinateTask)
-FULL_TURN_RAD = 2.0 * np.pi
 
 
 class JacobianMethod(Enum):
@@ -154,7 +152,7 @@ class JacobianSolver:
             free = lower < upper
             lower[free], upper[free] = -np.inf, np.inf
         self.lower, self.upper = lower, upper
-        self.periodic = _periodic_coordinates(model) & np.isfinite(lower)
+        self.periodic = periodic_coordinates(model) & np.isfinite(lower)
         self.target_levels = np.array(
             [not all(isinstance(t, REFERENCE_TASKS) for t in lv.tasks) for lv in hierarchy.levels],
             dtype=bool,
@@ -223,10 +221,7 @@ class JacobianSolver:
 
     def apply_step(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
         """``q + dq`` (n_q,) within the ranges: periodic coordinates wrap, the others are clamped."""
-        moved = q + dq
-        turns = np.floor((moved - self.lower) / FULL_TURN_RAD)
-        wrapped = np.where(self.periodic, moved - turns * FULL_TURN_RAD, moved)
-        return np.clip(wrapped, self.lower, self.upper)
+        return np.clip(wrap_periodic(q + dq, self.lower, self.periodic), self.lower, self.upper)
 
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """Objective of each level (K,) at posture q for this frame."""
@@ -282,31 +277,3 @@ class JacobianSolver:
             flags.append("limit_active")
         wall = (time.perf_counter() - t0) * 1e3
         return IKResult(q, success, status, iterations, wall, levels, tuple(flags))
-
-
-def _periodic_coordinates(model: Model) -> NDArray[np.bool_]:
-    """Coordinates (n_q,) whose range spans a full turn and that only drive rotation axes one to one.
-
-    For such a coordinate ``q`` and ``q + 2 pi`` give the same posture.
-    """
-    lower, upper = model.q_bounds()
-    full_turn = upper - lower >= FULL_TURN_RAD * (1.0 - 1e-12)
-    rotational = np.array(
-        [model.coordinate(n).motion_type is MotionType.ROTATIONAL for n in model.q_names],
-        dtype=bool,
-    )
-    one_to_one = np.ones(model.n_q, dtype=bool)
-    coupled = {name for cp in model.couplers for name in cp.independent}
-    for joint in model.joints:
-        for axis in joint.axes:
-            for name in axis.coordinates:
-                if name not in model.q_names:
-                    continue
-                if (
-                    axis.kind is not AxisKind.ROTATION
-                    or len(axis.coordinates) != 1
-                    or axis_sign(axis.function) is None
-                    or name in coupled
-                ):
-                    one_to_one[model.q_index(name)] = False
-    return full_turn & rotational & one_to_one

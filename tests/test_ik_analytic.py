@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import euler_angles, rotation_matrices, wrap_angle
+from casmocap.ik._chains import (
+    angle_about_axis,
+    cross,
+    euler_angles,
+    rotation_matrices,
+    wrap_angle,
+)
 from casmocap.ik.analytic import (
     AnalyticLimbSolver,
     AnalyticSettings,
@@ -120,6 +126,30 @@ def test_limb_ik_reaches_target_and_reproduces_swivel(elbow):
         assert elbow * sol.elbow_angle >= 0
         measured = swivel_angle(shoulder, elbow_pos, wrist, reference)
         assert abs(wrap_angle(measured - swivel)) < 1e-9
+
+
+def test_single_vector_paths_of_the_primitives_match_their_broadcast_forms():
+    """Rotation matrices, cross products and axis angles of one vector equal the batched ones and
+    the defining properties: orthonormal, det +1, the axis fixed, the angle between projections."""
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        axis, u, v = rng.normal(size=(3, 3))
+        angle = rng.uniform(-4.0, 4.0)
+        single = rotation_matrices(axis, angle)
+        np.testing.assert_allclose(single, rotation_matrices(axis[None], [angle])[0], atol=1e-15)
+        np.testing.assert_allclose(single @ single.T, np.eye(3), atol=1e-14)
+        assert np.linalg.det(single) == pytest.approx(1.0, abs=1e-14)
+        unit = axis / np.linalg.norm(axis)
+        np.testing.assert_allclose(single @ unit, unit, atol=1e-14)
+        np.testing.assert_allclose(cross(u, v), np.cross(u[None], v[None])[0], atol=1e-15)
+        turned = rotation_matrices(unit, angle) @ u
+        assert float(angle_about_axis(unit, u, turned)) == pytest.approx(
+            float(wrap_angle(angle)), abs=1e-12
+        )
+        np.testing.assert_allclose(
+            angle_about_axis(unit, u, v), angle_about_axis(unit[None], u[None], v[None])[0],
+            atol=1e-14,
+        )  # fmt: skip
 
 
 def test_euler_angles_invert_every_sequence_of_the_model():

@@ -43,6 +43,8 @@ def rotation_matrices(axis: ArrayLike, angles: ArrayLike) -> NDArray[np.float64]
     """Rodrigues' rotation about unit axes: axis (..., 3), angles (...) [rad] -> (..., 3, 3)."""
     a = np.asarray(axis, dtype=float)
     t = np.asarray(angles, dtype=float)
+    if a.ndim == 1 and t.ndim == 0:  # one rotation: the expanded formula, without broadcasting
+        return _rotation_matrix(a, float(t))
     a = a / np.linalg.norm(a, axis=-1, keepdims=True)
     shape = np.broadcast_shapes(a.shape[:-1], t.shape)
     a = np.broadcast_to(a, (*shape, 3))
@@ -52,6 +54,27 @@ def rotation_matrices(axis: ArrayLike, angles: ArrayLike) -> NDArray[np.float64]
     k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = a[..., 2], -a[..., 1], a[..., 0]
     s, c = np.sin(t)[..., None, None], np.cos(t)[..., None, None]
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+
+
+def _rotation_matrix(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
+    """Rodrigues' formula expanded for one axis (3,) and angle [rad]: (3, 3)."""
+    x, y, z = axis / np.sqrt(axis @ axis)
+    s, c = np.sin(angle), np.cos(angle)
+    v = 1.0 - c
+    return np.array([
+        [c + x * x * v, x * y * v - z * s, x * z * v + y * s],
+        [y * x * v + z * s, c + y * y * v, y * z * v - x * s],
+        [z * x * v - y * s, z * y * v + x * s, c + z * z * v],
+    ])  # fmt: skip
+
+
+def cross(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cross`` over the last axis, with a direct path for two single vectors (3,)."""
+    if u.ndim == 1 and v.ndim == 1:
+        return np.array(
+            [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+        )
+    return np.cross(u, v)
 
 
 def solve_trig(
@@ -97,6 +120,9 @@ def angle_about_axis(
     u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
     if weights is not None:
         n = n[..., None, :]
+    if weights is None and n.ndim == u.ndim == v.ndim == 1:  # one pair of vectors
+        n_u, n_v = float(n @ u), float(n @ v)
+        return np.arctan2(n @ cross(u, v), u @ v - n_u * n_v)
     sin_part = np.einsum("...i,...i->...", n, np.cross(u, v))
     cos_part = np.einsum("...i,...i->...", u, v) - np.einsum("...i,...i->...", n, u) * np.einsum(
         "...i,...i->...", n, v
@@ -111,13 +137,13 @@ def minimal_rotation(u: ArrayLike, v: ArrayLike) -> NDArray[np.float64]:
     """The shortest-arc rotation (3, 3) taking the direction of ``u`` (3,) to that of ``v`` (3,)."""
     a = np.asarray(u, dtype=float) / np.linalg.norm(u)
     b = np.asarray(v, dtype=float) / np.linalg.norm(v)
-    axis = np.cross(a, b)
+    axis = cross(a, b)
     s, c = np.linalg.norm(axis), float(a @ b)
     if s < 1e-12:
         if c > 0:
             return np.eye(3)
         helper = np.eye(3)[np.argmin(np.abs(a))]
-        perpendicular = np.cross(a, helper)
+        perpendicular = cross(a, helper)
         return rotation_matrices(perpendicular, np.pi)
     return rotation_matrices(axis / s, np.arctan2(s, c))
 
@@ -160,7 +186,7 @@ def euler_angles(axes: ArrayLike, rotation: ArrayLike, branch: int = 1) -> NDArr
     a1, a2, a3 = e
     # a1 . R(a2, t) a3 = a1 . (a3_par + cos t a3_perp + sin t a2 x a3)
     a3_par = (a2 @ a3) * a2
-    b, c = a1 @ (a3 - a3_par), a1 @ np.cross(a2, a3)
+    b, c = a1 @ (a3 - a3_par), a1 @ cross(a2, a3)
     rhs = np.einsum("i,...ij,j->...", a1, r, a3) - a1 @ a3_par
     t_plus, t_minus, _ = solve_trig(b, c, rhs)
     principal = np.abs(t_plus) <= np.abs(t_minus)

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from casmocap.ik._chains import (
     RotationGroup,
     angle_about_axis,
+    cross,
     euler_angles,
     minimal_rotation,
     rotation_matrices,
@@ -164,7 +165,7 @@ def twist_for_hinge(
     axis = rotation @ hinge.group.axes[0]
     par = (bone @ axis) * bone
     plus, minus, feasible = solve_trig(
-        (axis - par) @ toward, np.cross(bone, axis) @ toward, -(par @ toward)
+        (axis - par) @ toward, cross(bone, axis) @ toward, -(par @ toward)
     )
     if not feasible:
         return rotation

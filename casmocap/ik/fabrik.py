@@ -40,6 +40,7 @@ from casmocap.errors import UnsupportedProblem
 from casmocap.ik._chains import (
     RotationGroup,
     angle_about_axis,
+    cross,
     euler_angles,
     joints_between,
     minimal_rotation,
@@ -369,7 +370,7 @@ def _aim(group: RotationGroup, bone_at_zero: NDArray, bone_wanted: NDArray) -> N
         return np.array([[float(angle_about_axis(group.axes[0], w0, w))]])
     e1, e2 = group.axes[:2]
     par = (e2 @ w0) * e2
-    plus, minus, _ = solve_trig(e1 @ (w0 - par), e1 @ np.cross(e2, w0), e1 @ w - e1 @ par)
+    plus, minus, _ = solve_trig(e1 @ (w0 - par), e1 @ cross(e2, w0), e1 @ w - e1 @ par)
     out = []
     for t2 in (float(plus), float(minus)):
         t1 = float(angle_about_axis(e1, rotation_matrices(e2, t2) @ w0, w))
@@ -379,7 +380,7 @@ def _aim(group: RotationGroup, bone_at_zero: NDArray, bone_wanted: NDArray) -> N
 
 def _perpendicular(v: NDArray) -> NDArray:
     helper = np.eye(3)[np.argmin(np.abs(v))]
-    p = np.cross(v, helper)
+    p = cross(v, helper)
     return p / np.linalg.norm(p)
 
 

@@ -16,6 +16,7 @@ Nodes are given in topological order (every parent before its children); a node 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -44,11 +45,6 @@ class FabrikResult:
     reached: bool
 
 
-def _unit(v: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-    n = float(np.sqrt(v @ v))
-    return (v / n if n > 0 else v), n
-
-
 def fabrik(
     positions: ArrayLike, parents: ArrayLike, effectors: ArrayLike, targets: ArrayLike, *,
     constrain: Constraint | None = None, tolerance: float = 1e-6, stall: float = 1e-12,
@@ -71,7 +67,6 @@ def fabrik(
     eff = np.asarray(effectors, dtype=int)
     goal = np.asarray(targets, dtype=float).reshape(-1, 3)
     fixed = parent < 0
-    base = p[fixed].copy()
     n = len(p)
     lengths = np.zeros(n)
     movable = np.flatnonzero(~fixed)
@@ -85,28 +80,60 @@ def fabrik(
     children: list[list[int]] = [[] for _ in range(n)]
     for i in movable:
         children[parent[i]].append(int(i))
-    residual = float(np.max(np.linalg.norm(p[eff] - goal, axis=1), initial=0.0))
+    is_effector = np.zeros(n, dtype=bool)
+    is_effector[eff] = True
+    # forward stage order: every pulled joint after its children, with the children that pull it
+    forward = [
+        (node, [c for c in children[node] if pulled[c]])
+        for node in range(n - 1, -1, -1)
+        if not fixed[node] and pulled[node] and not is_effector[node]
+    ]
+    backward = [(int(i), int(parent[i]), float(lengths[i])) for i in movable]
+    # the stages are sequential over bones of a few points: plain floats beat array operations
+    pts = [list(map(float, row)) for row in p]
+    goals = [list(map(float, row)) for row in goal]
+    base_points = [list(pts[i]) for i in np.flatnonzero(fixed)]
+    fixed_nodes = [int(i) for i in np.flatnonzero(fixed)]
+    effector_nodes = [int(e) for e in eff]
+    length_of = [float(v) for v in lengths]
+
+    def worst(reference: list[list[float]]) -> float:
+        return max((math.dist(pts[e], r) for e, r in zip(effector_nodes, reference)), default=0.0)
+
+    residual = worst(goals)
     iterations = 0
     while residual > tolerance and iterations < max_iter:
         iterations += 1
-        before = p[eff].copy()
-        # forward stage: effectors to targets, then toward the base
-        p[eff] = goal
-        for node in range(n - 1, -1, -1):
-            if fixed[node] or not pulled[node] or node in eff:
-                continue
-            proposals = [
-                p[c] + lengths[c] * _unit(p[node] - p[c])[0] for c in children[node] if pulled[c]
-            ]
-            p[node] = np.mean(proposals, axis=0)
+        before = [list(pts[e]) for e in effector_nodes]
+        # forward stage: effectors to targets, then toward the base (sub-bases: the centroid)
+        for e, g in zip(effector_nodes, goals):
+            pts[e] = list(g)
+        for node, pulling in forward:
+            x = y = z = 0.0
+            px, py, pz = pts[node]
+            for c in pulling:
+                cx, cy, cz = pts[c]
+                dx, dy, dz = px - cx, py - cy, pz - cz
+                norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+                scale = length_of[c] / norm if norm > 0 else 0.0
+                x, y, z = x + cx + scale * dx, y + cy + scale * dy, z + cz + scale * dz
+            k = len(pulling)
+            pts[node] = [x / k, y / k, z / k]
         # backward stage: from the fixed base outward, with joint constraints
-        p[fixed] = base
-        for i in movable:
-            direction, _ = _unit(p[i] - p[parent[i]])
-            if constrain is not None and lengths[i] > 0:
-                direction = constrain(int(i), p, direction)
-            p[i] = p[parent[i]] + lengths[i] * direction
-        residual = float(np.max(np.linalg.norm(p[eff] - goal, axis=1)))
-        if float(np.max(np.linalg.norm(p[eff] - before, axis=1))) < stall:
+        for f, point in zip(fixed_nodes, base_points):
+            pts[f] = list(point)
+        for node, up, length in backward:
+            ux, uy, uz = pts[up]
+            nx, ny, nz = pts[node]
+            dx, dy, dz = nx - ux, ny - uy, nz - uz
+            norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if norm > 0:
+                dx, dy, dz = dx / norm, dy / norm, dz / norm
+            if constrain is not None and length > 0:
+                dx, dy, dz = constrain(node, np.array(pts), np.array([dx, dy, dz]))
+            pts[node] = [ux + length * dx, uy + length * dy, uz + length * dz]
+        residual = worst(goals)
+        if worst(before) < stall:
             break
+    p = np.array(pts)
     return FabrikResult(p, iterations, residual, residual <= tolerance)

@@ -32,7 +32,10 @@ from casmocap.spatial import Transform
 
 #: A distal joint's axis passes through the distal centre when closer than this [m].
 ON_AXIS_TOL_M = 1e-9
-_BISECTIONS = 40
+#: The feasible swivel boundary: nested grids of this many points, this many levels deep (63
+#: intervals each: the bracket shrinks to 6e-8 of the arc).
+_BOUNDARY_POINTS = 64
+_BOUNDARY_STAGES = 4
 
 
 @dataclass(frozen=True)
@@ -239,14 +242,22 @@ def limb_candidates(
                 flags.append("swivel_limited")
                 gap = np.abs(wrap_angle(grid - wanted))
                 best = grid[np.argmin(np.where(ok, gap, np.inf))]
-                bad, good = wanted, best
-                for _ in range(_BISECTIONS):  # the feasible boundary nearest the requested swivel
-                    mid = good + 0.5 * wrap_angle(bad - good)
-                    if np.any(evaluate(np.full((2, 1), mid)).violation <= 1e-9):
-                        good = mid
-                    else:
-                        bad = mid
-                found = evaluate(np.full((2, 1), good))
+                # the feasible boundary nearest the requested swivel, on the arc from the best
+                # feasible grid swivel toward it: nested grids, each one vectorised evaluation
+                arc = float(wrap_angle(wanted - best))
+                start, stop = 0.0, 1.0  # fractions of the arc: feasible at start, not at stop
+                for _ in range(_BOUNDARY_STAGES):
+                    fractions = np.linspace(start, stop, _BOUNDARY_POINTS)
+                    trial = evaluate(np.broadcast_to(best + fractions * arc, (2, len(fractions))))
+                    feasible = np.asarray((trial.violation <= 1e-9).any(axis=(0, 1, 2)))
+                    if feasible.all():  # feasible up to stop: keep the bracket's end
+                        start = float(fractions[-1])
+                        break
+                    first_bad = int(np.argmin(feasible))
+                    if first_bad == 0:  # round-off at the bracket's feasible end: keep it
+                        break
+                    start, stop = float(fractions[first_bad - 1]), float(fractions[first_bad])
+                found = evaluate(np.full((2, 1), best + start * arc))
             else:
                 found = on_grid
     q = found.q.reshape(-1, len(limb.q_indices))

@@ -48,6 +48,7 @@ class BaselineEntrant:
         scope: what the solver is given (see the module docstring).
         settings_class: the settings class in the same module, or None for the default.
         settings: keyword arguments of the settings class.
+        method_note: what the method does beyond its name, for the table's note column.
     """
 
     name: str
@@ -56,6 +57,7 @@ class BaselineEntrant:
     scope: Scope = "all-levels"
     settings_class: str | None = None
     settings: Mapping[str, Any] = field(default_factory=dict)
+    method_note: str = ""
 
     def _build(self, problem: ProblemData) -> tuple[Any, float]:
         """(solver, construction time [s]); ImportError / UnsupportedProblem pass through."""
@@ -96,12 +98,27 @@ class BaselineEntrant:
                  "tracking": "tracking tasks of every level in one set, no posture task",
                  "all-levels": "the problem's hierarchy"}  # fmt: skip
         note = notes[self.scope]
-        return replace(result, notes=(note,))
+        return replace(result, notes=(note, self.method_note) if self.method_note else (note,))
 
 
 ENTRANTS = (
     BaselineEntrant("analytic-limb", "casmocap.ik.analytic", "AnalyticLimbSolver", "top-level"),
-    BaselineEntrant("fabrik", "casmocap.ik.fabrik", "FabrikSolver", "tracking"),
+    BaselineEntrant(
+        "fabrik",
+        "casmocap.ik.fabrik",
+        "FabrikSolver",
+        "tracking",
+        method_note="point iteration, then a bounded joint-space finish (flag refined)",
+    ),
+    BaselineEntrant(
+        "fabrik-points",
+        "casmocap.ik.fabrik",
+        "FabrikSolver",
+        "tracking",
+        settings_class="FabrikSettings",
+        settings={"refine_iterations": 0, "max_iter": 200},
+        method_note="point iteration only (200 iterations), no joint-space finish",
+    ),
     BaselineEntrant("ccd", "casmocap.ik.ccd", "CCDSolver", "tracking"),
     BaselineEntrant("dls-priorities", "casmocap.ik.jacobian", "JacobianSolver"),
 )

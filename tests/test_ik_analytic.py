@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import (
+from casmocap.ik._rotations import (
     angle_about_axis,
     cross,
     euler_angles,

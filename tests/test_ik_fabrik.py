@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import angle_about_axis, rotation_matrices
 from casmocap.ik._fabrik_core import fabrik
+from casmocap.ik._rotations import angle_about_axis, rotation_matrices
 from casmocap.ik.fabrik import FabrikSettings, FabrikSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model import Body, Model, joints

@@ -17,15 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import (
-    RotationGroup,
-    euler_angles,
-    rotation_group,
-    rotation_matrices,
-    solve_trig,
-    wrap_angle,
-)
+from casmocap.ik._chains import RotationGroup, rotation_group
 from casmocap.ik._limb_geometry import LimbGeometry, swivel_angle
+from casmocap.ik._rotations import euler_angles, rotation_matrices, solve_trig, wrap_angle
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind, Joint
 from casmocap.spatial import Transform

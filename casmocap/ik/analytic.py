@@ -28,10 +28,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import rotation_matrices
 from casmocap.ik._evaluation import TaskEvaluator
 from casmocap.ik._limb_geometry import LimbGeometry, swivel_angle
 from casmocap.ik._limbs import ModelLimb, limb_candidates, model_limb
+from casmocap.ik._rotations import rotation_matrices
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model

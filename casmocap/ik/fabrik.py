@@ -37,22 +37,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import (
-    RotationGroup,
+from casmocap.ik._chains import RotationGroup, joints_between, periodic_coordinates, rotation_group
+from casmocap.ik._evaluation import PointRefiner, TaskEvaluator
+from casmocap.ik._fabrik_core import Constraint, fabrik
+from casmocap.ik._limb_geometry import HingeBelow, twist_for_hinge
+from casmocap.ik._rotations import (
     angle_about_axis,
     cross,
     euler_angles,
-    joints_between,
     minimal_rotation,
-    periodic_coordinates,
-    rotation_group,
     rotation_matrices,
     solve_trig,
     wrap_angle,
 )
-from casmocap.ik._evaluation import PointRefiner, TaskEvaluator
-from casmocap.ik._fabrik_core import Constraint, fabrik
-from casmocap.ik._limb_geometry import HingeBelow, twist_for_hinge
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.ccd import effectors_of, targets_and_weights
 from casmocap.kinematics import Kinematics

@@ -11,7 +11,8 @@ What it is given: the position target of the first :class:`~casmocap.tasks.Point
 hierarchy, and, when a second point task sits on the same body along one of its axes, that
 direction as an orientation target (ikpy's single-axis orientation mode). It weighs both together
 and knows no priorities; other tasks (posture) are ignored. It reports no status nor iterations:
-success means a finite answer. ikpy imports nothing that conflicts with CasADi, so it runs in
+success is judged here, from casmocap's forward kinematics of the returned posture: the effector
+point within ``SUCCESS_TOLERANCE_M`` of its position target. ikpy imports nothing that conflicts with CasADi, so it runs in
 process; it is optional: without it the entrant marks itself unsupported.
 """
 
@@ -27,12 +28,16 @@ from numpy.typing import NDArray
 
 from casmocap.benchmark import EntrantResult, ProblemData
 from casmocap.errors import UnsupportedProblem
+from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind
 from casmocap.model.model import Model
 from casmocap.spatial import Transform
 from casmocap.tasks import MarkerTask, PointTask
 
 _AXIS_MODES = ("X", "Y", "Z")
+
+#: success: the effector within this distance of its position target [m]
+SUCCESS_TOLERANCE_M = 1e-4
 
 
 def rpy_from_rotation(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -199,7 +204,13 @@ class IkpyEntrant:
                 q[i, model.q_index(name)] = value
             if np.all(np.isfinite(q[i])):
                 q_good = q[i]
-        success = np.all(np.isfinite(q), axis=1)
+        point = Kinematics(model).point_function(position.body, position.point_in_body)
+        success = np.zeros(n, dtype=bool)
+        for i, frame in enumerate(problem.frames):
+            if np.all(np.isfinite(q[i])):
+                target = np.asarray(frame.targets.get(position.name, position.target), dtype=float)
+                reached = np.asarray(point(q[i])).ravel()
+                success[i] = np.linalg.norm(reached - target) <= SUCCESS_TOLERANCE_M
         what = f"position of '{position.name}'" + (
             f" + direction to '{direction.name}'" if direction else ""
         )

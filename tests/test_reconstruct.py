@@ -184,3 +184,20 @@ def test_unreachable_hand_target_leaves_feet_and_balance_unchanged(model):
     d_without = np.linalg.norm(np.asarray(hand(without.q)).ravel() - (2.0, 1.2, 0.6))
     d_with = np.linalg.norm(np.asarray(hand(with_reach.q)).ravel() - (2.0, 1.2, 0.6))
     assert d_with < d_without - 0.1  # the reach task did act, as far as the higher levels allow
+
+
+def test_a_segment_without_markers_is_flagged_underdetermined(model, trial):
+    """With one level of markers only (no task holds what they leave free), a frame where a foot
+    has lost its markers is flagged ``underdetermined`` and lists the coordinates it cannot see."""
+    from casmocap.hierarchy import single_level
+
+    _, markers = trial
+    gapped = markers
+    for name in ("LHEE", "LTOE", "LMT5", "LHLX"):
+        gapped, _ = add_gap(gapped, name, 2, 4)
+    result = TrialReconstructor(model, single_level(model)).run(gapped)
+    flagged = [r for r in result.records if "underdetermined" in r.flags]
+    assert [r.frame for r in flagged] == [2, 3]  # add_gap hides frames [start, end)
+    assert {"subtalar_angle_l", "mtp_angle_l"} <= set(flagged[0].unobserved)
+    assert np.all(np.isfinite(result.q))
+    assert "underdetermined" not in result.records[4].flags

@@ -108,11 +108,17 @@ class Level:
 
 @dataclass(frozen=True)
 class Hierarchy:
-    """Level 0 constraints and levels 1..K, highest priority first."""
+    """Level 0 constraints and levels 1..K, highest priority first.
+
+    ``regularization`` is the weight rho of ``||q - q_prev||^2`` in every level. Its default, 1e-8,
+    was measured on the human-effectors problem (two ankle points at level 1 leave most of a 47-DOF
+    body free): at 1e-10 IPOPT needed about 90 iterations per frame and failed on the first frames,
+    at 1e-8 about 22. The marker hierarchies choose their own (see their constructors).
+    """
 
     levels: tuple[Level, ...]
     constraints: HardConstraints = field(default_factory=HardConstraints)
-    regularization: float = 1e-10
+    regularization: float = 1e-8
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "levels", tuple(self.levels))
@@ -361,7 +367,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
 
     Format::
 
-        regularization = 1e-10           # optional
+        regularization = 1e-8            # optional
         [constraints]                    # optional, level 0
         joint_limits = true
         point_constraints = true
@@ -404,7 +410,7 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
     hierarchy = Hierarchy(
         tuple(levels),
         HardConstraints(bool(cons.get("joint_limits", True)), bool(cons.get("point_constraints", True))),
-        float(doc.get("regularization", 1e-10)),
+        float(doc.get("regularization", 1e-8)),
     )
     hierarchy.validate(model)
     return hierarchy

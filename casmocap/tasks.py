@@ -194,6 +194,17 @@ class FramePoseTask(Task):
         return np.concatenate([origin, rotation.reshape(-1, order="F"), w])
 
 
+def _point_target(
+    name: str, default: tuple[float, float, float] | None, weight: float, frame: FrameData
+) -> NDArray[np.float64]:
+    """Parameters (target point (3,) [m], weight) of a task aiming at a point; weight 0 when the
+    frame gives no target or a NaN one (a missing target is not a target at the origin)."""
+    target = frame.targets.get(name, default)
+    if target is None or np.isnan(np.asarray(target, dtype=float)).any():
+        return np.zeros(4)
+    return np.concatenate([np.asarray(target, dtype=float).reshape(3), [weight]])
+
+
 @dataclass(frozen=True)
 class PointTask(Task):
     """A point fixed in a body reaches a target point [m] given per frame in ``FrameData.targets``."""
@@ -212,10 +223,7 @@ class PointTask(Task):
         return TaskTerms(point - p[0:3], ca.repmat(p[3], 3, 1))
 
     def values(self, model: Model, frame: FrameData) -> NDArray[np.float64]:
-        target = frame.targets.get(self.name, self.target)
-        if target is None or np.isnan(np.asarray(target, dtype=float)).any():
-            return np.zeros(4)
-        return np.concatenate([np.asarray(target, dtype=float).reshape(3), [self.weight]])
+        return _point_target(self.name, self.target, self.weight, frame)
 
 
 @dataclass(frozen=True)
@@ -239,10 +247,7 @@ class CenterOfMassTask(Task):
         return TaskTerms(e[horizontal], ca.repmat(p[3], 2, 1))
 
     def values(self, model: Model, frame: FrameData) -> NDArray[np.float64]:
-        target = frame.targets.get(self.name, self.target)
-        if target is None:
-            return np.zeros(4)
-        return np.concatenate([np.asarray(target, dtype=float).reshape(3), [self.weight]])
+        return _point_target(self.name, self.target, self.weight, frame)
 
 
 @dataclass(frozen=True)
@@ -271,10 +276,7 @@ class GazeTask(Task):
         return TaskTerms(rotation @ axis - direction, ca.repmat(p[3], 3, 1))
 
     def values(self, model: Model, frame: FrameData) -> NDArray[np.float64]:
-        target = frame.targets.get(self.name, self.target)
-        if target is None:
-            return np.zeros(4)
-        return np.concatenate([np.asarray(target, dtype=float).reshape(3), [self.weight]])
+        return _point_target(self.name, self.target, self.weight, frame)
 
 
 @dataclass(frozen=True)

@@ -206,6 +206,25 @@ def test_model_limbs_reach_every_reachable_pose_within_limits(arm_leg):
         np.testing.assert_array_equal(result.q[untouched], model.default_q()[untouched])
 
 
+def test_targets_on_the_workspace_boundary_are_reached(arm_leg):
+    """Postures with the elbow and the knee at their extension limit put the targets exactly on
+    the boundary of the workspace: they are reached, and reported as reached."""
+    model, kin, tasks = arm_leg
+    solver = AnalyticLimbSolver(model, tasks, kinematics=kin)
+    rng = np.random.default_rng(8)
+    lo, _ = model.q_bounds()
+    for _ in range(10):
+        q_true = _limb_posture(model, solver, rng)
+        for hinge in ("elbow_flex_r", "knee_angle_l"):
+            q_true[model.q_index(hinge)] = lo[model.q_index(hinge)]
+        frame = FrameData(dict(zip(model.marker_names, kin.markers(q_true))))
+        result = solver.solve(frame, model.default_q())
+        assert result.success, result.flags
+        got, truth = kin.body_poses(result.q), kin.body_poses(q_true)
+        for body in ("hand_r", "foot_l"):
+            assert np.linalg.norm(got[body].translation - truth[body].translation) < 1e-9
+
+
 def test_model_arm_reproduces_the_swivel_it_was_given(arm_leg):
     model, kin, tasks = arm_leg
     rng = np.random.default_rng(6)

@@ -205,7 +205,7 @@ def limb_candidates(
     )
     d = float(np.linalg.norm(w - s))
     d_min, d_max = limb.geometry.distance_range(limb.hinge.lower[0], limb.hinge.upper[0])
-    if not d_min <= d <= d_max:
+    if not d_min * (1 - 1e-9) - 1e-12 <= d <= d_max * (1 + 1e-9):  # round-off at the boundary
         flags.append("unreachable")
         direction = (w - s) / d if d > 0 else reference
         w = s + direction * float(np.clip(d, d_min, d_max))

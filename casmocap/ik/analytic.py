@@ -270,9 +270,10 @@ class AnalyticLimbSolver:
             q[limb.q_indices] = q_limb
             flags.extend(f"{f}:{task.name}" for f in limb_flags)
         objectives = self.evaluator.objectives(q, p)
-        success = bool(np.all(objectives <= allowed)) and not any(
-            f.startswith(("unreachable", "orientation_unreachable", "limit_active")) for f in flags
-        )
+        # success is judged from FK of the returned posture: the flags say why a target was
+        # missed, they do not decide it (a target on the workspace boundary is reached although
+        # round-off may call it out of reach)
+        success = bool(np.all(objectives <= allowed))
         status = "Solve_Succeeded" if success else "Target_Not_Reached"
         wall = (time.perf_counter() - t0) * 1e3
         level = LevelStats(float(objectives.sum()), status, success, 1)

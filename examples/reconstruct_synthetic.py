@@ -19,7 +19,7 @@ truth = walking(model, n_frames, 100.0, 1.3, rng)  # ground-truth coordinates
 markers, _ = add_noise(markers_from_motion(model, truth), 1e-3, rng)  # 1 mm noise
 markers, dropout = drop_random(markers, 0.1, rng)  # 10 % of samples missing
 
-result = casmocap.reconstruct(model, markers, method="gauss-newton")  # pelvis/feet, markers, posture
+result = casmocap.reconstruct(model, markers)  # every marker, then hold the posture
 
 error = np.degrees(np.abs(result.q - q_from_motion(model, truth)))
 rotational = [model.coordinate(n).is_rotational for n in model.q_names]

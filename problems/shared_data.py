@@ -7,8 +7,8 @@
   mm) on the scaled Gait2392 model with its weighted IK setup, over 0.5-2.5 s (the markers end at
   2.5 s). No ground truth; the single-level form is the setup's objective (OpenSim's IK problem).
 
-The prioritised hierarchy is casmocap's default for marker reconstruction (pelvis and feet markers,
-other markers, rest posture) over the markers the model and the file share.
+The prioritised hierarchy is casmocap's default for marker reconstruction (every marker, then hold
+the previous posture) over the markers the model and the file share.
 """
 
 from __future__ import annotations

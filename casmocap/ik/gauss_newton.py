@@ -50,6 +50,8 @@ class GaussNewtonSettings:
         damping: initial Levenberg-Marquardt damping, relative to the largest curvature.
         rank_tol: singular values below ``rank_tol`` times the largest one span a level's null
             space (directions the level leaves to the levels below).
+        corrections: at most this many second-order correction steps restore the higher levels
+            a rejected step spoiled, before the step is given up (and the damping raised).
         codegen: compile residuals and Jacobians to C.
         fallback: re-solve non-converged frames with IPOPT.
     """
@@ -60,6 +62,7 @@ class GaussNewtonSettings:
     max_step: float = 0.5
     damping: float = 1e-10
     rank_tol: float = 1e-7
+    corrections: int = 3
     codegen: bool = False
     fallback: bool = True
 
@@ -213,7 +216,27 @@ class HierarchicalGaussNewton:
             q_new = np.clip(q + dq, self._lb, self._ub)
             rs_new, js_new = self._evaluate(q_new, p)
             f_new = np.array([r @ r for r in rs_new])
-            verdict = _judge(f_new, f, f_best + deltas(f_best))
+            allowed = f_best + deltas(f_best)
+            verdict = _judge(f_new, f, allowed)
+            if verdict < 0:
+                # second-order correction: a lower level's step, taken in the null space of the
+                # linearised higher levels, raises them at second order; one Gauss-Newton step
+                # on the levels it spoiled restores them before the step is judged again
+                q_corr, rs_corr, js_corr, f_corr = q_new, rs_new, js_new, f_new
+                for _ in range(st.corrections):
+                    spoiled = np.flatnonzero(f_corr > allowed)
+                    if not spoiled.size or spoiled[0] >= self.n_levels - 1:
+                        break
+                    top = int(spoiled.max()) + 1
+                    dq_corr = self._step(rs_corr[:top], js_corr[:top], free, st.damping)
+                    q_corr = np.clip(q_corr + dq_corr, self._lb, self._ub)
+                    rs_corr, js_corr = self._evaluate(q_corr, p)
+                    f_corr = np.array([r @ r for r in rs_corr])
+                    if _judge(f_corr, f, allowed) > 0:
+                        q_new, rs_new, js_new, f_new = q_corr, rs_corr, js_corr, f_corr
+                        dq = q_corr - q
+                        verdict = 1
+                        break
             if verdict == 0:
                 converged = True
                 break

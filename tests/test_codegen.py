@@ -34,7 +34,8 @@ def test_compiled_gauss_newton_equals_the_vm_and_is_cached(cache):
     frame = frame_data_from_markers(model.marker_names, pos)
     compiled = HierarchicalGaussNewton(model, h, GaussNewtonSettings(codegen=True), kinematics=kin)
     libraries = sorted(cache.glob("*.so"))
-    assert len(libraries) == 1
+    # residuals with Jacobians, and the residual curvature of the marker level
+    assert [lib.name.rsplit("_", 1)[0] for lib in libraries] == ["casmocap_gn_curvature", "casmocap_gn_levels"]
     plain = HierarchicalGaussNewton(model, h, kinematics=kin)
     a, b = compiled.solve(frame, q_true), plain.solve(frame, q_true)
     np.testing.assert_allclose(a.q, b.q, atol=1e-10)

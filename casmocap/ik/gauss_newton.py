@@ -1,22 +1,28 @@
-"""Hierarchical Gauss-Newton: the fast path of the lexicographic IK, with IPOPT as its fallback.
+"""Hierarchical Newton: the fast path of the lexicographic IK, with IPOPT as its fallback.
 
-Each iteration linearises every level's weighted residual ``r_k + J_k dq`` and solves the
-lexicographic least-squares problem of the linearisation: level 1 in the free variables, level 2 in
-the null space of level 1's Jacobian, and so on (the hierarchical least-squares step of
-Siciliano & Slotine 1991, as used for prioritised IK by Kanoun, Lamiraux & Wieber 2011 and
-Escande, Mansard & Wieber 2014). Each level's step is Levenberg-Marquardt damped; the damping adapts
-to whether the step decreased the objectives lexicographically. Joint limits are handled by an
-active set: a variable at a bound whose step points outward is fixed for that iteration, and the
-step is projected onto the bounds.
+Each iteration builds the quadratic model of every level's objective at the current posture
+(residual, Jacobian and, on levels whose optimum is not zero, the residual curvature: Newton's
+method rather than Gauss-Newton's) and takes the lexicographic step of the models
+(:mod:`casmocap.ik._hierarchical_step`): level 0 (active constraints), then level 1 in the free
+variables, level 2 in the null space of level 1, and so on (the hierarchical least-squares step
+of Siciliano & Slotine 1991, as used for prioritised IK by Kanoun, Lamiraux & Wieber 2011,
+Escande, Mansard & Wieber 2014, and with second-order terms by Pfeiffer et al. 2023).
 
-At convergence every level is stationary in the directions the levels above it leave free, so a
-lower level cannot raise a higher level's objective: the strict case (delta -> 0) of the tolerance
-rule of :mod:`casmocap.hierarchy`. Problems the method cannot express (equality or inequality
-constraints at level 0) go to IPOPT directly; a frame that does not converge within the iteration
-cap is re-solved by IPOPT and flagged ``fallback``.
+Level 0 is handled by an active set rebuilt at every iteration: a variable whose step would leave
+its bounds is moved onto the bound and held there; a level-0 equality (model point constraint)
+is always active; an inequality ``c(q) >= lower`` (e.g. non-penetration) whose linearisation the
+step would violate is held at its boundary. The step is accepted when it decreases the objectives
+lexicographically (constraint violation first, then levels 1..K, each within the tolerance
+delta_j of :mod:`casmocap.hierarchy`); a rejected step gets second-order corrections on the levels
+it spoiled, then a larger Levenberg-Marquardt damping.
 
-The residuals and Jacobians of all levels come from one CasADi Function call per iteration,
-optionally compiled to C.
+Convergence: the step is below ``step_tol`` with every constraint satisfied. There every level is
+stationary in the directions the levels above it leave free, so a lower level cannot raise a
+higher level's objective: the strict case (delta -> 0) of the tolerance rule. A frame that does
+not converge within the iteration cap is re-solved by IPOPT and flagged ``fallback``.
+
+Residuals, Jacobians and constraint values come from one CasADi Function call per iteration
+(curvatures from a second one), optionally compiled to C.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from numpy.typing import NDArray
 
 from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds
+from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_function
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
@@ -40,29 +47,44 @@ from casmocap.tasks import FrameData
 
 @dataclass(frozen=True)
 class GaussNewtonSettings:
-    """Settings of the hierarchical Gauss-Newton path.
+    """Settings of the hierarchical Newton path.
 
     Attributes:
         max_iter: iteration cap per frame; then IPOPT takes over.
         step_tol: converged when the largest step component is below this [rad or m].
-        objective_rtol: or when no level's objective changes by more than this fraction.
+        stationary_step: steps below this are taken without judging them by the objectives
+            (whose round-off cannot resolve them); three such steps end the iterations [rad or m].
         max_step: cap on the largest step component per iteration [rad or m].
         damping: initial Levenberg-Marquardt damping, relative to the largest curvature.
         rank_tol: singular values below ``rank_tol`` times the largest one span a level's null
             space (directions the level leaves to the levels below).
         corrections: at most this many second-order correction steps restore the higher levels
             a rejected step spoiled, before the step is given up (and the damping raised).
+        curvature: use the residual curvature (Newton); off: Gauss-Newton only.
+        curvature_floor: levels whose objective is below this use Gauss-Newton (at an exact fit
+            the curvature term vanishes) [objective units].
+        reuse_curvature: keep the curvature across frames (re-evaluated when the posture moved).
+        curvature_refresh: the curvature is evaluated afresh when the posture moved by more
+            than this since its last evaluation [rad or m].
+        active_set_passes: passes of the active-set loop per iteration.
+        feasibility_tol: largest level-0 constraint violation of a converged frame [m or rad].
         codegen: compile residuals and Jacobians to C.
         fallback: re-solve non-converged frames with IPOPT.
     """
 
-    max_iter: int = 25
-    step_tol: float = 1e-10
-    objective_rtol: float = 1e-13
+    max_iter: int = 30
+    step_tol: float = 1e-9
+    stationary_step: float = 1e-6
     max_step: float = 0.5
     damping: float = 1e-10
     rank_tol: float = 1e-7
     corrections: int = 3
+    curvature: bool = True
+    curvature_floor: float = 1e-12
+    reuse_curvature: bool = True
+    curvature_refresh: float = 1e-2
+    active_set_passes: int = 4
+    feasibility_tol: float = 1e-9
     codegen: bool = False
     fallback: bool = True
 
@@ -72,9 +94,11 @@ def _judge(new: NDArray, old: NDArray, allowed: NDArray) -> int:
 
     Levels are compared from the highest: a level that rises above ``allowed`` (its best value so
     far plus its tolerance delta_j, the rule of the IPOPT path) rejects the step; a level that
-    improves accepts it; a level within its window defers to the levels below it.
+    improves accepts it; a level within its window defers to the levels below it. Changes
+    within ``1e-13`` relative (a few hundred round-offs of a sum of squares) count as none: a
+    wider window would let a lower level block a higher one's last digits.
     """
-    eps = 1e-14 + 1e-10 * np.abs(old)
+    eps = 1e-16 + 1e-13 * np.abs(old)
     for j in range(len(new)):
         if new[j] > old[j] + eps[j] and new[j] > allowed[j]:
             return -1
@@ -83,8 +107,61 @@ def _judge(new: NDArray, old: NDArray, allowed: NDArray) -> int:
     return 0
 
 
+@dataclass
+class _Point:
+    """Everything evaluated at one posture."""
+
+    q: NDArray[np.float64]
+    levels: list[LinearisedLevel]
+    eq: NDArray[np.float64]  # (n_eq,) equality residuals
+    eq_jac: NDArray[np.float64]
+    ineq: NDArray[np.float64]  # (n_ineq,) c(q) - lower, >= 0 when satisfied
+    ineq_jac: NDArray[np.float64]
+
+    @property
+    def objectives(self) -> NDArray[np.float64]:
+        return np.array([lv.residual @ lv.residual for lv in self.levels])
+
+    @property
+    def violation(self) -> float:
+        return float(self.eq @ self.eq + np.sum(np.minimum(self.ineq, 0.0) ** 2))
+
+    def merit(self) -> NDArray[np.float64]:
+        """(violation, F_1, ..., F_K): what the lexicographic judge compares."""
+        return np.concatenate([[self.violation], self.objectives])
+
+    def max_violation(self) -> float:
+        parts = [np.abs(self.eq), np.maximum(-self.ineq, 0.0)]
+        return float(max((float(x.max()) for x in parts if x.size), default=0.0))
+
+
+class _BufferedFunction:
+    """A CasADi Function evaluated into preallocated NumPy arrays (CasADi's buffer API)."""
+
+    def __init__(self, f: ca.Function):
+        self._buffer, self._eval = f.buffer()
+        self.inputs = [np.zeros(f.numel_in(i)) for i in range(f.n_in())]
+        for i, arr in enumerate(self.inputs):
+            self._buffer.set_arg(i, memoryview(arr))  # type: ignore[call-arg,arg-type]
+        self.outputs = []
+        for i in range(f.n_out()):
+            rows, cols = f.size_out(i)
+            out = np.zeros(rows * cols)
+            self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
+            self.outputs.append((out, rows, cols))
+
+    def __call__(self, *args: NDArray) -> list[NDArray]:
+        for buf, value in zip(self.inputs, args):
+            buf[:] = value
+        self._eval()
+        res = []
+        for out, rows, cols in self.outputs:
+            res.append(out.reshape(cols, rows).T.copy())  # (rows, cols); CasADi is column-major
+        return res
+
+
 class HierarchicalGaussNewton:
-    """Prioritised IK by hierarchical Gauss-Newton; same ``solve`` interface as IPOPT's solver."""
+    """Prioritised IK by hierarchical Newton; same ``solve`` interface as IPOPT's solver."""
 
     name = "lexicographic-gn"
 
@@ -102,34 +179,46 @@ class HierarchicalGaussNewton:
         self.settings = settings or GaussNewtonSettings()
         self.ipopt_settings = ipopt_settings or IpoptSettings()
         self.kin = kinematics or Kinematics(model)
-        cons = hierarchy.constraints
-        self.needs_ipopt = bool(cons.inequalities) or (cons.point_constraints and bool(model.point_constraints))
         sym = symbolic_levels(self.kin, hierarchy)
+        q = sym.q
         outputs = []
+        weighted = []
         for level_terms in sym.terms:
             r = ca.vertcat(*[t.residual for t in level_terms if t.residual.numel()])
             w = ca.vertcat(*[t.weights for t in level_terms if t.residual.numel()])
             r_weighted = ca.sqrt(w) * r
-            outputs += [ca.densify(r_weighted), ca.densify(ca.jacobian(r_weighted, sym.q))]
-        f = ca.Function("casmocap_gn_levels", [sym.q, sym.p], outputs)
-        self._levels_fn = compile_function(f) if self.settings.codegen else f
+            weighted.append(r_weighted)
+            outputs += [ca.densify(r_weighted), ca.densify(ca.jacobian(r_weighted, q))]
+        cons = hierarchy.constraints
+        h = self.kin.point_constraint_residuals(q) if cons.point_constraints and model.point_constraints else ca.SX(0, 1)
+        ineq = [ca.vec(c.function(self.kin, q)) - c.lower for c in cons.inequalities]
+        c_all = ca.vertcat(*ineq) if ineq else ca.SX(0, 1)
+        outputs += [ca.densify(h), ca.densify(ca.jacobian(h, q)), ca.densify(c_all), ca.densify(ca.jacobian(c_all, q))]
+        f = ca.Function("casmocap_gn_levels", [q, sym.p], outputs)
         self.n_levels = len(sym.terms)
-        # CasADi's buffer API evaluates into preallocated NumPy arrays (no DM conversions)
-        self._buffer, self._eval = self._levels_fn.buffer()
-        self._q_in = np.zeros(model.n_q)
-        self._p_in = np.zeros(sym.p.shape[0])
-        self._buffer.set_arg(0, memoryview(self._q_in))  # type: ignore[call-arg,arg-type]
-        self._buffer.set_arg(1, memoryview(self._p_in))  # type: ignore[call-arg,arg-type]
-        self._outs = []
-        for i in range(f.n_out()):
-            rows, cols = f.size_out(i)
-            out = np.zeros(rows * cols)
-            self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
-            self._outs.append((out, rows, cols))
+        # residual curvature sum_i u_i hess(r_i) of the levels whose residuals are nonlinear in q
+        self._curved: list[int] = []
+        curvatures = []
+        u_parts = []
+        for k, rw in enumerate(weighted):
+            u = ca.SX.sym(f"u{k}", rw.shape[0])
+            s_k = ca.hessian(ca.dot(u, rw), q)[0] if rw.shape[0] else ca.SX(model.n_q, model.n_q)
+            if self.settings.curvature and s_k.nnz() > 0:
+                self._curved.append(k)
+                curvatures.append(ca.densify(s_k))
+                u_parts.append(u)
+        compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
+        self._levels_fn = _BufferedFunction(compile_(f))
+        self._curv_fn = None
+        if self._curved:
+            fc = ca.Function("casmocap_gn_curvature", [q, sym.p, ca.vertcat(*u_parts)], curvatures)
+            self._curv_fn = _BufferedFunction(compile_(fc))
         self._lb, self._ub = solver_bounds(model, hierarchy)
         self._fixed = self._lb >= self._ub
         self._ipopt: LexicographicSolver | None = None
         self._reach = ReachCheck(hierarchy, sym)
+        self._eye = np.eye(model.n_q)
+        self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
 
     # -- helpers ----------------------------------------------------------------------------------
     def _ipopt_solver(self) -> LexicographicSolver:
@@ -138,138 +227,166 @@ class HierarchicalGaussNewton:
         return self._ipopt
 
     def reset_warm_start(self) -> None:
+        self._last_curvature = None
         if self._ipopt is not None:
             self._ipopt.reset_warm_start()
 
     def active_limits(self, q: NDArray, tol: float = 1e-6) -> tuple[str, ...]:
         return limits_hit(self.model, self._lb, self._ub, q, tol)
 
-    def _evaluate(self, q: NDArray, p: NDArray) -> tuple[list[NDArray], list[NDArray]]:
-        self._q_in[:] = q
-        self._p_in[:] = p
-        self._eval()
-        rs = [self._outs[2 * k][0].copy() for k in range(self.n_levels)]
-        js = []
-        for k in range(self.n_levels):
-            out, rows, cols = self._outs[2 * k + 1]
-            js.append(out.reshape(cols, rows).T.copy())  # CasADi stores column-major
-        return rs, js
+    def _evaluate(self, q: NDArray, p: NDArray) -> _Point:
+        out = self._levels_fn(q, p)
+        levels = [LinearisedLevel(out[2 * k][:, 0], out[2 * k + 1]) for k in range(self.n_levels)]
+        eq, eq_jac, ineq, ineq_jac = out[2 * self.n_levels:]
+        return _Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac)
 
-    def _step(self, rs: list[NDArray], js: list[NDArray], free: NDArray[np.bool_], lam: float) -> NDArray:
-        """Hierarchical damped least-squares step on the free variables."""
-        n = int(free.sum())
-        dq = np.zeros(n)
-        basis = np.eye(n)  # orthonormal basis of the directions still free for lower levels
-        for r, jac in zip(rs, js):
-            if basis.shape[1] == 0:
+    def _curvature(self, point: _Point, p: NDArray) -> dict[int, NDArray]:
+        """Residual curvature of the levels whose objective is not (near) zero at this point."""
+        if self._curv_fn is None:
+            return {}
+        floor = self.settings.curvature_floor
+        u = np.concatenate([point.levels[k].residual for k in self._curved])
+        values = self._curv_fn(point.q, p, u)
+        return {
+            k: s_k for k, s_k in zip(self._curved, values)
+            if point.levels[k].residual @ point.levels[k].residual > floor
+        }
+
+    @staticmethod
+    def _attach(point: _Point, cached: tuple[NDArray, dict[int, NDArray]] | None) -> None:
+        for k, s_k in (cached[1] if cached else {}).items():
+            point.levels[k].curvature = s_k
+
+    def _step(self, point: _Point, lam: float, levels: list[LinearisedLevel] | None = None) -> NDArray:
+        """The hierarchical step with the level-0 active set (bounds, equalities, inequalities)."""
+        q = point.q
+        levels = point.levels if levels is None else levels
+        free = ~self._fixed
+        dq0 = np.zeros_like(q)
+        active = np.zeros(point.ineq.size, dtype=bool)
+        dq = dq0
+        for _ in range(self.settings.active_set_passes):
+            rows = [point.eq_jac, point.ineq_jac[active]]
+            rhs = [-point.eq, -point.ineq[active]]
+            eq_rows = np.vstack(rows) if point.eq.size or active.any() else None
+            dq = hierarchical_step(
+                levels, self._eye[:, free], dq0, lam, self.settings.rank_tol,
+                eq_rows, np.concatenate(rhs) if eq_rows is not None else None,
+            )
+            q_new = q + dq
+            below = free & (q_new < self._lb)
+            above = free & (q_new > self._ub)
+            crossing = (point.ineq + point.ineq_jac @ dq < -self.settings.feasibility_tol) & ~active
+            if not (below.any() or above.any() or crossing.any()):
                 break
-            if r.size == 0:
-                continue
-            a = jac[:, free] @ basis
-            b = r + jac[:, free] @ dq
-            ata = a.T @ a
-            evals, evecs = np.linalg.eigh(ata)
-            top = max(float(evals[-1]), 1e-300)
-            coef = 1.0 / (evals + lam * top + 1e-300)
-            z = -(evecs * coef) @ (evecs.T @ (a.T @ b))
-            dq = dq + basis @ z
-            null = evals <= (self.settings.rank_tol**2) * top
-            basis = basis @ evecs[:, null]
-        out = np.zeros(len(free))
-        out[free] = dq
-        return out
+            dq0[below] = self._lb[below] - q[below]
+            dq0[above] = self._ub[above] - q[above]
+            free = free & ~below & ~above
+            active |= crossing
+        return dq
 
     # -- solve ------------------------------------------------------------------------------------
     def solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
-        if self.needs_ipopt:
-            return self._ipopt_solver().solve(frame, q_initial)
         t0 = time.perf_counter()
         st = self.settings
         p = task_parameters(self.model, self.hierarchy, frame)
-        q = np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub)
-        rs, js = self._evaluate(q, p)
-        f = np.array([r @ r for r in rs])
+        point = self._evaluate(np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub), p)
+        merit = point.merit()
+        best = merit.copy()
+        levels = self.hierarchy.levels
         lam = st.damping
-        f_best = f.copy()
-        hierarchy_levels = self.hierarchy.levels
-
-        def deltas(values: NDArray) -> NDArray:
-            return np.array([lv.delta(float(v)) for lv, v in zip(hierarchy_levels, values)])
-
         converged = False
         iterations = 0
+        # the curvature changes slowly with the posture: it is kept (also across frames) and
+        # evaluated afresh where the posture moved by more than curvature_refresh since, or where
+        # the steps stop shrinking fast (a lagged curvature shows as linear convergence)
+        cached = self._last_curvature if st.reuse_curvature else None
+        previous_step = np.inf
+        floor_steps = 0
         while iterations < st.max_iter:
             iterations += 1
-            grads = [jac.T @ r for r, jac in zip(rs, js)]
-            free = ~self._fixed
-            dq = np.zeros_like(q)
-            for _ in range(3):  # active set: fix variables at a bound that the step pushes out
-                dq = self._step(rs, js, free, lam)
-                at_lb = free & (q <= self._lb) & (dq < 0)
-                at_ub = free & (q >= self._ub) & (dq > 0)
-                if not (at_lb.any() or at_ub.any()):
-                    break
-                free = free & ~at_lb & ~at_ub
+            if self._curv_fn is not None and (
+                cached is None or np.max(np.abs(point.q - cached[0])) > st.curvature_refresh
+            ):
+                cached = (point.q.copy(), self._curvature(point, p))
+            self._attach(point, cached)
+            dq = self._step(point, lam)
             biggest = float(np.max(np.abs(dq))) if dq.size else 0.0
-            if biggest > st.max_step:
-                dq *= st.max_step / biggest
-            q_new = np.clip(q + dq, self._lb, self._ub)
-            rs_new, js_new = self._evaluate(q_new, p)
-            f_new = np.array([r @ r for r in rs_new])
-            allowed = f_best + deltas(f_best)
-            verdict = _judge(f_new, f, allowed)
-            if verdict < 0:
-                # second-order correction: a lower level's step, taken in the null space of the
-                # linearised higher levels, raises them at second order; one Gauss-Newton step
-                # on the levels it spoiled restores them before the step is judged again
-                q_corr, rs_corr, js_corr, f_corr = q_new, rs_new, js_new, f_new
-                for _ in range(st.corrections):
-                    spoiled = np.flatnonzero(f_corr > allowed)
-                    if not spoiled.size or spoiled[0] >= self.n_levels - 1:
-                        break
-                    top = int(spoiled.max()) + 1
-                    dq_corr = self._step(rs_corr[:top], js_corr[:top], free, st.damping)
-                    q_corr = np.clip(q_corr + dq_corr, self._lb, self._ub)
-                    rs_corr, js_corr = self._evaluate(q_corr, p)
-                    f_corr = np.array([r @ r for r in rs_corr])
-                    if _judge(f_corr, f, allowed) > 0:
-                        q_new, rs_new, js_new, f_new = q_corr, rs_corr, js_corr, f_corr
-                        dq = q_corr - q
-                        verdict = 1
-                        break
-            if verdict == 0:
+            if (
+                cached is not None and biggest > st.step_tol and biggest > 0.25 * previous_step
+                and not np.array_equal(cached[0], point.q)
+            ):
+                cached = (point.q.copy(), self._curvature(point, p))
+                self._attach(point, cached)
+                dq = self._step(point, lam)
+                biggest = float(np.max(np.abs(dq))) if dq.size else 0.0
+            previous_step = biggest
+            feasible = point.max_violation() <= st.feasibility_tol
+            if biggest <= st.step_tol and feasible:
                 converged = True
                 break
-            if verdict > 0:
-                f_best = np.minimum(f_best, f_new)
-                small_change = np.all(np.abs(f_new - f) <= st.objective_rtol * np.maximum(f, 1e-30))
-                q, rs, js, f = q_new, rs_new, js_new, f_new
-                lam = max(lam / 10.0, st.damping)
-                if np.max(np.abs(dq)) < st.step_tol or small_change:
+            if biggest < st.stationary_step and feasible:
+                # below what the objectives resolve (their round-off hides a decrease of order
+                # curvature * dq^2), the quadratic model is exact to O(dq^3): take the step
+                floor_steps += 1
+                point = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)
+                merit = point.merit()
+                best = np.minimum(best, merit)
+                if floor_steps >= 3:
                     converged = True
                     break
+                continue
+            if biggest > st.max_step:
+                dq *= st.max_step / biggest
+            new = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)
+            new_merit = new.merit()
+            allowed = best + np.concatenate(
+                [[st.feasibility_tol**2], [lv.delta(float(v)) for lv, v in zip(levels, best[1:])]]
+            )
+            verdict = _judge(new_merit, merit, allowed)
+            if verdict < 0:
+                # second-order correction: a lower level's step, taken in the null space of the
+                # linearised higher levels, raises them at second order; a step on the levels it
+                # spoiled (constraints first) restores them before the step is judged again
+                corr = new
+                for _ in range(st.corrections):
+                    spoiled = np.flatnonzero(corr.merit() > allowed)
+                    if not spoiled.size or spoiled[0] >= self.n_levels:
+                        break
+                    top = int(spoiled.max())  # merit index j is level j (0: constraints)
+                    dq_corr = self._step(corr, st.damping, corr.levels[:top])
+                    corr = self._evaluate(np.clip(corr.q + dq_corr, self._lb, self._ub), p)
+                    if _judge(corr.merit(), merit, allowed) > 0:
+                        new, new_merit, verdict = corr, corr.merit(), 1
+                        break
+            if verdict >= 0:
+                best = np.minimum(best, new_merit)
+                point, merit = new, new_merit
+                lam = max(lam / 10.0, st.damping)
             else:
                 lam = min(lam * 10.0, 1e6)
-                if lam >= 1e6 or biggest < st.step_tol:
-                    converged = biggest < st.step_tol and all(np.linalg.norm(g) < 1e-8 for g in grads[:1])
+                if lam >= 1e6:
                     break
-        flags: list[str] = []
+        q = point.q
+        self._last_curvature = cached if converged else None
         if not converged and st.fallback:
             result = self._ipopt_solver().solve(frame, q)
-            flags = ["fallback", *result.flags]
             wall = (time.perf_counter() - t0) * 1e3
-            return replace(result, iterations=result.iterations + iterations, wall_ms=wall, flags=tuple(dict.fromkeys(flags)))
+            return replace(
+                result, iterations=result.iterations + iterations, wall_ms=wall,
+                flags=tuple(dict.fromkeys(["fallback", *result.flags])),
+            )
         status = "GN_Converged" if converged else "GN_Maximum_Iterations"
-        levels = tuple(LevelStats(float(fk), status, converged, iterations) for fk in f)
+        levels_stats = tuple(LevelStats(float(fk), status, converged, iterations) for fk in point.objectives)
+        flags: list[str] = []
         if not converged:
             flags.append("failed")
         flags.extend(self._reach.flags(q, p))
         if self.active_limits(q):
             flags.append("limit_active")
         wall = (time.perf_counter() - t0) * 1e3
-        return IKResult(q, converged, status, iterations, wall, levels, tuple(dict.fromkeys(flags)))
+        return IKResult(q, converged, status, iterations, wall, levels_stats, tuple(dict.fromkeys(flags)))
 
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """F_1..F_K at posture q for this frame."""
-        rs, _ = self._evaluate(np.asarray(q, dtype=float), task_parameters(self.model, self.hierarchy, frame))
-        return np.array([r @ r for r in rs])
+        return self._evaluate(np.asarray(q, dtype=float), task_parameters(self.model, self.hierarchy, frame)).objectives

@@ -1,0 +1,109 @@
+"""The step of the hierarchical Newton path: lexicographic least squares with active constraints.
+
+Given, at the current posture ``q``, every level's weighted residual ``r_k`` (m_k,), its Jacobian
+``J_k`` (m_k, n_q) and optionally its residual curvature ``S_k = sum_i r_ki * hess(r_ki)`` (n_q, n_q),
+the quadratic model of level ``k``'s objective ``F_k = ||r_k||^2`` around ``q`` is::
+
+    F_k(q + dq) ~ F_k + 2 g_k' dq + dq' H_k dq,   g_k = J_k' r_k,   H_k = J_k' J_k + S_k
+
+The step minimises the models in priority order: level 0 (active constraints, linearised, as
+equalities ``A dq = b``), then level 1 in the null space of level 0, level 2 in the null space of
+levels 0 and 1, and so on. A level's null space is spanned by the eigenvectors of its projected
+``J_k' J_k`` whose eigenvalues are negligible (below ``rank_tol**2`` times the largest): the
+directions in which its residuals do not change to first order, which it leaves to the levels
+below. In the other directions (its range) the level takes a Newton step on ``H_k`` when its
+curvature is given (quadratic convergence where its optimum is not zero, as on real marker data),
+else a Gauss-Newton step.
+
+The range/null split is first order on purpose. Second-order terms in the null space (the
+hierarchical Newton method of Pfeiffer, Escande, Gergondet & Kheddar, IEEE Trans. Control Syst.
+Technol. 2023, includes them) come from the residuals, i.e. from marker noise and model mismatch:
+letting them claim a direction would let noise override a lower level's task there. What they
+cost the higher level is bounded by its tolerance delta_j, which the solver's step acceptance
+checks. Negative curvature (far from an optimum) is flipped to its magnitude, and each level's
+step is Levenberg-Marquardt damped by ``lam`` times its largest curvature.
+
+Written by hand: the hierarchical least-squares solvers of the literature (lexls, the NIPM-HLSP
+code) are C++ libraries without Python packages, and the problems here are small (n_q <= ~60).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass
+class LinearisedLevel:
+    """One level at the current posture: residual (m,), Jacobian (m, n_q), curvature or None."""
+
+    residual: NDArray[np.float64]
+    jacobian: NDArray[np.float64]
+    curvature: NDArray[np.float64] | None = None
+
+
+def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, NDArray]:
+    """Least-norm least-squares solution of ``a z = b`` and an orthonormal basis of null(a)."""
+    u, s, vt = np.linalg.svd(a, full_matrices=True)
+    top = float(s[0]) if s.size else 0.0
+    rank = int(np.sum(s > rank_tol * top)) if top > 0 else 0
+    z = vt[:rank].T @ ((u[:, :rank].T @ b) / s[:rank])
+    return z, vt[rank:].T
+
+
+def hierarchical_step(
+    levels: list[LinearisedLevel],
+    basis: NDArray[np.float64],
+    dq0: NDArray[np.float64],
+    lam: float,
+    rank_tol: float,
+    eq_rows: NDArray[np.float64] | None = None,
+    eq_rhs: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """One hierarchical (Gauss-)Newton step.
+
+    Args:
+        levels: the levels, highest priority first.
+        basis: (n_q, m) orthonormal columns spanning the variables the step may move (the free
+            variables); the other components of the step are those of ``dq0``.
+        dq0: (n_q,) prescribed part of the step (e.g. moves of variables onto their bounds).
+        lam: Levenberg-Marquardt damping relative to each level's largest curvature.
+        rank_tol: relative singular-value threshold of the null spaces.
+        eq_rows: (n_eq, n_q) active level-0 constraints, linearised: ``eq_rows @ dq = eq_rhs``.
+        eq_rhs: (n_eq,).
+
+    Returns:
+        dq: (n_q,) the step [rad, m].
+    """
+    dq = dq0.copy()
+    if eq_rows is not None and eq_rows.shape[0] and basis.shape[1]:
+        assert eq_rhs is not None
+        z, null = min_norm_solve(eq_rows @ basis, eq_rhs - eq_rows @ dq, rank_tol)
+        dq = dq + basis @ z
+        basis = basis @ null
+    for level in levels:
+        if basis.shape[1] == 0:
+            break
+        r, jac = level.residual, level.jacobian
+        if r.size == 0:
+            continue
+        jb = jac @ basis
+        gp = basis.T @ (jac.T @ (r + jac @ dq))
+        evals, evecs = np.linalg.eigh(jb.T @ jb)
+        top = float(evals[-1])
+        if top <= 0.0:
+            continue  # the level does not depend on the free directions
+        observed = evals > rank_tol**2 * top
+        rng = evecs[:, observed]
+        if level.curvature is None:
+            z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
+        else:
+            gp = gp + basis.T @ (level.curvature @ dq)
+            sb = basis.T @ level.curvature @ basis
+            h_evals, h_vecs = np.linalg.eigh(rng.T @ (jb.T @ jb + sb) @ rng)
+            z = -(rng @ (h_vecs / (np.abs(h_evals) + lam * top))) @ (h_vecs.T @ (rng.T @ gp))
+        dq = dq + basis @ z
+        basis = basis @ evecs[:, ~observed]
+    return dq

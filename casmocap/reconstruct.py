@@ -27,6 +27,7 @@ from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories, Motion
 from casmocap.tasks import CoordinateTask, FrameData, PostureTask
+from casmocap.threads import single_threaded
 
 #: ``ipopt``: one IPOPT NLP per level (the reference formulation); ``gauss-newton``: the
 #: hierarchical Gauss-Newton fast path, IPOPT where it does not converge or where level 0 has
@@ -163,6 +164,7 @@ class TrialReconstructor:
             elif isinstance(task, PostureTask) and task.weight > 0:
                 self._held.update(task.selected(model))
         self._used_idx = np.array([model.marker_names.index(m) for m in self._used], dtype=int)
+        self._unobserved_cache: tuple[bytes, tuple[str, ...]] | None = None
 
     # -- initialisation ---------------------------------------------------------------------------
     def _root_fit(self, frame: FrameData, q: NDArray) -> NDArray:
@@ -218,6 +220,19 @@ class TrialReconstructor:
         Raises:
             MarkerError: none of the hierarchy's markers is in the data.
         """
+        with single_threaded():
+            return self._run(trajectories, start=start, end=end, targets=targets, progress=progress, q_initial=q_initial)
+
+    def _run(
+        self,
+        trajectories: MarkerTrajectories,
+        *,
+        start: float | None,
+        end: float | None,
+        targets: Callable[[int, float], Mapping[str, Any]] | None,
+        progress: bool,
+        q_initial: NDArray | None,
+    ) -> Reconstruction:
         traj = trajectories.slice_time(start, end)
         absent = tuple(m for m in self._used if m not in traj.names)
         if len(absent) == len(self._used):
@@ -228,17 +243,41 @@ class TrialReconstructor:
             )
         unused = tuple(m for m in traj.names if m not in self._used)
         data = traj.select(self.model.marker_names).positions  # (n_frames, n_model_markers, 3)
-        names = self.model.marker_names
+        self.solver.reset_warm_start()
+        qs, records = self._solve_frames(data, traj.times, targets, q_initial, progress)
+        qs = _unwrap(self.model, qs)
         n = traj.n_frames
-        qs = np.zeros((n, self.model.n_q))
+        values = self.kin.all_coordinates(qs) if n else np.zeros((0, len(self.model.coordinates)))
+        motion = Motion(self.model.coordinate_names, traj.times, values, None)
+        return Reconstruction(motion, qs, tuple(records), absent, unused, self.setup_seconds)
+
+    def _solve_frames(
+        self,
+        data: NDArray,
+        times: NDArray,
+        targets: Callable[[int, float], Mapping[str, Any]] | None,
+        q_initial: NDArray | None,
+        progress: bool,
+        first: int = 0,
+    ) -> tuple[NDArray, list[FrameRecord]]:
+        """Solve frames ``first..`` of ``data`` (n_frames, n_model_markers, 3) in order.
+
+        Each frame starts from the last good posture extrapolated by its velocity (the last two
+        good frames when they are consecutive); the hold-posture tasks refer to the last good
+        posture itself.
+        """
+        names = self.model.marker_names
+        n = data.shape[0]
+        qs = np.zeros((n - first, self.model.n_q))
         records: list[FrameRecord] = []
         q_good = None if q_initial is None else np.asarray(q_initial, dtype=float)
+        q_before: NDArray | None = None
         lb, ub = self.model.q_bounds()
         free = lb < ub
-        self.solver.reset_warm_start()
-        for i in range(n):
+        self._unobserved_cache = None
+        for i in range(first, n):
             frame = FrameData(
-                dict(zip(names, data[i])), dict(targets(i, float(traj.times[i])) if targets else {}),
+                dict(zip(names, data[i])), dict(targets(i, float(times[i])) if targets else {}),
                 q_good,
             )
             t0 = time.perf_counter()
@@ -246,22 +285,24 @@ class TrialReconstructor:
             if q_good is None:
                 q_start = self._root_fit(frame, self.model.default_q())
                 notes.append("root_fit")
+            elif q_before is not None:
+                q_start = 2.0 * q_good - q_before
             else:
                 q_start = q_good
             result = self.solver.solve(frame, q_start)
             wall = (time.perf_counter() - t0) * 1e3
-            qs[i] = result.q
+            qs[i - first] = result.q
             if result.success:
+                q_before = q_good
                 q_good = result.q
-            records.append(self._record(i, float(traj.times[i]), result, data[i], wall, free, notes))
+            else:
+                q_before = None
+            records.append(self._record(i, float(times[i]), result, data[i], wall, free, notes))
             if progress:
-                _progress(i + 1, n)
+                _progress(i + 1 - first, n - first)
         if progress:
             sys.stderr.write("\n")
-        qs = _unwrap(self.model, qs)
-        values = self.kin.all_coordinates(qs) if n else np.zeros((0, len(self.model.coordinates)))
-        motion = Motion(self.model.coordinate_names, traj.times, values, None)
-        return Reconstruction(motion, qs, tuple(records), absent, unused, self.setup_seconds)
+        return qs, records
 
     def _record(
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,
@@ -282,7 +323,12 @@ class TrialReconstructor:
             worst = ""
         rows = np.zeros(len(self.model.markers), dtype=bool)
         rows[self._used_idx[vis]] = True
-        unobserved = _unobserved(self.kin, result.q, rows, free)
+        # the DOF left unobserved change with the visible markers, not with the posture (a
+        # posture-dependent rank loss needs a degenerate marker layout): evaluated per pattern
+        key = rows.tobytes()
+        if self._unobserved_cache is None or self._unobserved_cache[0] != key:
+            self._unobserved_cache = (key, _unobserved(self.kin, result.q, rows, free))
+        unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
         if set(unobserved) - self._held:
             flags.append("underdetermined")

@@ -20,8 +20,9 @@ hierarchical Newton method of Pfeiffer, Escande, Gergondet & Kheddar, IEEE Trans
 Technol. 2023, includes them) come from the residuals, i.e. from marker noise and model mismatch:
 letting them claim a direction would let noise override a lower level's task there. What they
 cost the higher level is bounded by its tolerance delta_j, which the solver's step acceptance
-checks. Negative curvature (far from an optimum) is flipped to its magnitude, and each level's
-step is Levenberg-Marquardt damped by ``lam`` times its largest curvature.
+checks. Where the curvature makes a level's model concave or much flatter than Gauss-Newton's
+(ill-conditioned levels, far from an optimum) the level takes the Gauss-Newton step instead. Each
+level's step is Levenberg-Marquardt damped by ``lam`` times its largest curvature.
 
 Written by hand: the hierarchical least-squares solvers of the literature (lexls, the NIPM-HLSP
 code) are C++ libraries without Python packages, and the problems here are small (n_q <= ~60).
@@ -97,13 +98,17 @@ def hierarchical_step(
             continue  # the level does not depend on the free directions
         observed = evals > rank_tol**2 * top
         rng = evecs[:, observed]
-        if level.curvature is None:
+        z: NDArray | None = None
+        if level.curvature is not None:
+            gn = evals[observed]
+            g_newton = gp + basis.T @ (level.curvature @ dq)
+            h_evals, h_vecs = np.linalg.eigh(rng.T @ (jb.T @ jb + basis.T @ level.curvature @ basis) @ rng)
+            # Newton where the curvature keeps the model convex; where it makes the model much
+            # flatter than Gauss-Newton's (or concave), its step is no better than a guess
+            if h_evals[0] >= 0.1 * gn[0]:
+                z = -(rng @ (h_vecs / (h_evals + lam * top))) @ (h_vecs.T @ (rng.T @ g_newton))
+        if z is None:
             z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
-        else:
-            gp = gp + basis.T @ (level.curvature @ dq)
-            sb = basis.T @ level.curvature @ basis
-            h_evals, h_vecs = np.linalg.eigh(rng.T @ (jb.T @ jb + sb) @ rng)
-            z = -(rng @ (h_vecs / (np.abs(h_evals) + lam * top))) @ (h_vecs.T @ (rng.T @ gp))
         dq = dq + basis @ z
         basis = basis @ evecs[:, ~observed]
     return dq

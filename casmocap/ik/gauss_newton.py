@@ -43,6 +43,7 @@ from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.tasks import FrameData
+from casmocap.threads import single_threaded
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,9 @@ class GaussNewtonSettings:
 
     Attributes:
         max_iter: iteration cap per frame; then IPOPT takes over.
-        step_tol: converged when the largest step component is below this [rad or m].
+        step_tol: converged when the largest step component is below this [rad or m]; that last
+            step is taken (with quadratic convergence the posture is then within about
+            step_tol**2 of the optimum; with a lagged curvature within a quarter of step_tol).
         stationary_step: steps below this are taken without judging them by the objectives
             (whose round-off cannot resolve them); three such steps end the iterations [rad or m].
         max_step: cap on the largest step component per iteration [rad or m].
@@ -73,7 +76,7 @@ class GaussNewtonSettings:
     """
 
     max_iter: int = 30
-    step_tol: float = 1e-9
+    step_tol: float = 1e-8
     stationary_step: float = 1e-6
     max_step: float = 0.5
     damping: float = 1e-10
@@ -82,7 +85,7 @@ class GaussNewtonSettings:
     curvature: bool = True
     curvature_floor: float = 1e-12
     reuse_curvature: bool = True
-    curvature_refresh: float = 1e-2
+    curvature_refresh: float = 1e-4
     active_set_passes: int = 4
     feasibility_tol: float = 1e-9
     codegen: bool = False
@@ -287,6 +290,10 @@ class HierarchicalGaussNewton:
 
     # -- solve ------------------------------------------------------------------------------------
     def solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
+        with single_threaded():
+            return self._solve(frame, q_initial)
+
+    def _solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
         t0 = time.perf_counter()
         st = self.settings
         p = task_parameters(self.model, self.hierarchy, frame)
@@ -323,6 +330,9 @@ class HierarchicalGaussNewton:
             previous_step = biggest
             feasible = point.max_violation() <= st.feasibility_tol
             if biggest <= st.step_tol and feasible:
+                # the last step is below the tolerance: taken without evaluating its point (the
+                # objectives reported are those of the point before it, equal to ~1e-16)
+                point.q = np.clip(point.q + dq, self._lb, self._ub)
                 converged = True
                 break
             if biggest < st.stationary_step and feasible:
@@ -364,7 +374,7 @@ class HierarchicalGaussNewton:
                 point, merit = new, new_merit
                 lam = max(lam / 10.0, st.damping)
             else:
-                lam = min(lam * 10.0, 1e6)
+                lam = min(lam * 100.0, 1e6)
                 if lam >= 1e6:
                     break
         q = point.q

@@ -40,6 +40,7 @@ from casmocap.ik.codegen import compile_nlp
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.tasks import FrameData, TaskTerms, objective_of
+from casmocap.threads import single_threaded
 
 HessianKind = Literal["gauss-newton", "exact"]
 
@@ -268,6 +269,10 @@ class LexicographicSolver:
         self._warm = [None] * len(self._levels)
 
     def solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
+        with single_threaded():
+            return self._solve(frame, q_initial)
+
+    def _solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
         t0 = time.perf_counter()
         p_tasks = self.task_parameters(frame)
         q_prev = np.asarray(frame.q_previous if frame.q_previous is not None else q_initial, dtype=float)

@@ -1,0 +1,37 @@
+"""Single-threaded linear algebra for the per-frame solves.
+
+The matrices of one frame are small (about 200 x 40): a multi-threaded BLAS gains nothing on them
+and thrashes as soon as another process holds a core (measured: a single-level trial took 7x
+longer with OpenBLAS's default threads beside a CPU-bound process). Every solve therefore runs
+inside :func:`single_threaded`, whatever ``OPENBLAS_NUM_THREADS`` or ``OMP_NUM_THREADS`` say;
+parallelism comes from frames and trials in separate processes instead.
+
+Uses threadpoolctl (the scikit-learn project's library) to limit every BLAS/OpenMP pool loaded in
+the process (NumPy's and SciPy's OpenBLAS are separate libraries); its controller is built once per process (it inspects the loaded libraries, which
+costs about 0.3 ms), after which entering the limit costs about 10 us.
+"""
+
+from __future__ import annotations
+
+import functools
+from contextlib import AbstractContextManager
+
+from threadpoolctl import ThreadpoolController
+
+
+@functools.lru_cache(maxsize=1)
+def _controller() -> ThreadpoolController:
+    import scipy.linalg  # noqa: F401  - load SciPy's own OpenBLAS first, so that it is limited too
+
+    return ThreadpoolController()
+
+
+def single_threaded() -> AbstractContextManager[object]:
+    """Context manager: BLAS and OpenMP pools limited to one thread inside, restored after."""
+    return _controller().limit(limits=1)
+
+
+def blas_threads() -> int:
+    """The largest thread count of the BLAS pools loaded now (1 inside :func:`single_threaded`)."""
+    info = _controller().info()
+    return max((int(i["num_threads"]) for i in info if i.get("user_api") == "blas"), default=1)

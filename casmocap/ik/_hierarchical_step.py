@@ -79,10 +79,9 @@ def hierarchical_step(
         dq: (n_q,) the step [rad, m].
     """
     dq = dq0.copy()
-    if eq_rows is not None and eq_rows.shape[0] and basis.shape[1]:
-        assert eq_rhs is not None
-        z, null = min_norm_solve(eq_rows @ basis, eq_rhs - eq_rows @ dq, rank_tol)
-        dq = dq + basis @ z
+    if eq_rows is not None and eq_rhs is not None and eq_rows.shape[0] and basis.shape[1]:
+        z0, null = min_norm_solve(eq_rows @ basis, eq_rhs - eq_rows @ dq, rank_tol)
+        dq = dq + basis @ z0
         basis = basis @ null
     for level in levels:
         if basis.shape[1] == 0:

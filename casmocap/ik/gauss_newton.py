@@ -198,6 +198,15 @@ class HierarchicalGaussNewton:
         c_all = ca.vertcat(*ineq) if ineq else ca.SX(0, 1)
         outputs += [ca.densify(h), ca.densify(ca.jacobian(h, q)), ca.densify(c_all), ca.densify(ca.jacobian(c_all, q))]
         f = ca.Function("casmocap_gn_levels", [q, sym.p], outputs)
+        g_all = ca.vertcat(h, c_all)
+        self._cons_curv_fn = None
+        if g_all.numel():
+            v = ca.SX.sym("v", g_all.shape[0])
+            c_curv = ca.hessian(ca.dot(v, g_all), q)[0]
+            if c_curv.nnz():
+                self._cons_curv_fn = _BufferedFunction(
+                    ca.Function("casmocap_gn_constraint_curvature", [q, v], [ca.densify(c_curv)])
+                )
         self.n_levels = len(sym.terms)
         # residual curvature sum_i u_i hess(r_i) of the levels whose residuals are nonlinear in q
         self._curved: list[int] = []
@@ -268,14 +277,11 @@ class HierarchicalGaussNewton:
         dq0 = np.zeros_like(q)
         active = np.zeros(point.ineq.size, dtype=bool)
         dq = dq0
+        eq_rows = eq_rhs = None
         for _ in range(self.settings.active_set_passes):
-            rows = [point.eq_jac, point.ineq_jac[active]]
-            rhs = [-point.eq, -point.ineq[active]]
-            eq_rows = np.vstack(rows) if point.eq.size or active.any() else None
-            dq = hierarchical_step(
-                levels, self._eye[:, free], dq0, lam, self.settings.rank_tol,
-                eq_rows, np.concatenate(rhs) if eq_rows is not None else None,
-            )
+            eq_rows = np.vstack([point.eq_jac, point.ineq_jac[active]]) if point.eq.size or active.any() else None
+            eq_rhs = np.concatenate([-point.eq, -point.ineq[active]]) if eq_rows is not None else None
+            dq = hierarchical_step(levels, self._eye[:, free], dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
             q_new = q + dq
             below = free & (q_new < self._lb)
             above = free & (q_new > self._ub)
@@ -286,6 +292,25 @@ class HierarchicalGaussNewton:
             dq0[above] = self._ub[above] - q[above]
             free = free & ~below & ~above
             active |= crossing
+        if eq_rows is not None and self._cons_curv_fn is not None and levels and levels[0].residual.size:
+            # Newton on a curved constraint needs the constraint's curvature: the Hessian of the
+            # top level's Lagrangian adds -sum mu_i hess(c_i), with the multipliers mu of the
+            # level-0 rows at this step (the top level's model gradient = rows' mu)
+            top = levels[0]
+            grad = top.jacobian.T @ (top.residual + top.jacobian @ dq)
+            if top.curvature is not None:
+                grad = grad + top.curvature @ dq
+            mu = np.linalg.lstsq(eq_rows[:, free].T, grad[free], rcond=None)[0]
+            weights = np.zeros(point.eq.size + point.ineq.size)
+            weights[: point.eq.size] = mu[: point.eq.size]
+            weights[point.eq.size + np.flatnonzero(active)] = mu[point.eq.size:]
+            (c_curv,) = self._cons_curv_fn(q, weights)
+            base = top.curvature if top.curvature is not None else 0.0
+            lagrangian = LinearisedLevel(top.residual, top.jacobian, base - c_curv)
+            dq = hierarchical_step(
+                [lagrangian, *levels[1:]], self._eye[:, free], dq0, lam, self.settings.rank_tol,
+                eq_rows, eq_rhs,
+            )
         return dq
 
     # -- solve ------------------------------------------------------------------------------------

@@ -1,0 +1,179 @@
+"""The hierarchical Newton fast path on real residuals, with level-0 constraints, single-threaded.
+
+Properties, not golden numbers: on a model that does not fit its markers (an Arnold2013 subject's
+markers on the unscaled generic model, about 3 cm marker RMS) the fast path converges without
+IPOPT and reaches IPOPT's optimum or better; the default hierarchy's lower level leaves the marker
+objective at the single level's optimum; point constraints and inequalities hold; the curvature
+matches finite differences; the figures do not depend on the BLAS thread count.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+from _models import leg_model, random_q
+
+from casmocap.hierarchy import (
+    HardConstraints,
+    Hierarchy,
+    Inequality,
+    Level,
+    default_marker_hierarchy,
+    single_level,
+)
+from casmocap.ik.gauss_newton import HierarchicalGaussNewton
+from casmocap.ik.lexicographic import LexicographicSolver
+from casmocap.io import read_markers
+from casmocap.io.opensim_setup import read_ik_setup
+from casmocap.kinematics import Kinematics
+from casmocap.model.osim import load_osim
+from casmocap.reconstruct import TrialReconstructor
+from casmocap.tasks import MarkerTask, frame_data_from_markers
+from casmocap.threads import blas_threads, single_threaded
+
+N_FRAMES = 25
+
+
+@pytest.fixture(scope="module")
+def generic(data_dir):
+    folder = data_dir / "nimble-arnold2013-synthetic"
+    model = load_osim(folder / "unscaled_generic.osim")
+    markers = read_markers(folder / "subject01" / "trials" / "walk2" / "markers.trc")
+    used = [m for m in model.marker_names if m in markers.names]
+    return model, markers.slice_time(None, float(markers.times[N_FRAMES - 1])), used
+
+
+def test_fast_path_on_real_residuals_needs_no_fallback_and_reaches_ipopts_optimum(generic):
+    model, markers, used = generic
+    h = single_level(model, used)
+    fast = TrialReconstructor(model, h).run(markers)
+    slow = TrialReconstructor(model, h, method="ipopt").run(markers)
+    rms = np.array([r.marker_rms_mm for r in fast.records])
+    assert np.all(rms > 10.0)  # the generic model leaves centimetre residuals on every frame
+    assert all(r.success and "fallback" not in r.flags for r in fast.records)
+    f_fast = np.array([r.objectives[0] for r in fast.records])
+    f_slow = np.array([r.objectives[0] for r in slow.records])
+    assert np.all(f_fast <= f_slow * (1 + 1e-9))
+    np.testing.assert_allclose(fast.q, slow.q, atol=1e-4)
+
+
+def test_default_hierarchy_does_not_spend_the_marker_levels_tolerance(generic):
+    """Hold-posture acts only where the markers leave freedom: F_1 stays at the single level's."""
+    model, markers, used = generic
+    one = TrialReconstructor(model, single_level(model, used)).run(markers)
+    two = TrialReconstructor(model, default_marker_hierarchy(model, used)).run(markers)
+    assert all("fallback" not in r.flags for r in two.records)
+    f_one = np.array([r.objectives[0] for r in one.records])
+    f_two = np.array([r.objectives[0] for r in two.records])
+    # the level's tolerance would allow 1e-4 relative; the fast path keeps the optimum
+    np.testing.assert_allclose(f_two, f_one, rtol=1e-10)
+
+
+def test_curvature_equals_finite_differences_of_the_jacobian(generic):
+    model, markers, used = generic
+    solver = HierarchicalGaussNewton(model, single_level(model, used))
+    frame = frame_data_from_markers(markers.names, markers.positions[3])
+    from casmocap.hierarchy import task_parameters
+
+    p = task_parameters(model, solver.hierarchy, frame)
+    q = model.default_q() + np.random.default_rng(2).normal(0, 0.05, model.n_q)
+    point = solver._evaluate(q, p)
+    u = point.levels[0].residual
+    curvature = solver._curv_fn(q, p, u)[0]
+    h = 1e-6
+    for j in np.random.default_rng(3).choice(model.n_q, 6, replace=False):
+        e = np.zeros(model.n_q)
+        e[j] = h
+        jp = solver._evaluate(q + e, p).levels[0].jacobian
+        jm = solver._evaluate(q - e, p).levels[0].jacobian
+        column = (jp - jm).T @ u / (2 * h)
+        np.testing.assert_allclose(curvature[:, j], column, atol=1e-6 * max(1.0, np.abs(column).max()))
+
+
+def test_point_constraints_are_held_on_the_fast_path(data_dir):
+    folder = data_dir / "osim-core-ik-tests"
+    setup = read_ik_setup(folder / "setup_ik_abdbonepin.xml")
+    model = load_osim(setup.model_file)
+    markers = read_markers(setup.marker_file)
+    used = [m for m in model.marker_names if m in markers.names]
+    markers = markers.slice_time(None, float(markers.times[4]))
+    h = single_level(model, used)
+    fast = TrialReconstructor(model, h).run(markers)
+    slow = TrialReconstructor(model, h, method="ipopt").run(markers)
+    assert all(r.success and "fallback" not in r.flags for r in fast.records)
+    residual = np.asarray(Kinematics(model).point_constraint_residuals.map(len(fast.q))(fast.q.T))
+    assert np.abs(residual).max() <= 1e-9
+    f_fast = np.array([r.objectives[0] for r in fast.records])
+    f_slow = np.array([r.objectives[0] for r in slow.records])
+    assert np.all(f_fast <= f_slow * (1 + 1e-7))
+
+
+def _toe_height(kin: Kinematics, q: ca.SX) -> ca.SX:
+    return kin.marker_positions(q)[kin.model.marker_names.index("TOE"), 1]
+
+
+def test_inequalities_are_held_on_the_fast_path_and_match_ipopt():
+    """A floor under the toe: markers that put the toe below it leave the constraint active."""
+    model = leg_model()
+    kin = Kinematics(model)
+    rng = np.random.default_rng(4)
+    floor = Inequality("toe_above", _toe_height, lower=0.0)
+    h = Hierarchy(
+        (Level((MarkerTask("markers", model.marker_names),)),),
+        HardConstraints(inequalities=(floor,)),
+    )
+    fast = HierarchicalGaussNewton(model, h, kinematics=kin)
+    slow = LexicographicSolver(model, h, kinematics=kin)
+    toe = model.marker_names.index("TOE")
+    active = 0
+    for _ in range(5):
+        q_true = random_q(model, rng)
+        pos = kin.markers(q_true) + rng.normal(0, 2e-3, (len(model.markers), 3))
+        pos[:, 1] -= pos[toe, 1] + 0.03  # the measured toe 3 cm below the floor
+        frame = frame_data_from_markers(model.marker_names, pos)
+        a, b = fast.solve(frame, q_true), slow.solve(frame, q_true)
+        assert a.success and "fallback" not in a.flags
+        height = kin.markers(a.q)[toe, 1]
+        assert height >= -1e-9
+        active += height < 1e-6
+        assert a.objectives[0] <= b.objectives[0] * (1 + 1e-6) + 1e-12
+        np.testing.assert_allclose(a.q, b.q, atol=1e-4)
+    assert active == 5
+
+
+def test_single_threaded_limits_blas():
+    with single_threaded():
+        assert blas_threads() == 1
+
+
+_THREADS_SCRIPT = """
+import json, sys
+import numpy as np
+from casmocap.model.human import human
+from casmocap.reconstruct import TrialReconstructor
+from casmocap.synthetic import add_noise, markers_from_motion, walking
+model = human()
+motion = walking(model, 12, 100.0, 1.2, np.random.default_rng(0))
+markers = add_noise(markers_from_motion(model, motion), 0.004, np.random.default_rng(1))[0]
+result = TrialReconstructor(model).run(markers)
+print(json.dumps({"q": result.q.tolist(), "iterations": [r.iterations for r in result.records]}))
+"""
+
+
+def test_results_do_not_depend_on_the_blas_thread_count(repo_root):
+    runs = []
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
+        done = subprocess.run(
+            [sys.executable, "-c", _THREADS_SCRIPT], capture_output=True, text=True, env=env,
+            cwd=repo_root, check=True,
+        )
+        runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    assert runs[0]["iterations"] == runs[1]["iterations"]
+    assert np.array_equal(np.array(runs[0]["q"]), np.array(runs[1]["q"]))

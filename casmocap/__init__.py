@@ -43,6 +43,7 @@ from casmocap.tasks import (
     PointTask,
     PostureTask,
 )
+from casmocap.tracker import Tracker, TrackerResult
 
 __version__ = "0.1.0"
 
@@ -79,6 +80,8 @@ __all__ = [
     "Reconstruction",
     "Solver",
     "SolverError",
+    "Tracker",
+    "TrackerResult",
     "TrialReconstructor",
     "UnitsError",
     "UnsupportedElementError",

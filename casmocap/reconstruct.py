@@ -129,6 +129,18 @@ def _unobserved(kin: Kinematics, q: NDArray, rows: NDArray[np.bool_], free: NDAr
     return tuple(n for n in names if n in out)
 
 
+@dataclass
+class FrameState:
+    """What carries from frame to frame: the last good posture and the one before it.
+
+    The next frame starts from ``q_good`` extrapolated by its velocity (``2 q_good - q_before``
+    when the two good frames are consecutive); hold-posture tasks refer to ``q_good`` itself.
+    """
+
+    q_good: NDArray[np.float64] | None = None
+    q_before: NDArray[np.float64] | None = None
+
+
 class TrialReconstructor:
     """Reusable driver: one solver, many trials (the solver graph is built once)."""
 
@@ -165,6 +177,8 @@ class TrialReconstructor:
                 self._held.update(task.selected(model))
         self._used_idx = np.array([model.marker_names.index(m) for m in self._used], dtype=int)
         self._unobserved_cache: tuple[bytes, tuple[str, ...]] | None = None
+        lb, ub = model.q_bounds()
+        self._free = lb < ub
 
     # -- initialisation ---------------------------------------------------------------------------
     def _root_fit(self, frame: FrameData, q: NDArray) -> NDArray:
@@ -244,6 +258,7 @@ class TrialReconstructor:
         unused = tuple(m for m in traj.names if m not in self._used)
         data = traj.select(self.model.marker_names).positions  # (n_frames, n_model_markers, 3)
         self.solver.reset_warm_start()
+        self._unobserved_cache = None
         qs, records = self._solve_frames(data, traj.times, targets, q_initial, progress)
         qs = _unwrap(self.model, qs)
         n = traj.n_frames
@@ -260,49 +275,58 @@ class TrialReconstructor:
         progress: bool,
         first: int = 0,
     ) -> tuple[NDArray, list[FrameRecord]]:
-        """Solve frames ``first..`` of ``data`` (n_frames, n_model_markers, 3) in order.
-
-        Each frame starts from the last good posture extrapolated by its velocity (the last two
-        good frames when they are consecutive); the hold-posture tasks refer to the last good
-        posture itself.
-        """
-        names = self.model.marker_names
+        """Solve frames ``first..`` of ``data`` (n_frames, n_model_markers, 3) in order (see
+        :class:`FrameState` for the warm starts)."""
         n = data.shape[0]
         qs = np.zeros((n - first, self.model.n_q))
         records: list[FrameRecord] = []
-        q_good = None if q_initial is None else np.asarray(q_initial, dtype=float)
-        q_before: NDArray | None = None
-        lb, ub = self.model.q_bounds()
-        free = lb < ub
-        self._unobserved_cache = None
+        state = FrameState(None if q_initial is None else np.asarray(q_initial, dtype=float))
         for i in range(first, n):
-            frame = FrameData(
-                dict(zip(names, data[i])), dict(targets(i, float(times[i])) if targets else {}),
-                q_good,
-            )
-            t0 = time.perf_counter()
-            notes: list[str] = []
-            if q_good is None:
-                q_start = self._root_fit(frame, self.model.default_q())
-                notes.append("root_fit")
-            elif q_before is not None:
-                q_start = 2.0 * q_good - q_before
-            else:
-                q_start = q_good
-            result = self.solver.solve(frame, q_start)
-            wall = (time.perf_counter() - t0) * 1e3
+            result, record = self.step(state, i, float(times[i]), data[i], targets(i, float(times[i])) if targets else None)
             qs[i - first] = result.q
-            if result.success:
-                q_before = q_good
-                q_good = result.q
-            else:
-                q_before = None
-            records.append(self._record(i, float(times[i]), result, data[i], wall, free, notes))
+            records.append(record)
             if progress:
                 _progress(i + 1 - first, n - first)
         if progress:
             sys.stderr.write("\n")
         return qs, records
+
+    def step(
+        self, state: FrameState, i: int, t: float, positions: NDArray,
+        targets: Mapping[str, Any] | None = None, budget_ms: float | None = None,
+    ) -> tuple[IKResult, FrameRecord]:
+        """Solve one frame and advance ``state``: the unit of the trial loop and of the tracker.
+
+        Args:
+            state: the last good postures (updated in place).
+            i: frame index (for the record).
+            t: time [s].
+            positions: (n_model_markers, 3) [m] in ``model.marker_names`` order, NaN = missing.
+            targets: explicit task targets of this frame.
+            budget_ms: time limit of the solve (fast path only); a frame cut short is flagged
+                ``time_budget`` and the next frame still starts from it.
+        """
+        frame = FrameData(dict(zip(self.model.marker_names, positions)), dict(targets or {}), state.q_good)
+        t0 = time.perf_counter()
+        notes: list[str] = []
+        if state.q_good is None:
+            q_start = self._root_fit(frame, self.model.default_q())
+            notes.append("root_fit")
+        elif state.q_before is not None:
+            q_start = 2.0 * state.q_good - state.q_before
+        else:
+            q_start = state.q_good
+        if budget_ms is not None and isinstance(self.solver, HierarchicalGaussNewton):
+            result = self.solver.solve(frame, q_start, budget_ms=budget_ms - (time.perf_counter() - t0) * 1e3)
+        else:
+            result = self.solver.solve(frame, q_start)
+        wall = (time.perf_counter() - t0) * 1e3
+        if result.success or "time_budget" in result.flags:
+            state.q_before = state.q_good if result.success else None
+            state.q_good = result.q
+        else:
+            state.q_before = None
+        return result, self._record(i, t, result, positions, wall, self._free, notes)
 
     def _record(
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,

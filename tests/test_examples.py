@@ -20,7 +20,10 @@ def _run(script: str, *args: str) -> str:
 
 
 def test_every_example_is_tested():
-    tested = {"reconstruct_synthetic.py", "custom_hierarchy.py", "opensim_setup.py", "compare_methods.py"}
+    tested = {
+        "reconstruct_synthetic.py", "custom_hierarchy.py", "opensim_setup.py", "compare_methods.py",
+        "stream_tracker.py",
+    }
     present = {p.name for p in EXAMPLES.glob("*.py")}
     assert present <= tested, f"untested examples: {sorted(present - tested)}"
 
@@ -28,6 +31,11 @@ def test_every_example_is_tested():
 def test_reconstruct_synthetic():
     out = _run("reconstruct_synthetic.py", "6")
     assert "100% of 6 frames solved" in out
+
+
+def test_stream_tracker():
+    out = _run("stream_tracker.py", "12")
+    assert "12 frames streamed" in out and "latency median" in out
 
 
 def test_custom_hierarchy():

@@ -20,9 +20,11 @@ hierarchical Newton method of Pfeiffer, Escande, Gergondet & Kheddar, IEEE Trans
 Technol. 2023, includes them) come from the residuals, i.e. from marker noise and model mismatch:
 letting them claim a direction would let noise override a lower level's task there. What they
 cost the higher level is bounded by its tolerance delta_j, which the solver's step acceptance
-checks. Where the curvature makes a level's model concave or much flatter than Gauss-Newton's
-(ill-conditioned levels, far from an optimum) the level takes the Gauss-Newton step instead. Each
-level's step is Levenberg-Marquardt damped by ``lam`` times its largest curvature.
+checks. Where the curvature would make a level's model less than half as convex as Gauss-Newton's
+in some direction (ill-conditioned levels, far from an optimum) the level takes the Gauss-Newton
+step instead. Each level's step is Levenberg-Marquardt damped by ``lam`` times its largest
+curvature. Where a level's null space is structural (the variables its residuals do not depend
+on), the step is found by Cholesky factorisations on the variables, without eigendecomposition.
 
 Written by hand: the hierarchical least-squares solvers of the literature (lexls, the NIPM-HLSP
 code) are C++ libraries without Python packages, and the problems here are small (n_q <= ~60).
@@ -33,6 +35,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import NDArray
 
 
@@ -54,9 +57,63 @@ def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, ND
     return z, vt[rank:].T
 
 
+def _cholesky(m: NDArray) -> NDArray | None:
+    """Lower Cholesky factor, or None when ``m`` is not positive definite."""
+    try:
+        return np.linalg.cholesky(m)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _chol_solve(factor: NDArray, b: NDArray) -> NDArray:
+    """Solve ``L L' x = b`` with the lower factor ``L`` (LAPACK potrs, one call)."""
+    return scipy.linalg.cho_solve((factor, True), b, check_finite=False)
+
+
+def _selected_level(
+    level: LinearisedLevel, selected: NDArray[np.intp], dq: NDArray, lam: float, rank_tol: float
+) -> tuple[NDArray, NDArray[np.bool_]] | None:
+    """A level's step on a set of variables by Cholesky, when its null space is structural.
+
+    The level's null space within the selected variables is spanned by the variables its
+    residuals do not depend on (zero Jacobian columns) when the other columns are linearly
+    independent; ``cholesky(J'J - threshold I)`` proves that (it succeeds iff the smallest
+    eigenvalue exceeds the rank threshold). Then the step needs no eigendecomposition: about 15x
+    cheaper for 47 variables. Returns (step on the selected variables, which ones the level
+    observes), or None where the eigendecomposition is needed.
+    """
+    jac = level.jacobian[:, selected]
+    norms = np.einsum("ij,ij->j", jac, jac)
+    scale = float(norms.sum())
+    if scale <= 0.0:
+        return np.zeros(selected.size), np.zeros(selected.size, dtype=bool)
+    threshold = rank_tol**2 * scale  # trace >= largest eigenvalue: a slightly stricter test
+    observed = norms > threshold
+    jo = jac[:, observed]
+    m = jo.T @ jo
+    eye = np.eye(m.shape[0])
+    if _cholesky(m - threshold * eye) is None:
+        return None
+    cols = selected[observed]
+    g = jo.T @ (level.residual + level.jacobian @ dq)
+    damping = lam * float(np.max(np.diag(m))) * eye
+    factor = None
+    if level.curvature is not None:
+        s_oo = level.curvature[np.ix_(cols, cols)]
+        # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's
+        if _cholesky(0.5 * m + s_oo) is not None:
+            factor = _cholesky(m + s_oo + damping)
+            g = g + level.curvature[cols] @ dq
+    if factor is None:
+        factor = np.linalg.cholesky(m + damping)
+    step = np.zeros(selected.size)
+    step[observed] = -_chol_solve(factor, g)
+    return step, observed
+
+
 def hierarchical_step(
     levels: list[LinearisedLevel],
-    basis: NDArray[np.float64],
+    free: NDArray[np.bool_],
     dq0: NDArray[np.float64],
     lam: float,
     rank_tol: float,
@@ -67,8 +124,8 @@ def hierarchical_step(
 
     Args:
         levels: the levels, highest priority first.
-        basis: (n_q, m) orthonormal columns spanning the variables the step may move (the free
-            variables); the other components of the step are those of ``dq0``.
+        free: (n_q,) the variables the step may move; the other components of the step are
+            those of ``dq0``.
         dq0: (n_q,) prescribed part of the step (e.g. moves of variables onto their bounds).
         lam: Levenberg-Marquardt damping relative to each level's largest curvature.
         rank_tol: relative singular-value threshold of the null spaces.
@@ -79,16 +136,29 @@ def hierarchical_step(
         dq: (n_q,) the step [rad, m].
     """
     dq = dq0.copy()
-    if eq_rows is not None and eq_rhs is not None and eq_rows.shape[0] and basis.shape[1]:
+    selected = np.flatnonzero(free)
+    basis: NDArray | None = None  # a general orthonormal basis once the free set is no selection
+    if eq_rows is not None and eq_rhs is not None and eq_rows.shape[0] and selected.size:
+        basis = np.eye(dq.size)[:, selected]
         z0, null = min_norm_solve(eq_rows @ basis, eq_rhs - eq_rows @ dq, rank_tol)
         dq = dq + basis @ z0
         basis = basis @ null
     for level in levels:
+        if level.residual.size == 0:
+            continue
+        if basis is None:
+            if selected.size == 0:
+                break
+            fast = _selected_level(level, selected, dq, lam, rank_tol)
+            if fast is not None:
+                step, observed = fast
+                dq[selected] += step
+                selected = selected[~observed]
+                continue
+            basis = np.eye(dq.size)[:, selected]
         if basis.shape[1] == 0:
             break
         r, jac = level.residual, level.jacobian
-        if r.size == 0:
-            continue
         jb = jac @ basis
         gp = basis.T @ (jac.T @ (r + jac @ dq))
         evals, evecs = np.linalg.eigh(jb.T @ jb)
@@ -99,13 +169,13 @@ def hierarchical_step(
         rng = evecs[:, observed]
         z: NDArray | None = None
         if level.curvature is not None:
-            gn = evals[observed]
-            g_newton = gp + basis.T @ (level.curvature @ dq)
-            h_evals, h_vecs = np.linalg.eigh(rng.T @ (jb.T @ jb + basis.T @ level.curvature @ basis) @ rng)
-            # Newton where the curvature keeps the model convex; where it makes the model much
-            # flatter than Gauss-Newton's (or concave), its step is no better than a guess
-            if h_evals[0] >= 0.1 * gn[0]:
-                z = -(rng @ (h_vecs / (h_evals + lam * top))) @ (h_vecs.T @ (rng.T @ g_newton))
+            gn = np.diag(evals[observed])
+            s_r = rng.T @ (basis.T @ level.curvature @ basis) @ rng
+            # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's
+            if _cholesky(0.5 * gn + s_r) is not None:
+                g_newton = gp + basis.T @ (level.curvature @ dq)
+                factor = np.linalg.cholesky(gn + s_r + lam * top * np.eye(gn.shape[0]))
+                z = -rng @ _chol_solve(factor, rng.T @ g_newton)
         if z is None:
             z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
         dq = dq + basis @ z

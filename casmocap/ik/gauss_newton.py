@@ -229,7 +229,6 @@ class HierarchicalGaussNewton:
         self._fixed = self._lb >= self._ub
         self._ipopt: LexicographicSolver | None = None
         self._reach = ReachCheck(hierarchy, sym)
-        self._eye = np.eye(model.n_q)
         self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
 
     # -- helpers ----------------------------------------------------------------------------------
@@ -281,7 +280,7 @@ class HierarchicalGaussNewton:
         for _ in range(self.settings.active_set_passes):
             eq_rows = np.vstack([point.eq_jac, point.ineq_jac[active]]) if point.eq.size or active.any() else None
             eq_rhs = np.concatenate([-point.eq, -point.ineq[active]]) if eq_rows is not None else None
-            dq = hierarchical_step(levels, self._eye[:, free], dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
             q_new = q + dq
             below = free & (q_new < self._lb)
             above = free & (q_new > self._ub)
@@ -308,18 +307,28 @@ class HierarchicalGaussNewton:
             base = top.curvature if top.curvature is not None else 0.0
             lagrangian = LinearisedLevel(top.residual, top.jacobian, base - c_curv)
             dq = hierarchical_step(
-                [lagrangian, *levels[1:]], self._eye[:, free], dq0, lam, self.settings.rank_tol,
+                [lagrangian, *levels[1:]], free, dq0, lam, self.settings.rank_tol,
                 eq_rows, eq_rhs,
             )
         return dq
 
     # -- solve ------------------------------------------------------------------------------------
-    def solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
-        with single_threaded():
-            return self._solve(frame, q_initial)
+    def solve(
+        self, frame: FrameData, q_initial: NDArray[np.float64], *, budget_ms: float | None = None
+    ) -> IKResult:
+        """Solve one frame from ``q_initial`` (n_q,).
 
-    def _solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
+        Args:
+            budget_ms: stop iterating once this much time has passed [ms]: the best posture so
+                far is returned, unsuccessful and flagged ``time_budget``, without the IPOPT
+                fallback (for interactive use; see :class:`casmocap.tracker.Tracker`).
+        """
+        with single_threaded():
+            return self._solve(frame, q_initial, budget_ms)
+
+    def _solve(self, frame: FrameData, q_initial: NDArray[np.float64], budget_ms: float | None) -> IKResult:
         t0 = time.perf_counter()
+        deadline = np.inf if budget_ms is None else t0 + budget_ms * 1e-3
         st = self.settings
         p = task_parameters(self.model, self.hierarchy, frame)
         point = self._evaluate(np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub), p)
@@ -335,7 +344,11 @@ class HierarchicalGaussNewton:
         cached = self._last_curvature if st.reuse_curvature else None
         previous_step = np.inf
         floor_steps = 0
+        out_of_time = False
         while iterations < st.max_iter:
+            if time.perf_counter() > deadline:
+                out_of_time = True
+                break
             iterations += 1
             if self._curv_fn is not None and (
                 cached is None or np.max(np.abs(point.q - cached[0])) > st.curvature_refresh
@@ -404,17 +417,19 @@ class HierarchicalGaussNewton:
                     break
         q = point.q
         self._last_curvature = cached if converged else None
-        if not converged and st.fallback:
+        if not converged and st.fallback and not out_of_time:
             result = self._ipopt_solver().solve(frame, q)
             wall = (time.perf_counter() - t0) * 1e3
             return replace(
                 result, iterations=result.iterations + iterations, wall_ms=wall,
                 flags=tuple(dict.fromkeys(["fallback", *result.flags])),
             )
-        status = "GN_Converged" if converged else "GN_Maximum_Iterations"
+        status = "GN_Converged" if converged else ("GN_Time_Budget" if out_of_time else "GN_Maximum_Iterations")
         levels_stats = tuple(LevelStats(float(fk), status, converged, iterations) for fk in point.objectives)
         flags: list[str] = []
-        if not converged:
+        if out_of_time:
+            flags.append("time_budget")
+        elif not converged:
             flags.append("failed")
         flags.extend(self._reach.flags(q, p))
         if self.active_limits(q):

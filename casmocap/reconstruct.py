@@ -18,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.chunks import Chunk, fork_available, plan_chunks, run_chunks
 from casmocap.errors import MarkerError
 from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, single_level
 from casmocap.ik.base import IKResult
@@ -33,6 +34,10 @@ from casmocap.threads import single_threaded
 #: hierarchical Gauss-Newton fast path, IPOPT where it does not converge or where level 0 has
 #: constraints (the default: the same optimum, measured 2-3x faster; BENCHMARKS.md).
 Method = Literal["ipopt", "gauss-newton"]
+
+#: Largest difference [rad or m] between a chunk's overlap and the sequential solve of the same
+#: frames before the chunk is re-solved in sequence (1e-6 deg is 1.7e-8 rad).
+OVERLAP_CHECK_TOL = 1e-8
 
 RECORD_COLUMNS = (
     "frame", "time", "status", "success", "iterations", "wall_ms", "objectives",
@@ -140,6 +145,10 @@ class FrameState:
     q_good: NDArray[np.float64] | None = None
     q_before: NDArray[np.float64] | None = None
 
+    def __post_init__(self) -> None:
+        if self.q_good is not None:
+            self.q_good = np.asarray(self.q_good, dtype=float)
+
 
 class TrialReconstructor:
     """Reusable driver: one solver, many trials (the solver graph is built once)."""
@@ -223,6 +232,7 @@ class TrialReconstructor:
         targets: Callable[[int, float], Mapping[str, Any]] | None = None,
         progress: bool = False,
         q_initial: NDArray | None = None,
+        jobs: int = 1,
     ) -> Reconstruction:
         """Reconstruct every frame of ``trajectories`` within [start, end] [s].
 
@@ -230,12 +240,17 @@ class TrialReconstructor:
             targets: per-frame explicit task targets ``(frame_index, time) -> {task: value}``.
             progress: draw a progress bar on stderr.
             q_initial: starting posture of the first frame (default: root fit from defaults).
+            jobs: solve chunks of frames in this many processes (see :mod:`casmocap.chunks`:
+                the result equals the sequential solve).
 
         Raises:
             MarkerError: none of the hierarchy's markers is in the data.
         """
         with single_threaded():
-            return self._run(trajectories, start=start, end=end, targets=targets, progress=progress, q_initial=q_initial)
+            return self._run(
+                trajectories, start=start, end=end, targets=targets, progress=progress,
+                q_initial=q_initial, jobs=jobs,
+            )
 
     def _run(
         self,
@@ -246,6 +261,7 @@ class TrialReconstructor:
         targets: Callable[[int, float], Mapping[str, Any]] | None,
         progress: bool,
         q_initial: NDArray | None,
+        jobs: int,
     ) -> Reconstruction:
         traj = trajectories.slice_time(start, end)
         absent = tuple(m for m in self._used if m not in traj.names)
@@ -257,30 +273,76 @@ class TrialReconstructor:
             )
         unused = tuple(m for m in traj.names if m not in self._used)
         data = traj.select(self.model.marker_names).positions  # (n_frames, n_model_markers, 3)
-        self.solver.reset_warm_start()
-        self._unobserved_cache = None
-        qs, records = self._solve_frames(data, traj.times, targets, q_initial, progress)
+        notes: list[str] = []
+        visible = ~np.isnan(data[:, self._used_idx, 0])
+        chunks = plan_chunks(visible, jobs) if jobs > 1 else [Chunk(0, 0, len(data))]
+        if len(chunks) > 1 and not fork_available():
+            notes.append(f"jobs={jobs} ignored: no 'fork' start method on this platform")
+            chunks = [Chunk(0, 0, len(data))]
+        if len(chunks) == 1:
+            self._reset()
+            qs, records = self._solve_frames(data, traj.times, targets, FrameState(q_initial), progress)
+        else:
+            qs, records = self._solve_chunks(chunks, data, traj.times, targets, q_initial, notes)
         qs = _unwrap(self.model, qs)
         n = traj.n_frames
         values = self.kin.all_coordinates(qs) if n else np.zeros((0, len(self.model.coordinates)))
         motion = Motion(self.model.coordinate_names, traj.times, values, None)
-        return Reconstruction(motion, qs, tuple(records), absent, unused, self.setup_seconds)
+        return Reconstruction(motion, qs, tuple(records), absent, unused, self.setup_seconds, tuple(notes))
+
+    def _reset(self) -> None:
+        self.solver.reset_warm_start()
+        self._unobserved_cache = None
+
+    def _solve_chunks(
+        self, chunks: list[Chunk], data: NDArray, times: NDArray,
+        targets: Callable[[int, float], Mapping[str, Any]] | None, q_initial: NDArray | None,
+        notes: list[str],
+    ) -> tuple[NDArray, list[FrameRecord]]:
+        """Chunks in parallel, stitched; an overlap that disagrees is re-solved in sequence."""
+
+        def solve_span(first: int, end: int) -> tuple[NDArray, list[FrameRecord]]:
+            self._reset()
+            state = FrameState(q_initial if first == 0 else None)
+            return self._solve_frames(data[:end], times, targets, state, False, first)
+
+        results = run_chunks(chunks, solve_span)
+        qs = np.zeros((len(data), self.model.n_q))
+        records: list[FrameRecord | None] = [None] * len(data)
+        resolved = []
+        for j, (chunk, (q_span, rec_span)) in enumerate(zip(chunks, results)):
+            if j > 0 and chunk.warm < chunk.start:
+                overlap = q_span[: chunk.start - chunk.warm]
+                sequential = qs[chunk.warm: chunk.start]
+                if np.max(np.abs(overlap - sequential)) > OVERLAP_CHECK_TOL:
+                    state = FrameState(qs[chunk.start - 1].copy(), qs[chunk.start - 2].copy())
+                    self._reset()
+                    q_span, rec_span = self._solve_frames(data[: chunk.end], times, targets, state, False, chunk.start)
+                    resolved.append(chunk.start)
+                else:
+                    q_span, rec_span = q_span[chunk.start - chunk.warm:], rec_span[chunk.start - chunk.warm:]
+            qs[chunk.start: chunk.end] = q_span
+            records[chunk.start: chunk.end] = rec_span
+        notes.append(
+            f"solved in {len(chunks)} chunks from frames {[c.start for c in chunks]}"
+            + (f"; chunks from {resolved} re-solved in sequence (overlap disagreed)" if resolved else "")
+        )
+        return qs, [r for r in records if r is not None]
 
     def _solve_frames(
         self,
         data: NDArray,
         times: NDArray,
         targets: Callable[[int, float], Mapping[str, Any]] | None,
-        q_initial: NDArray | None,
+        state: FrameState,
         progress: bool,
         first: int = 0,
     ) -> tuple[NDArray, list[FrameRecord]]:
-        """Solve frames ``first..`` of ``data`` (n_frames, n_model_markers, 3) in order (see
-        :class:`FrameState` for the warm starts)."""
+        """Solve frames ``first..`` of ``data`` (n_frames, n_model_markers, 3) in order from
+        ``state`` (updated; see :class:`FrameState` for the warm starts)."""
         n = data.shape[0]
         qs = np.zeros((n - first, self.model.n_q))
         records: list[FrameRecord] = []
-        state = FrameState(None if q_initial is None else np.asarray(q_initial, dtype=float))
         for i in range(first, n):
             result, record = self.step(state, i, float(times[i]), data[i], targets(i, float(times[i])) if targets else None)
             qs[i - first] = result.q

@@ -53,6 +53,7 @@ class IKRun:
     codegen: bool = False
     method: str = "gauss-newton"
     hessian: str | None = None
+    jobs: int = 1
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class IKSummary:
             yield f"model markers absent from the data: {', '.join(self.reconstruction.model_markers_absent)}"
         if self.reconstruction.data_markers_unused:
             yield f"data markers not used: {', '.join(self.reconstruction.data_markers_unused)}"
+        yield from self.reconstruction.notes
         failed = [r.frame for r in rec if not r.success]
         if failed:
             yield f"frames flagged failed: {failed[:20]}{' ...' if len(failed) > 20 else ''}"
@@ -140,6 +142,8 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         end = (hi if np.isfinite(hi) else None) if end is None else end
     output = run.output or (setup.output_motion_file if setup is not None else None)
     output = Path(output) if output is not None else Path(marker_spec).with_suffix(".mot")
+    if not output.parent.is_dir():  # before the solve, not after it
+        raise CasmocapError(f"output folder {output.parent} does not exist: create it or choose another -o")
     st = settings or IpoptSettings()
     if run.codegen and run.method == "ipopt":  # the fast path compiles its own functions
         st = replace(st, codegen=True)
@@ -151,7 +155,9 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     if run.method not in ("ipopt", "gauss-newton"):
         raise CasmocapError(f"unknown method '{run.method}': use ipopt or gauss-newton")
     reconstructor = TrialReconstructor(model, hierarchy, st, run.method, gn)  # type: ignore[arg-type]
-    recon = reconstructor.run(trajectories, start=start, end=end, progress=progress)
+    if run.jobs < 1:
+        raise CasmocapError(f"--jobs {run.jobs}: give a number of processes >= 1")
+    recon = reconstructor.run(trajectories, start=start, end=end, progress=progress and run.jobs == 1, jobs=run.jobs)
     motion = replace(recon.motion, source=str(output))
     write_motion(output, motion, rotational=model)
     records_file = output.with_name(output.stem + ".frames.csv")

@@ -14,16 +14,22 @@ costs about 0.3 ms), after which entering the limit costs about 10 us.
 from __future__ import annotations
 
 import functools
+import sys
 from contextlib import AbstractContextManager
 
 from threadpoolctl import ThreadpoolController
 
 
-@functools.lru_cache(maxsize=1)
-def _controller() -> ThreadpoolController:
-    import scipy.linalg  # noqa: F401  - load SciPy's own OpenBLAS first, so that it is limited too
-
+@functools.lru_cache(maxsize=2)
+def _controller_for(scipy_loaded: bool) -> ThreadpoolController:
     return ThreadpoolController()
+
+
+def _controller() -> ThreadpoolController:
+    # SciPy's linear algebra brings its own OpenBLAS: a controller made before it was imported
+    # would not know it, so there is one controller before and one after (importing SciPy here
+    # only to limit it would cost 0.4 s of start-up)
+    return _controller_for("scipy.linalg" in sys.modules)
 
 
 def single_threaded() -> AbstractContextManager[object]:

@@ -35,7 +35,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 
@@ -65,11 +64,6 @@ def _cholesky(m: NDArray) -> NDArray | None:
         return None
 
 
-def _chol_solve(factor: NDArray, b: NDArray) -> NDArray:
-    """Solve ``L L' x = b`` with the lower factor ``L`` (LAPACK potrs, one call)."""
-    return scipy.linalg.cho_solve((factor, True), b, check_finite=False)
-
-
 def _selected_level(
     level: LinearisedLevel, selected: NDArray[np.intp], dq: NDArray, lam: float, rank_tol: float
 ) -> tuple[NDArray, NDArray[np.bool_]] | None:
@@ -96,18 +90,15 @@ def _selected_level(
         return None
     cols = selected[observed]
     g = jo.T @ (level.residual + level.jacobian @ dq)
-    damping = lam * float(np.max(np.diag(m))) * eye
-    factor = None
+    system = m + lam * float(np.max(np.diag(m))) * eye
     if level.curvature is not None:
         s_oo = level.curvature[np.ix_(cols, cols)]
         # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's
         if _cholesky(0.5 * m + s_oo) is not None:
-            factor = _cholesky(m + s_oo + damping)
+            system = system + s_oo
             g = g + level.curvature[cols] @ dq
-    if factor is None:
-        factor = np.linalg.cholesky(m + damping)
     step = np.zeros(selected.size)
-    step[observed] = -_chol_solve(factor, g)
+    step[observed] = -np.linalg.solve(system, g)  # symmetric positive definite: LU is fine
     return step, observed
 
 
@@ -174,8 +165,7 @@ def hierarchical_step(
             # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's
             if _cholesky(0.5 * gn + s_r) is not None:
                 g_newton = gp + basis.T @ (level.curvature @ dq)
-                factor = np.linalg.cholesky(gn + s_r + lam * top * np.eye(gn.shape[0]))
-                z = -rng @ _chol_solve(factor, rng.T @ g_newton)
+                z = -rng @ np.linalg.solve(gn + s_r + lam * top * np.eye(gn.shape[0]), rng.T @ g_newton)
         if z is None:
             z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
         dq = dq + basis @ z

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import cached_property
+from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casmocap.errors import ModelError
+from casmocap.function_cache import load_or_build, structure_key
 from casmocap.model.elements import GROUND, AxisKind, Joint, JointType
 from casmocap.model.model import Model
 from casmocap.spatial import Transform, rotation_about_axis, rotation_about_axis_sx
@@ -105,22 +107,54 @@ class Kinematics:
         n_q: number of independent coordinates.
     """
 
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, *, cache: bool = True):
         self.model = model
         self.n_q = model.n_q
+        # the marker, Jacobian and coordinate Functions come from the on-disk cache when it has
+        # them: the symbolic graph below is then built only if something else needs it
+        self._key = structure_key("kinematics", model) if cache else None
+
+    @cached_property
+    def _graph(self) -> tuple[ca.SX, dict[str, ca.SX], dict[str, Pose]]:
+        model = self.model
         q = ca.SX.sym("q", self.n_q)
-        self._q = q
         values: dict[str, ca.SX] = {name: q[i] for i, name in enumerate(model.q_names)}
         for cp in model.couplers:
             values[cp.dependent] = cp.function.expression(values[cp.independent[0]])
-        self._coordinate_values = values
         poses: dict[str, Pose] = {GROUND: (ca.SX.eye(3), ca.SX.zeros(3, 1))}
         for joint in model.joints_in_order:
             x_pf = _const(joint.frame_in_parent)
             x_mb = _const(joint.frame_in_child.inverse())
             x_fm = joint_transform(joint, values)
             poses[joint.child] = _compose(_compose(_compose(poses[joint.parent], x_pf), x_fm), x_mb)
-        self._poses = poses
+        return q, values, poses
+
+    @property
+    def _q(self) -> ca.SX:
+        return self._graph[0]
+
+    @property
+    def _coordinate_values(self) -> dict[str, ca.SX]:
+        return self._graph[1]
+
+    @property
+    def _poses(self) -> dict[str, Pose]:
+        return self._graph[2]
+
+    @cached_property
+    def _cached(self) -> dict[str, ca.Function]:
+        names = ("coordinates", "marker_positions", "marker_jacobian")
+
+        def build() -> tuple[list[ca.Function], dict[str, Any]]:
+            flat = ca.reshape(self._marker_expr.T, -1, 1)  # x0 y0 z0 x1 ...
+            return [
+                ca.Function("coordinates", [self._q], [self._all_coordinates_expr], ["q"], ["values"]),
+                ca.Function("marker_positions", [self._q], [self._marker_expr], ["q"], ["markers"]),
+                ca.Function("marker_jacobian", [self._q], [ca.jacobian(flat, self._q)], ["q"], ["J"]),
+            ], {}
+
+        functions, _ = load_or_build("kinematics", self._key, build)
+        return dict(zip(names, functions))
 
     # -- symbolic building blocks -----------------------------------------------------------------
     @cached_property
@@ -140,21 +174,20 @@ class Kinematics:
         return ca.vertcat(*cols)
 
     # -- compiled Functions -----------------------------------------------------------------------
-    @cached_property
+    @property
     def coordinates(self) -> ca.Function:
         """q (n_q,) -> all coordinate values (n_coordinates,), couplers evaluated."""
-        return ca.Function("coordinates", [self._q], [self._all_coordinates_expr], ["q"], ["values"])
+        return self._cached["coordinates"]
 
-    @cached_property
+    @property
     def marker_positions(self) -> ca.Function:
         """q (n_q,) -> marker positions (n_markers, 3) [m] in world."""
-        return ca.Function("marker_positions", [self._q], [self._marker_expr], ["q"], ["markers"])
+        return self._cached["marker_positions"]
 
-    @cached_property
+    @property
     def marker_jacobian(self) -> ca.Function:
         """q -> d vec(markers row-major) / dq, shape (3 n_markers, n_q)."""
-        flat = ca.reshape(self._marker_expr.T, -1, 1)  # x0 y0 z0 x1 ...
-        return ca.Function("marker_jacobian", [self._q], [ca.jacobian(flat, self._q)], ["q"], ["J"])
+        return self._cached["marker_jacobian"]
 
     @cached_property
     def body_frames(self) -> ca.Function:
@@ -222,7 +255,8 @@ class Kinematics:
         if qa.ndim == 1:
             return np.asarray(self.marker_positions(qa))
         n = qa.shape[0]
-        flat = ca.Function("m", [self._q], [ca.reshape(self._marker_expr.T, -1, 1)])
+        q = ca.SX.sym("q", self.n_q)
+        flat = ca.Function("m", [q], [ca.reshape(self.marker_positions(q).T, -1, 1)])
         out = np.asarray(flat.map(n)(qa.T))  # (3 n_markers, n)
         return out.T.reshape(n, -1, 3)
 

@@ -174,7 +174,7 @@ class TrialReconstructor:
         else:
             raise ValueError(f"unknown method {method!r}: use 'ipopt' or 'gauss-newton'")
         self.method = method
-        self._root_solver: LexicographicSolver | None = None
+        self._root_solver: HierarchicalGaussNewton | None = None
         self.setup_seconds = time.perf_counter() - t0
         self._used = self.hierarchy.marker_names()
         # coordinates that coordinate or posture tasks hold when markers leave them unobserved
@@ -197,8 +197,11 @@ class TrialReconstructor:
         if len(visible) < 3:
             return q
         if self._root_solver is None:
-            self._root_solver = LexicographicSolver(
-                self.model, single_level(self.model, root_markers), replace_warm(self.settings), self.kin
+            # the fast path on the root markers alone: the other coordinates do not move them,
+            # so they are in its null space and stay where they are (IPOPT would freeze them)
+            self._root_solver = HierarchicalGaussNewton(
+                self.model, single_level(self.model, root_markers),
+                GaussNewtonSettings(fallback=False, max_iter=60), kinematics=self.kin,
             )
         root_rot = [
             n for j in self.model.joints if j.parent == "ground" for n in j.coordinates
@@ -423,13 +426,6 @@ class TrialReconstructor:
             rms, mx, worst, int(vis.sum()), missing, unobserved,
             self.solver.active_limits(result.q), tuple(dict.fromkeys(flags)),
         )
-
-
-def replace_warm(settings: IpoptSettings) -> IpoptSettings:
-    """Settings for the root fit: no code generation (it runs a handful of times)."""
-    from dataclasses import replace
-
-    return replace(settings, codegen=False)
 
 
 def _unwrap(model: Model, qs: NDArray) -> NDArray:

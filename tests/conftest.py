@@ -30,3 +30,16 @@ def data_dir(repo_root: Path) -> Path:
             "the data sets (README.md and one PROVENANCE.md per set)"
         )
     return folder
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_function_cache(tmp_path_factory: pytest.TempPathFactory):
+    """The suite's built CasADi Functions go to a folder of its own, not the user's cache."""
+    folder = tmp_path_factory.mktemp("casmocap-cache")
+    previous = os.environ.get("CASMOCAP_CACHE")
+    os.environ["CASMOCAP_CACHE"] = str(folder)
+    yield folder
+    if previous is None:
+        os.environ.pop("CASMOCAP_CACHE", None)
+    else:
+        os.environ["CASMOCAP_CACHE"] = previous

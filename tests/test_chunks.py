@@ -47,7 +47,7 @@ def setup():
 
 
 def test_parallel_equals_sequential(setup):
-    model, markers, rec = setup
+    _, markers, rec = setup
     seq = rec.run(markers)
     par = rec.run(markers, jobs=2)
     assert any("2 chunks" in note for note in par.notes)
@@ -57,7 +57,7 @@ def test_parallel_equals_sequential(setup):
 
 
 def test_an_overlap_that_disagrees_is_resolved_in_sequence(setup, monkeypatch):
-    model, markers, rec = setup
+    _, markers, rec = setup
     seq = rec.run(markers)
     # the package exports the function `reconstruct`, which hides the module of the same name
     monkeypatch.setattr(importlib.import_module("casmocap.reconstruct"), "OVERLAP_CHECK_TOL", -1.0)

@@ -39,16 +39,19 @@ def limits_hit(
     return tuple(n for n, h in zip(model.q_names, hit) if h)
 
 
+def task_objectives_function(sym: SymbolicLevels) -> ca.Function:
+    """(q, p) -> the objective of every task of the hierarchy, in hierarchy order."""
+    flat = [t for level_terms in sym.terms for t in level_terms]
+    return ca.Function("task_objectives", [sym.q, sym.p], [ca.vertcat(*[objective_of([t]) for t in flat])])
+
+
 class ReachCheck:
     """Flags effector tasks (points, frames, centre of mass, gaze) left out of reach."""
 
-    def __init__(self, hierarchy: Hierarchy, sym: SymbolicLevels):
+    def __init__(self, hierarchy: Hierarchy, task_objectives: ca.Function):
         self._tasks = hierarchy.tasks
         self._targets = [i for i, t in enumerate(self._tasks) if isinstance(t, REACHABILITY_TASKS)]
-        flat = [t for level_terms in sym.terms for t in level_terms]
-        self.task_objectives = ca.Function(
-            "task_objectives", [sym.q, sym.p], [ca.vertcat(*[objective_of([t]) for t in flat])]
-        )
+        self.task_objectives = task_objectives
 
     def flags(self, q: NDArray, p: NDArray) -> list[str]:
         """``unreachable:<task>`` for each effector task above the threshold at q."""

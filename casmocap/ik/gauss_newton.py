@@ -34,8 +34,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.function_cache import load_or_build, structure_key
 from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
-from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds
+from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
 from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_function
@@ -182,6 +183,32 @@ class HierarchicalGaussNewton:
         self.settings = settings or GaussNewtonSettings()
         self.ipopt_settings = ipopt_settings or IpoptSettings()
         self.kin = kinematics or Kinematics(model)
+        key = structure_key("gauss_newton", model, hierarchy, self.settings.curvature)
+        functions, meta = load_or_build("gauss_newton", key, self._build_functions)
+        named = dict(zip(meta["names"], functions))
+        self.n_levels = int(meta["n_levels"])
+        self._curved: list[int] = list(meta["curved"])
+        compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
+        self._levels_fn = _BufferedFunction(compile_(named["levels"]))
+        self._curv_fn = _BufferedFunction(compile_(named["curvature"])) if "curvature" in named else None
+        self._cons_curv_fn = (
+            _BufferedFunction(named["constraint_curvature"]) if "constraint_curvature" in named else None
+        )
+        self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
+        self._lb, self._ub = solver_bounds(model, hierarchy)
+        self._fixed = self._lb >= self._ub
+        self._ipopt: LexicographicSolver | None = None
+        self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
+
+    def _build_functions(self) -> tuple[list[ca.Function], dict]:
+        """The CasADi Functions of the path (cached on disk by :mod:`casmocap.function_cache`).
+
+        ``levels``: (q, p) -> per level weighted residual and Jacobian, then the level-0
+        equalities, inequalities and their Jacobians; ``curvature``: (q, p, u) -> per curved
+        level ``sum_i u_i hess(r_i)``; ``constraint_curvature``: (q, v) -> ``sum_i v_i hess(c_i)``;
+        ``task_objectives``: (q, p) -> each task's objective (reach flags).
+        """
+        model, hierarchy = self.model, self.hierarchy
         sym = symbolic_levels(self.kin, hierarchy)
         q = sym.q
         outputs = []
@@ -197,39 +224,29 @@ class HierarchicalGaussNewton:
         ineq = [ca.vec(c.function(self.kin, q)) - c.lower for c in cons.inequalities]
         c_all = ca.vertcat(*ineq) if ineq else ca.SX(0, 1)
         outputs += [ca.densify(h), ca.densify(ca.jacobian(h, q)), ca.densify(c_all), ca.densify(ca.jacobian(c_all, q))]
-        f = ca.Function("casmocap_gn_levels", [q, sym.p], outputs)
-        g_all = ca.vertcat(h, c_all)
-        self._cons_curv_fn = None
-        if g_all.numel():
-            v = ca.SX.sym("v", g_all.shape[0])
-            c_curv = ca.hessian(ca.dot(v, g_all), q)[0]
-            if c_curv.nnz():
-                self._cons_curv_fn = _BufferedFunction(
-                    ca.Function("casmocap_gn_constraint_curvature", [q, v], [ca.densify(c_curv)])
-                )
-        self.n_levels = len(sym.terms)
+        functions = {"levels": ca.Function("casmocap_gn_levels", [q, sym.p], outputs)}
         # residual curvature sum_i u_i hess(r_i) of the levels whose residuals are nonlinear in q
-        self._curved: list[int] = []
-        curvatures = []
-        u_parts = []
+        curved, curvatures, u_parts = [], [], []
         for k, rw in enumerate(weighted):
             u = ca.SX.sym(f"u{k}", rw.shape[0])
             s_k = ca.hessian(ca.dot(u, rw), q)[0] if rw.shape[0] else ca.SX(model.n_q, model.n_q)
             if self.settings.curvature and s_k.nnz() > 0:
-                self._curved.append(k)
+                curved.append(k)
                 curvatures.append(ca.densify(s_k))
                 u_parts.append(u)
-        compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
-        self._levels_fn = _BufferedFunction(compile_(f))
-        self._curv_fn = None
-        if self._curved:
-            fc = ca.Function("casmocap_gn_curvature", [q, sym.p, ca.vertcat(*u_parts)], curvatures)
-            self._curv_fn = _BufferedFunction(compile_(fc))
-        self._lb, self._ub = solver_bounds(model, hierarchy)
-        self._fixed = self._lb >= self._ub
-        self._ipopt: LexicographicSolver | None = None
-        self._reach = ReachCheck(hierarchy, sym)
-        self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
+        if curved:
+            functions["curvature"] = ca.Function("casmocap_gn_curvature", [q, sym.p, ca.vertcat(*u_parts)], curvatures)
+        g_all = ca.vertcat(h, c_all)
+        if g_all.numel():
+            v = ca.SX.sym("v", g_all.shape[0])
+            c_curv = ca.hessian(ca.dot(v, g_all), q)[0]
+            if c_curv.nnz():
+                functions["constraint_curvature"] = ca.Function(
+                    "casmocap_gn_constraint_curvature", [q, v], [ca.densify(c_curv)]
+                )
+        functions["task_objectives"] = task_objectives_function(sym)
+        meta = {"names": list(functions), "n_levels": len(sym.terms), "curved": curved}
+        return list(functions.values()), meta
 
     # -- helpers ----------------------------------------------------------------------------------
     def _ipopt_solver(self) -> LexicographicSolver:

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
-from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds
+from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_nlp
 from casmocap.kinematics import Kinematics
@@ -245,7 +245,7 @@ class LexicographicSolver:
         self._objectives = ca.Function(
             "objectives", [q, p_all], [ca.vertcat(*[objective_of(tt) for tt in terms])]
         )
-        self._reach = ReachCheck(hierarchy, sym)
+        self._reach = ReachCheck(hierarchy, task_objectives_function(sym))
         self._levels = [
             _LevelProblem(self.kin, hierarchy, k, terms, q, p_all[: int(self._level_param_end[k])], self.settings)
             for k in range(len(hierarchy.levels))

@@ -199,6 +199,7 @@ class HierarchicalGaussNewton:
         self._fixed = self._lb >= self._ub
         self._ipopt: LexicographicSolver | None = None
         self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
+        self._curvature_on = False
 
     def _build_functions(self) -> tuple[list[ca.Function], dict]:
         """The CasADi Functions of the path (cached on disk by :mod:`casmocap.function_cache`).
@@ -256,6 +257,7 @@ class HierarchicalGaussNewton:
 
     def reset_warm_start(self) -> None:
         self._last_curvature = None
+        self._curvature_on = False
         if self._ipopt is not None:
             self._ipopt.reset_warm_start()
 
@@ -279,6 +281,18 @@ class HierarchicalGaussNewton:
             k: s_k for k, s_k in zip(self._curved, values)
             if point.levels[k].residual @ point.levels[k].residual > floor
         }
+
+    def _fresh_curvature(self, point: _Point, p: NDArray) -> tuple[NDArray, dict[int, NDArray]]:
+        """The curvature at ``point``; switches it off for the next frames where it is under
+        1e-4 of the Gauss-Newton curvature (it then changes the steps by less than that)."""
+        curvature = self._curvature(point, p)
+        relative = max(
+            (float(np.max(np.abs(s_k))) / max(float(np.max(np.sum(point.levels[k].jacobian**2, axis=0))), 1e-300)
+             for k, s_k in curvature.items()),
+            default=0.0,
+        )
+        self._curvature_on = relative >= 1e-4
+        return point.q.copy(), curvature
 
     @staticmethod
     def _attach(point: _Point, cached: tuple[NDArray, dict[int, NDArray]] | None) -> None:
@@ -355,9 +369,11 @@ class HierarchicalGaussNewton:
         lam = st.damping
         converged = False
         iterations = 0
-        # the curvature changes slowly with the posture: it is kept (also across frames) and
-        # evaluated afresh where the posture moved by more than curvature_refresh since, or where
-        # the steps stop shrinking fast (a lagged curvature shows as linear convergence)
+        # the curvature is used where it matters (switched on when Gauss-Newton converges slowly,
+        # off again when it is small against J'J, as at an exact fit); it changes slowly with the
+        # posture, so it is kept (also across frames) and evaluated afresh where the posture moved
+        # by more than curvature_refresh since, or where the steps stop shrinking fast (a lagged
+        # curvature shows as linear convergence)
         cached = self._last_curvature if st.reuse_curvature else None
         previous_step = np.inf
         floor_steps = 0
@@ -367,18 +383,20 @@ class HierarchicalGaussNewton:
                 out_of_time = True
                 break
             iterations += 1
-            if self._curv_fn is not None and (
+            if self._curvature_on and (
                 cached is None or np.max(np.abs(point.q - cached[0])) > st.curvature_refresh
             ):
-                cached = (point.q.copy(), self._curvature(point, p))
-            self._attach(point, cached)
+                cached = self._fresh_curvature(point, p)
+            if self._curvature_on:
+                self._attach(point, cached)
             dq = self._step(point, lam)
             biggest = float(np.max(np.abs(dq))) if dq.size else 0.0
-            if (
-                cached is not None and biggest > st.step_tol and biggest > 0.25 * previous_step
-                and not np.array_equal(cached[0], point.q)
+            slow = biggest > st.step_tol and biggest > 0.03 * previous_step
+            if slow and self._curv_fn is not None and (
+                not self._curvature_on or cached is None or not np.array_equal(cached[0], point.q)
             ):
-                cached = (point.q.copy(), self._curvature(point, p))
+                self._curvature_on = True
+                cached = self._fresh_curvature(point, p)
                 self._attach(point, cached)
                 dq = self._step(point, lam)
                 biggest = float(np.max(np.abs(dq))) if dq.size else 0.0

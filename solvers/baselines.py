@@ -102,31 +102,31 @@ class BaselineEntrant:
 
 
 ENTRANTS = (
-    BaselineEntrant("analytic-limb", "casmocap.ik.analytic", "AnalyticLimbSolver", "top-level"),
+    BaselineEntrant("analytic-limb", "casmocap.ik.baselines.analytic", "AnalyticLimbSolver", "top-level"),
     BaselineEntrant(
         "fabrik",
-        "casmocap.ik.fabrik",
+        "casmocap.ik.baselines.fabrik",
         "FabrikSolver",
         "tracking",
         method_note="point iteration, then a bounded joint-space finish (flag refined)",
     ),
     BaselineEntrant(
         "fabrik-points",
-        "casmocap.ik.fabrik",
+        "casmocap.ik.baselines.fabrik",
         "FabrikSolver",
         "tracking",
         settings_class="FabrikSettings",
         settings={"refine_iterations": 0, "max_iter": 200},
         method_note="point iteration only (200 iterations), no joint-space finish",
     ),
-    BaselineEntrant("ccd", "casmocap.ik.ccd", "CCDSolver", "tracking"),
-    BaselineEntrant("dls-priorities", "casmocap.ik.jacobian", "JacobianSolver"),
+    BaselineEntrant("ccd", "casmocap.ik.baselines.ccd", "CCDSolver", "tracking"),
+    BaselineEntrant("dls-priorities", "casmocap.ik.baselines.jacobian", "JacobianSolver"),
 )
 
 
 @dataclass(frozen=True)
 class TwoLinkEntrant:
-    """The planar 2-link closed form (:func:`casmocap.ik.analytic.two_link_planar`) on a model that
+    """The planar 2-link closed form (:func:`casmocap.ik.baselines.analytic.two_link_planar`) on a model that
     is exactly such a chain: two hinges about z from ground, the second at ``(l1, 0, 0)`` of the
     first body, one point task at ``(l2, 0, 0)`` of the second body. The elbow branch is the sign
     of the elbow's range (a range across 0 picks the branch of the starting posture)."""
@@ -134,7 +134,7 @@ class TwoLinkEntrant:
     name: str = "analytic-2link"
 
     def _geometry(self, problem: ProblemData) -> tuple[float, float, str, int]:
-        from casmocap.ik.analytic import two_link_planar  # noqa: F401  (availability check)
+        from casmocap.ik.baselines.analytic import two_link_planar  # noqa: F401  (availability check)
 
         model, tasks = problem.model, problem.hierarchy.tasks
         if len(model.joints) != 2 or len(tasks) != 1 or not isinstance(tasks[0], PointTask):
@@ -170,11 +170,11 @@ class TwoLinkEntrant:
         try:
             self._geometry(problem)
         except ImportError as exc:
-            return f"casmocap.ik.analytic is not available ({exc})"
+            return f"casmocap.ik.baselines.analytic is not available ({exc})"
         return True
 
     def run(self, problem: ProblemData) -> EntrantResult:
-        from casmocap.ik.analytic import two_link_planar
+        from casmocap.ik.baselines.analytic import two_link_planar
 
         l1, l2, task, elbow = self._geometry(problem)
         model, n = problem.model, problem.n_frames

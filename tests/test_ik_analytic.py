@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._rotations import (
+from casmocap.ik.base import Solver
+from casmocap.ik.baselines._rotations import (
     angle_about_axis,
     cross,
     euler_angles,
     rotation_matrices,
     wrap_angle,
 )
-from casmocap.ik.analytic import (
+from casmocap.ik.baselines.analytic import (
     AnalyticLimbSolver,
     AnalyticSettings,
     limb_ik,
@@ -21,7 +22,6 @@ from casmocap.ik.analytic import (
     swivel_angle,
     two_link_planar,
 )
-from casmocap.ik.base import Solver
 from casmocap.kinematics import Kinematics
 from casmocap.model import Marker
 from casmocap.model.human import human

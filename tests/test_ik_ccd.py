@@ -10,7 +10,7 @@ import pytest
 
 from casmocap.errors import UnsupportedProblem
 from casmocap.ik.base import Solver
-from casmocap.ik.ccd import CCDSettings, CCDSolver
+from casmocap.ik.baselines.ccd import CCDSettings, CCDSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model import Body, Model, joints
 from casmocap.model.human import human

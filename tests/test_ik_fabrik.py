@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._fabrik_core import fabrik
-from casmocap.ik._rotations import angle_about_axis, rotation_matrices
-from casmocap.ik.fabrik import FabrikSettings, FabrikSolver
+from casmocap.ik.baselines._fabrik_core import fabrik
+from casmocap.ik.baselines._rotations import angle_about_axis, rotation_matrices
+from casmocap.ik.baselines.fabrik import FabrikSettings, FabrikSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model import Body, Model, joints
 from casmocap.model.human import human

@@ -10,7 +10,7 @@ import pytest
 from casmocap.errors import UnsupportedProblem
 from casmocap.hierarchy import HardConstraints, Hierarchy, Inequality, Level, task_parameters
 from casmocap.ik.base import Solver
-from casmocap.ik.jacobian import JacobianMethod, JacobianSettings, JacobianSolver
+from casmocap.ik.baselines.jacobian import JacobianMethod, JacobianSettings, JacobianSolver
 from casmocap.kinematics import Kinematics
 from casmocap.model import Body, Marker, Model, joints
 from casmocap.model.human import human

@@ -5,10 +5,10 @@
 - :func:`limb_ik`: a spherical-revolute-spherical limb (arm: 3-DOF shoulder, elbow, wrist; leg:
   hip, knee, ankle) from the position and orientation of its end segment and a swivel angle, the
   one redundant degree of freedom (Korein 1985; Tolani, Goswami & Badler 2000; Kallmann 2008; see
-  :mod:`casmocap.ik._limb_geometry`). :func:`swivel_angle` measures it, :func:`reach` projects a
+  :mod:`casmocap.ik.baselines._limb_geometry`). :func:`swivel_angle` measures it, :func:`reach` projects a
   target onto the reach workspace.
 - :class:`AnalyticLimbSolver`: the same closed form on a Model's limbs, found in the model from
-  their end bodies (:mod:`casmocap.ik._limbs`), answering in the model's own coordinates. With a
+  their end bodies (:mod:`casmocap.ik.baselines._limbs`), answering in the model's own coordinates. With a
   3-DOF distal group (the arm: pro_sup and a 2-DOF wrist, all axes through the wrist centre) the
   swivel is free: it is kept from ``q_initial`` or set, and joint limits are respected by choosing
   the swivel nearest to it within the feasible range (Tolani et al. 2000, sec. 4). With a 2-DOF
@@ -28,11 +28,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._evaluation import TaskEvaluator
-from casmocap.ik._limb_geometry import LimbGeometry, swivel_angle
-from casmocap.ik._limbs import ModelLimb, limb_candidates, model_limb
-from casmocap.ik._rotations import rotation_matrices
 from casmocap.ik.base import IKResult, LevelStats
+from casmocap.ik.baselines._evaluation import TaskEvaluator
+from casmocap.ik.baselines._limb_geometry import LimbGeometry, swivel_angle
+from casmocap.ik.baselines._limbs import ModelLimb, limb_candidates, model_limb
+from casmocap.ik.baselines._rotations import rotation_matrices
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.tasks import FrameData, FramePoseTask, PointTask, Task

@@ -4,7 +4,7 @@ Walking up from an end body (hand, foot): the *distal group* is every joint whos
 pass through the distal centre W (the end body's joint centre; for the built-in human's arm the
 pro_sup axis runs through the wrist, so radioulnar and wrist joints form a 3-DOF group), the next
 joint up must be a hinge (elbow, knee) and the one above it a 3-rotation joint (shoulder, hip).
-Each group becomes a :class:`~casmocap.ik._chains.RotationGroup`, so the closed form answers in the
+Each group becomes a :class:`~casmocap.ik.baselines._chains.RotationGroup`, so the closed form answers in the
 model's own Euler sequences, and every candidate (two hinge branches, two Euler branches per
 3-rotation group, swivel choices) is evaluated at once as arrays.
 """
@@ -17,9 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import RotationGroup, rotation_group
-from casmocap.ik._limb_geometry import LimbGeometry, swivel_angle
-from casmocap.ik._rotations import euler_angles, rotation_matrices, solve_trig, wrap_angle
+from casmocap.ik.baselines._chains import RotationGroup, rotation_group
+from casmocap.ik.baselines._limb_geometry import LimbGeometry, swivel_angle
+from casmocap.ik.baselines._rotations import euler_angles, rotation_matrices, solve_trig, wrap_angle
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind, Joint
 from casmocap.spatial import Transform

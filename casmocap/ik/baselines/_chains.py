@@ -13,7 +13,7 @@ but on its joints as axes in space. This module extracts them:
 
 - :func:`periodic_coordinates`: full-turn hinge coordinates, which wrap instead of stopping.
 
-The rotation primitives are in :mod:`casmocap.ik._rotations`.
+The rotation primitives are in :mod:`casmocap.ik.baselines._rotations`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._rotations import rotation_matrices
+from casmocap.ik.baselines._rotations import rotation_matrices
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind, Joint, JointType, MotionType
 from casmocap.model.functions import Constant, Linear, Scaled

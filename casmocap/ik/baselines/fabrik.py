@@ -1,6 +1,6 @@
 """FABRIK on a Model: chains and multi-effector trees, joint constraints, answers as coordinates.
 
-The iteration itself (Aristidou & Lasenby 2011) is :func:`casmocap.ik._fabrik_core.fabrik`. Here
+The iteration itself (Aristidou & Lasenby 2011) is :func:`casmocap.ik.baselines._fabrik_core.fabrik`. Here
 the model provides its points and constraints and gets joint coordinates back:
 
 - Points: the joint centres of every joint between a fixed base body (default: the root body,
@@ -20,7 +20,7 @@ the model provides its points and constraints and gets joint coordinates back:
 - A joint-space finish (``refine_iterations``, 0 to turn it off): the conversion to angles and the
   clamping move the effectors off FABRIK's points, so a few bounded Levenberg-Marquardt
   iterations on the effector errors over the chain's coordinates
-  (:class:`~casmocap.ik._evaluation.PointRefiner`) start from the converted posture; the result
+  (:class:`~casmocap.ik.baselines._evaluation.PointRefiner`) start from the converted posture; the result
   is flagged ``refined`` when they ran.
 
 What is reported (objective, success) comes from the forward kinematics of the returned q, never
@@ -37,11 +37,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import RotationGroup, joints_between, periodic_coordinates, rotation_group
-from casmocap.ik._evaluation import PointRefiner, TaskEvaluator
-from casmocap.ik._fabrik_core import Constraint, fabrik
-from casmocap.ik._limb_geometry import HingeBelow, twist_for_hinge
-from casmocap.ik._rotations import (
+from casmocap.ik.base import IKResult, LevelStats
+from casmocap.ik.baselines._chains import (
+    RotationGroup,
+    joints_between,
+    periodic_coordinates,
+    rotation_group,
+)
+from casmocap.ik.baselines._evaluation import PointRefiner, TaskEvaluator
+from casmocap.ik.baselines._fabrik_core import Constraint, fabrik
+from casmocap.ik.baselines._limb_geometry import HingeBelow, twist_for_hinge
+from casmocap.ik.baselines._rotations import (
     angle_about_axis,
     cross,
     euler_angles,
@@ -50,8 +56,7 @@ from casmocap.ik._rotations import (
     solve_trig,
     wrap_angle,
 )
-from casmocap.ik.base import IKResult, LevelStats
-from casmocap.ik.ccd import effectors_of, targets_and_weights
+from casmocap.ik.baselines.ccd import effectors_of, targets_and_weights
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind, Joint
 from casmocap.model.model import Model

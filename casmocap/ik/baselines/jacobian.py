@@ -47,8 +47,8 @@ from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
 from casmocap.hierarchy import Hierarchy, Level, symbolic_levels, task_parameters
-from casmocap.ik._chains import periodic_coordinates, wrap_periodic
 from casmocap.ik.base import IKResult, LevelStats
+from casmocap.ik.baselines._chains import periodic_coordinates, wrap_periodic
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.tasks import CoordinateTask, FrameData, PostureTask, Task

@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from casmocap.ik._chains import RotationGroup
-from casmocap.ik._rotations import (
+from casmocap.ik.baselines._chains import RotationGroup
+from casmocap.ik.baselines._rotations import (
     angle_about_axis,
     cross,
     euler_angles,

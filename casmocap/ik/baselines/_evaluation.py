@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.hierarchy import Hierarchy, Level, symbolic_levels, task_parameters
-from casmocap.ik._chains import wrap_periodic
+from casmocap.ik.baselines._chains import wrap_periodic
 from casmocap.kinematics import Kinematics
 from casmocap.tasks import FrameData, Task, objective_of
 
@@ -85,7 +85,7 @@ class PointRefiner:
         q_indices: the coordinates it may move (k,); the others keep their values.
         lower, upper: coordinate bounds (n_q,) [rad, m].
         periodic: coordinates (n_q,) that wrap around their full-turn range instead of stopping
-            at its ends (:func:`~casmocap.ik._chains.periodic_coordinates`).
+            at its ends (:func:`~casmocap.ik.baselines._chains.periodic_coordinates`).
     """
 
     def __init__(self, kin: Kinematics, points: Sequence[tuple[str, NDArray[np.float64]]],

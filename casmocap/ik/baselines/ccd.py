@@ -30,9 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import UnsupportedProblem
-from casmocap.ik._chains import FULL_TURN_RAD, axis_set, descendants, periodic_coordinates
-from casmocap.ik._evaluation import TaskEvaluator
 from casmocap.ik.base import IKResult, LevelStats
+from casmocap.ik.baselines._chains import FULL_TURN_RAD, axis_set, descendants, periodic_coordinates
+from casmocap.ik.baselines._evaluation import TaskEvaluator
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, Joint
 from casmocap.model.model import Model

@@ -1,10 +1,14 @@
 """Whole-trial reconstruction: frames solved in order with warm starts and per-frame records.
 
 The first frame (and any frame after a lost track) is initialised by a root fit: the markers on
-the root body alone, with every other coordinate frozen, from a few starting headings; the best
-fit seeds the full hierarchy. Each further frame starts from the last good posture. A failed frame
-is flagged and kept (with the best posture found); it never aborts the trial, and the next frame
-warm-starts from the last good one.
+the root body alone (the other coordinates do not move them, so they stay), from a few starting
+headings; the best fit seeds the full hierarchy. Each further frame starts from the last good
+posture extrapolated by its velocity, and its hold-posture tasks refer to the last good posture
+(:class:`FrameState`). A failed frame is flagged and kept (with the best posture found); it never
+aborts the trial, and the next frame warm-starts from the last good one. :meth:`TrialReconstructor.step`
+is that unit of work, shared by the trial loop, the parallel chunks (:mod:`casmocap.chunks`) and
+the streaming tracker (:mod:`casmocap.tracker`); every solve runs with single-threaded linear
+algebra (:mod:`casmocap.threads`).
 """
 
 from __future__ import annotations

@@ -148,6 +148,9 @@ class FrameState:
 
     q_good: NDArray[np.float64] | None = None
     q_before: NDArray[np.float64] | None = None
+    #: coordinates the last frame left unobserved: not extrapolated (a coordinate in a long gap
+    #: would otherwise keep its last velocity frame after frame)
+    still: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         if self.q_good is not None:
@@ -382,7 +385,10 @@ class TrialReconstructor:
             q_start = self._root_fit(frame, self.model.default_q())
             notes.append("root_fit")
         elif state.q_before is not None:
-            q_start = 2.0 * state.q_good - state.q_before
+            velocity = state.q_good - state.q_before
+            if state.still is not None:
+                velocity[state.still] = 0.0
+            q_start = state.q_good + velocity
         else:
             q_start = state.q_good
         if budget_ms is not None and isinstance(self.solver, HierarchicalGaussNewton):
@@ -395,7 +401,9 @@ class TrialReconstructor:
             state.q_good = result.q
         else:
             state.q_before = None
-        return result, self._record(i, t, result, positions, wall, self._free, notes)
+        record = self._record(i, t, result, positions, wall, self._free, notes)
+        state.still = np.isin(self.model.q_names, record.unobserved) if record.unobserved else None
+        return result, record
 
     def _record(
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,

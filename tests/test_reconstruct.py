@@ -201,3 +201,26 @@ def test_a_segment_without_markers_is_flagged_underdetermined(model, trial):
     assert {"subtalar_angle_l", "mtp_angle_l"} <= set(flagged[0].unobserved)
     assert np.all(np.isfinite(result.q))
     assert "underdetermined" not in result.records[4].flags
+
+
+def test_a_coordinate_in_a_gap_is_held_not_extrapolated(model):
+    """Frames start from the last posture plus its velocity, except for the coordinates the
+    markers leave unobserved: with a single level (no hold task) those stay where they were."""
+    from casmocap.hierarchy import single_level
+
+    import dataclasses
+
+    motion = walking(model, 30, 100.0, 1.3, np.random.default_rng(3))
+    values = motion.values.copy()
+    values[:, motion.names.index("wrist_flex_r")] = np.linspace(0.0, 0.6, 30)  # moving into the gap
+    markers = markers_from_motion(model, dataclasses.replace(motion, values=values))
+    # the right hand's only marker: wrist flexion and deviation unobserved from frame 10 on
+    markers, _ = add_gap(markers, "RFIN", 10, 30)
+    result = TrialReconstructor(model, single_level(model)).run(markers)
+    assert all(r.success for r in result.records)
+    gap = [r for r in result.records if r.frame >= 11]
+    held = set(gap[0].unobserved)
+    assert held and all("underdetermined" in r.flags for r in gap)
+    for name in held:
+        column = result.q[11:, model.q_index(name)]
+        np.testing.assert_allclose(column, column[0], atol=1e-12)

@@ -206,9 +206,9 @@ def test_a_segment_without_markers_is_flagged_underdetermined(model, trial):
 def test_a_coordinate_in_a_gap_is_held_not_extrapolated(model):
     """Frames start from the last posture plus its velocity, except for the coordinates the
     markers leave unobserved: with a single level (no hold task) those stay where they were."""
-    from casmocap.hierarchy import single_level
-
     import dataclasses
+
+    from casmocap.hierarchy import single_level
 
     motion = walking(model, 30, 100.0, 1.3, np.random.default_rng(3))
     values = motion.values.copy()

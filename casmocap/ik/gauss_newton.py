@@ -437,7 +437,10 @@ class HierarchicalGaussNewton:
                     if not spoiled.size or spoiled[0] >= self.n_levels:
                         break
                     top = int(spoiled.max())  # merit index j is level j (0: constraints)
-                    dq_corr = self._step(corr, st.damping, corr.levels[:top])
+                    dq_corr = self._step(corr, lam, corr.levels[:top])
+                    size = float(np.max(np.abs(dq_corr))) if dq_corr.size else 0.0
+                    if size > biggest:  # a correction is second order: larger than the step, it is no correction
+                        break
                     corr = self._evaluate(np.clip(corr.q + dq_corr, self._lb, self._ub), p)
                     if _judge(corr.merit(), merit, allowed) > 0:
                         new, new_merit, verdict = corr, corr.merit(), 1

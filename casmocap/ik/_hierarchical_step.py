@@ -40,11 +40,50 @@ from numpy.typing import NDArray
 
 @dataclass
 class LinearisedLevel:
-    """One level at the current posture: residual (m,), Jacobian (m, n_q), curvature or None."""
+    """One level at the current posture.
+
+    Attributes:
+        residual: (m,) weighted residual.
+        jacobian: (m, n_q).
+        curvature: (n_q, n_q) residual curvature ``sum_i r_i hess(r_i)``, or None.
+        coupling: (n_q, n_q) Lagrangian curvature of the constraints the level moves on (level 0,
+            higher levels that fit exactly), or None. It may make the model less convex than
+            Gauss-Newton's (a curved constraint set): it is used wherever the total stays positive
+            definite, where the residual curvature must keep half of Gauss-Newton's.
+    """
 
     residual: NDArray[np.float64]
     jacobian: NDArray[np.float64]
     curvature: NDArray[np.float64] | None = None
+    coupling: NDArray[np.float64] | None = None
+
+
+def _newton_system(
+    gn: NDArray, g: NDArray, dq: NDArray, level: LinearisedLevel, to_full: NDArray, damping: float
+) -> tuple[NDArray, NDArray]:
+    """The system matrix and gradient of a level's step on some directions.
+
+    ``gn`` is Gauss-Newton's curvature on the directions, ``g`` the model gradient there,
+    ``to_full`` (n_q, k) maps the directions to q. Returns (matrix, gradient).
+    """
+    eye = np.eye(gn.shape[0])
+    s_d = None if level.curvature is None else to_full.T @ level.curvature @ to_full
+    c_d = None if level.coupling is None else to_full.T @ level.coupling @ to_full
+    # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's; a
+    # coupling alone (a level with linear residuals on a curved set) only needs the total convex
+    terms = []
+    if c_d is not None:
+        full = c_d if s_d is None else c_d + s_d
+        if _cholesky(0.5 * gn + full) is not None or (s_d is None and _cholesky(gn + full - damping * eye) is not None):
+            terms = [level.coupling] if s_d is None else [level.coupling, level.curvature]
+            system = gn + full
+    if not terms and s_d is not None and _cholesky(0.5 * gn + s_d) is not None:
+        terms, system = [level.curvature], gn + s_d
+    if not terms:
+        system = gn
+    grad = g + sum((to_full.T @ (t @ dq) for t in terms if t is not None), np.zeros_like(g))
+    system = system + damping * eye
+    return system, grad
 
 
 def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, NDArray]:
@@ -88,15 +127,9 @@ def _selected_level(
     eye = np.eye(m.shape[0])
     if _cholesky(m - threshold * eye) is None:
         return None
-    cols = selected[observed]
+    to_full = np.eye(dq.size)[:, selected[observed]]
     g = jo.T @ (level.residual + level.jacobian @ dq)
-    system = m + lam * float(np.max(np.diag(m))) * eye
-    if level.curvature is not None:
-        s_oo = level.curvature[np.ix_(cols, cols)]
-        # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's
-        if _cholesky(0.5 * m + s_oo) is not None:
-            system = system + s_oo
-            g = g + level.curvature[cols] @ dq
+    system, g = _newton_system(m, g, dq, level, to_full, lam * float(np.max(np.diag(m))))
     step = np.zeros(selected.size)
     step[observed] = -np.linalg.solve(system, g)  # symmetric positive definite: LU is fine
     return step, observed
@@ -158,16 +191,11 @@ def hierarchical_step(
             continue  # the level does not depend on the free directions
         observed = evals > rank_tol**2 * top
         rng = evecs[:, observed]
-        z: NDArray | None = None
-        if level.curvature is not None:
-            gn = np.diag(evals[observed])
-            s_r = rng.T @ (basis.T @ level.curvature @ basis) @ rng
-            # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's
-            if _cholesky(0.5 * gn + s_r) is not None:
-                g_newton = gp + basis.T @ (level.curvature @ dq)
-                z = -rng @ np.linalg.solve(gn + s_r + lam * top * np.eye(gn.shape[0]), rng.T @ g_newton)
-        if z is None:
+        if level.curvature is None and level.coupling is None:
             z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
+        else:
+            system, g_r = _newton_system(np.diag(evals[observed]), rng.T @ gp, dq, level, basis @ rng, lam * top)
+            z = -rng @ np.linalg.solve(system, g_r)
         dq = dq + basis @ z
         basis = basis @ evecs[:, ~observed]
     return dq

@@ -121,6 +121,7 @@ class _Point:
     eq_jac: NDArray[np.float64]
     ineq: NDArray[np.float64]  # (n_ineq,) c(q) - lower, >= 0 when satisfied
     ineq_jac: NDArray[np.float64]
+    p: NDArray[np.float64]  # the frame's task parameters
 
     @property
     def objectives(self) -> NDArray[np.float64]:
@@ -200,6 +201,7 @@ class HierarchicalGaussNewton:
         self._ipopt: LexicographicSolver | None = None
         self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
         self._curvature_on = False
+        self._coupling_on = False
 
     def _build_functions(self) -> tuple[list[ca.Function], dict]:
         """The CasADi Functions of the path (cached on disk by :mod:`casmocap.function_cache`).
@@ -258,6 +260,7 @@ class HierarchicalGaussNewton:
     def reset_warm_start(self) -> None:
         self._last_curvature = None
         self._curvature_on = False
+        self._coupling_on = False
         if self._ipopt is not None:
             self._ipopt.reset_warm_start()
 
@@ -268,7 +271,7 @@ class HierarchicalGaussNewton:
         out = self._levels_fn(q, p)
         levels = [LinearisedLevel(out[2 * k][:, 0], out[2 * k + 1]) for k in range(self.n_levels)]
         eq, eq_jac, ineq, ineq_jac = out[2 * self.n_levels:]
-        return _Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac)
+        return _Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac, p)
 
     def _curvature(self, point: _Point, p: NDArray) -> dict[int, NDArray]:
         """Residual curvature of the levels whose objective is not (near) zero at this point."""
@@ -335,13 +338,58 @@ class HierarchicalGaussNewton:
             weights[: point.eq.size] = mu[: point.eq.size]
             weights[point.eq.size + np.flatnonzero(active)] = mu[point.eq.size:]
             (c_curv,) = self._cons_curv_fn(q, weights)
-            base = top.curvature if top.curvature is not None else 0.0
-            lagrangian = LinearisedLevel(top.residual, top.jacobian, base - c_curv)
-            dq = hierarchical_step(
-                [lagrangian, *levels[1:]], free, dq0, lam, self.settings.rank_tol,
-                eq_rows, eq_rhs,
-            )
+            lagrangian = LinearisedLevel(top.residual, top.jacobian, top.curvature, -c_curv)
+            levels = [lagrangian, *levels[1:]]
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+        if self._coupling_on and len(levels) > 1:
+            coupled = self._coupled_levels(point, levels, free, dq)
+            if coupled is not None:
+                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
         return dq
+
+    def _coupled_levels(
+        self, point: _Point, levels: list[LinearisedLevel], free: NDArray[np.bool_], dq: NDArray
+    ) -> list[LinearisedLevel] | None:
+        """Levels whose Hessians include the curvature of the higher levels they must keep.
+
+        A lower level moves in the null space of a higher level's Jacobian; where the higher
+        level fits exactly (r_j = 0), that null space is the tangent of the curved set r_j(q) = 0,
+        and the lower level's Newton step on it needs the Lagrangian term -sum_i mu_i hess(r_ji),
+        with the multipliers mu of the higher levels' rows at the step (the same construction as
+        for level-0 constraints). Without it the levels converge only linearly, each correcting
+        what the other's second order spoiled (seen on effector hierarchies).
+        """
+        if self._curv_fn is None:
+            return None
+        floor = self.settings.curvature_floor
+        exact = [j for j in range(len(levels) - 1) if j in self._curved
+                 and levels[j].residual.size and levels[j].residual @ levels[j].residual <= floor]
+        if not exact:
+            return None
+        sizes = [point.levels[k].residual.size for k in self._curved]
+        offsets = dict(zip(self._curved, np.cumsum([0, *sizes[:-1]])))
+        out = list(levels)
+        for k in range(exact[0] + 1, len(levels)):
+            higher = [j for j in exact if j < k]
+            level = levels[k]
+            if not higher or not level.residual.size:
+                continue
+            grad = level.jacobian.T @ (level.residual + level.jacobian @ dq)
+            if level.curvature is not None:
+                grad = grad + level.curvature @ dq
+            rows = np.vstack([levels[j].jacobian for j in higher])
+            mu = np.linalg.lstsq(rows[:, free].T, grad[free], rcond=None)[0]
+            u = np.zeros(sum(sizes))
+            start = 0
+            for j in higher:
+                n = levels[j].residual.size
+                u[offsets[j]: offsets[j] + n] = mu[start: start + n]
+                start += n
+            values = dict(zip(self._curved, self._curv_fn(point.q, point.p, u)))
+            term = np.sum([values[j] for j in higher], axis=0)
+            coupling = -term if level.coupling is None else level.coupling - term
+            out[k] = LinearisedLevel(level.residual, level.jacobian, level.curvature, coupling)
+        return out
 
     # -- solve ------------------------------------------------------------------------------------
     def solve(
@@ -394,8 +442,10 @@ class HierarchicalGaussNewton:
             slow = biggest > st.step_tol and biggest > 0.03 * previous_step
             if slow and self._curv_fn is not None and (
                 not self._curvature_on or cached is None or not np.array_equal(cached[0], point.q)
+                or (not self._coupling_on and self.n_levels > 1)
             ):
                 self._curvature_on = True
+                self._coupling_on = self.n_levels > 1
                 cached = self._fresh_curvature(point, p)
                 self._attach(point, cached)
                 dq = self._step(point, lam)

@@ -103,6 +103,16 @@ def _cholesky(m: NDArray) -> NDArray | None:
         return None
 
 
+def structural_null_space(jacobian: NDArray, free: NDArray[np.bool_], rank_tol: float) -> bool:
+    """Whether the null space of ``jacobian`` on the free variables is spanned by the variables
+    it does not depend on (zero columns): the other columns linearly independent."""
+    jac = jacobian[:, free]
+    norms = np.einsum("ij,ij->j", jac, jac)
+    threshold = rank_tol**2 * float(norms.sum())
+    jo = jac[:, norms > threshold]
+    return jo.shape[1] == 0 or _cholesky(jo.T @ jo - threshold * np.eye(jo.shape[1])) is not None
+
+
 def _selected_level(
     level: LinearisedLevel, selected: NDArray[np.intp], dq: NDArray, lam: float, rank_tol: float
 ) -> tuple[NDArray, NDArray[np.bool_]] | None:

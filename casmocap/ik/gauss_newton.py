@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from casmocap.function_cache import load_or_build, structure_key
 from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
-from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step
+from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step, structural_null_space
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_function
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
@@ -362,8 +362,11 @@ class HierarchicalGaussNewton:
         if self._curv_fn is None:
             return None
         floor = self.settings.curvature_floor
+        # a higher level whose null space is structural (the variables it does not depend on)
+        # has no curvature along it: only the others couple
         exact = [j for j in range(len(levels) - 1) if j in self._curved
-                 and levels[j].residual.size and levels[j].residual @ levels[j].residual <= floor]
+                 and levels[j].residual.size and levels[j].residual @ levels[j].residual <= floor
+                 and not structural_null_space(levels[j].jacobian, free, self.settings.rank_tol)]
         if not exact:
             return None
         sizes = [point.levels[k].residual.size for k in self._curved]

@@ -11,7 +11,9 @@ Escande, Mansard & Wieber 2014, and with second-order terms by Pfeiffer et al. 2
 Level 0 is handled by an active set rebuilt at every iteration: a variable whose step would leave
 its bounds is moved onto the bound and held there; a level-0 equality (model point constraint)
 is always active; an inequality ``c(q) >= lower`` (e.g. non-penetration) whose linearisation the
-step would violate is held at its boundary. The step is accepted when it decreases the objectives
+step would violate is held at its boundary; the top level's Hessian takes the constraints'
+curvature (its Lagrangian), and a lower level that moves on the curved set where a higher level
+fits exactly takes that level's curvature the same way. The step is accepted when it decreases the objectives
 lexicographically (constraint violation first, then levels 1..K, each within the tolerance
 delta_j of :mod:`casmocap.hierarchy`); a rejected step gets second-order corrections on the levels
 it spoiled, then a larger Levenberg-Marquardt damping.
@@ -22,7 +24,9 @@ higher level's objective: the strict case (delta -> 0) of the tolerance rule. A 
 not converge within the iteration cap is re-solved by IPOPT and flagged ``fallback``.
 
 Residuals, Jacobians and constraint values come from one CasADi Function call per iteration
-(curvatures from a second one), optionally compiled to C.
+(curvatures from a second one, evaluated only where they matter), optionally compiled to C, and
+cached on disk (:mod:`casmocap.function_cache`). The class keeps its historical name
+``HierarchicalGaussNewton``: at an exact fit its steps are Gauss-Newton steps.
 """
 
 from __future__ import annotations
@@ -66,7 +70,8 @@ class GaussNewtonSettings:
             a rejected step spoiled, before the step is given up (and the damping raised).
         curvature: use the residual curvature (Newton); off: Gauss-Newton only.
         curvature_floor: levels whose objective is below this use Gauss-Newton (at an exact fit
-            the curvature term vanishes) [objective units].
+            the curvature term vanishes) and count as fitting exactly: the levels below them
+            take their constraint curvature [objective units].
         reuse_curvature: keep the curvature across frames (re-evaluated when the posture moved).
         curvature_refresh: the curvature is evaluated afresh when the posture moved by more
             than this since its last evaluation [rad or m].

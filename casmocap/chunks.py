@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.errors import SolverError
+
 
 @dataclass(frozen=True)
 class Chunk:
@@ -94,7 +96,8 @@ def run_chunks(chunks: list[Chunk], solve: SpanSolver) -> list[tuple[NDArray[np.
     postures (end - first, n_q) and records. Returns, per chunk, those of ``[warm, end)``.
 
     Raises:
-        RuntimeError: a child failed (its traceback is in the message).
+        SolverError: a child failed (its error and traceback are in the message), naming the
+            chunk's first frame.
     """
     context = multiprocessing.get_context("fork")
     children = []
@@ -105,14 +108,17 @@ def run_chunks(chunks: list[Chunk], solve: SpanSolver) -> list[tuple[NDArray[np.
         child_end.close()
         children.append((process, parent_end))
     results = [solve(chunks[0].warm, chunks[0].end)]
-    for process, conn in children:
+    for chunk, (process, conn) in zip(chunks[1:], children):
         try:
             status, payload = conn.recv()
         except EOFError:
-            status, payload = "error", f"a worker process died (exit code {process.exitcode})"
+            status, payload = "error", f"the worker process died (exit code {process.exitcode})"
         process.join()
         if status != "ok":
-            raise RuntimeError(f"parallel chunk failed: {payload}")
+            raise SolverError(
+                f"the chunk of frames {chunk.start}-{chunk.end - 1} failed in its worker process: {payload}; "
+                "run with jobs=1 (--jobs 1) to solve in one process", frame=chunk.start,
+            )
         results.append(payload)
     return results
 

@@ -65,3 +65,16 @@ def test_an_overlap_that_disagrees_is_resolved_in_sequence(setup, monkeypatch):
     assert any("re-solved in sequence" in note for note in par.notes)
     np.testing.assert_allclose(np.degrees(par.q), np.degrees(seq.q), rtol=0, atol=1e-6)
     assert [r.flags for r in par.records] == [r.flags for r in seq.records]
+
+
+def test_a_failing_worker_is_a_typed_error_naming_its_frames():
+    from casmocap.chunks import run_chunks
+    from casmocap.errors import SolverError
+
+    def solve(first, end):
+        if first > 0:
+            raise ValueError("boom")
+        return np.zeros((end - first, 1)), []
+
+    with pytest.raises(SolverError, match=r"frames 100-199 .*boom"):
+        run_chunks([Chunk(0, 0, 100), Chunk(95, 100, 200)], solve)

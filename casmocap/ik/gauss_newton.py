@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from casmocap.function_cache import load_or_build, structure_key
 from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
+from casmocap.ik._gn_state import BufferedFunction, Point, judge
 from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step, structural_null_space
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_function
@@ -98,78 +99,6 @@ class GaussNewtonSettings:
     fallback: bool = True
 
 
-def _judge(new: NDArray, old: NDArray, allowed: NDArray) -> int:
-    """Lexicographic comparison with the tolerance rule: +1 take the step, 0 stationary, -1 reject.
-
-    Levels are compared from the highest: a level that rises above ``allowed`` (its best value so
-    far plus its tolerance delta_j, the rule of the IPOPT path) rejects the step; a level that
-    improves accepts it; a level within its window defers to the levels below it. Changes
-    within ``1e-13`` relative (a few hundred round-offs of a sum of squares) count as none: a
-    wider window would let a lower level block a higher one's last digits.
-    """
-    eps = 1e-16 + 1e-13 * np.abs(old)
-    for j in range(len(new)):
-        if new[j] > old[j] + eps[j] and new[j] > allowed[j]:
-            return -1
-        if new[j] < old[j] - eps[j]:
-            return 1
-    return 0
-
-
-@dataclass
-class _Point:
-    """Everything evaluated at one posture."""
-
-    q: NDArray[np.float64]
-    levels: list[LinearisedLevel]
-    eq: NDArray[np.float64]  # (n_eq,) equality residuals
-    eq_jac: NDArray[np.float64]
-    ineq: NDArray[np.float64]  # (n_ineq,) c(q) - lower, >= 0 when satisfied
-    ineq_jac: NDArray[np.float64]
-    p: NDArray[np.float64]  # the frame's task parameters
-
-    @property
-    def objectives(self) -> NDArray[np.float64]:
-        return np.array([lv.residual @ lv.residual for lv in self.levels])
-
-    @property
-    def violation(self) -> float:
-        return float(self.eq @ self.eq + np.sum(np.minimum(self.ineq, 0.0) ** 2))
-
-    def merit(self) -> NDArray[np.float64]:
-        """(violation, F_1, ..., F_K): what the lexicographic judge compares."""
-        return np.concatenate([[self.violation], self.objectives])
-
-    def max_violation(self) -> float:
-        parts = [np.abs(self.eq), np.maximum(-self.ineq, 0.0)]
-        return float(max((float(x.max()) for x in parts if x.size), default=0.0))
-
-
-class _BufferedFunction:
-    """A CasADi Function evaluated into preallocated NumPy arrays (CasADi's buffer API)."""
-
-    def __init__(self, f: ca.Function):
-        self._buffer, self._eval = f.buffer()
-        self.inputs = [np.zeros(f.numel_in(i)) for i in range(f.n_in())]
-        for i, arr in enumerate(self.inputs):
-            self._buffer.set_arg(i, memoryview(arr))  # type: ignore[call-arg,arg-type]
-        self.outputs = []
-        for i in range(f.n_out()):
-            rows, cols = f.size_out(i)
-            out = np.zeros(rows * cols)
-            self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
-            self.outputs.append((out, rows, cols))
-
-    def __call__(self, *args: NDArray) -> list[NDArray]:
-        for buf, value in zip(self.inputs, args):
-            buf[:] = value
-        self._eval()
-        res = []
-        for out, rows, cols in self.outputs:
-            res.append(out.reshape(cols, rows).T.copy())  # (rows, cols); CasADi is column-major
-        return res
-
-
 class HierarchicalGaussNewton:
     """Prioritised IK by hierarchical Newton; same ``solve`` interface as IPOPT's solver."""
 
@@ -195,10 +124,10 @@ class HierarchicalGaussNewton:
         self.n_levels = int(meta["n_levels"])
         self._curved: list[int] = list(meta["curved"])
         compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
-        self._levels_fn = _BufferedFunction(compile_(named["levels"]))
-        self._curv_fn = _BufferedFunction(compile_(named["curvature"])) if "curvature" in named else None
+        self._levels_fn = BufferedFunction(compile_(named["levels"]))
+        self._curv_fn = BufferedFunction(compile_(named["curvature"])) if "curvature" in named else None
         self._cons_curv_fn = (
-            _BufferedFunction(named["constraint_curvature"]) if "constraint_curvature" in named else None
+            BufferedFunction(named["constraint_curvature"]) if "constraint_curvature" in named else None
         )
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._lb, self._ub = solver_bounds(model, hierarchy)
@@ -272,13 +201,13 @@ class HierarchicalGaussNewton:
     def active_limits(self, q: NDArray, tol: float = 1e-6) -> tuple[str, ...]:
         return limits_hit(self.model, self._lb, self._ub, q, tol)
 
-    def _evaluate(self, q: NDArray, p: NDArray) -> _Point:
+    def _evaluate(self, q: NDArray, p: NDArray) -> Point:
         out = self._levels_fn(q, p)
         levels = [LinearisedLevel(out[2 * k][:, 0], out[2 * k + 1]) for k in range(self.n_levels)]
         eq, eq_jac, ineq, ineq_jac = out[2 * self.n_levels:]
-        return _Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac, p)
+        return Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac, p)
 
-    def _curvature(self, point: _Point, p: NDArray) -> dict[int, NDArray]:
+    def _curvature(self, point: Point, p: NDArray) -> dict[int, NDArray]:
         """Residual curvature of the levels whose objective is not (near) zero at this point."""
         if self._curv_fn is None:
             return {}
@@ -290,7 +219,7 @@ class HierarchicalGaussNewton:
             if point.levels[k].residual @ point.levels[k].residual > floor
         }
 
-    def _fresh_curvature(self, point: _Point, p: NDArray) -> tuple[NDArray, dict[int, NDArray]]:
+    def _fresh_curvature(self, point: Point, p: NDArray) -> tuple[NDArray, dict[int, NDArray]]:
         """The curvature at ``point``; switches it off for the next frames where it is under
         1e-4 of the Gauss-Newton curvature (it then changes the steps by less than that)."""
         curvature = self._curvature(point, p)
@@ -303,11 +232,11 @@ class HierarchicalGaussNewton:
         return point.q.copy(), curvature
 
     @staticmethod
-    def _attach(point: _Point, cached: tuple[NDArray, dict[int, NDArray]] | None) -> None:
+    def _attach(point: Point, cached: tuple[NDArray, dict[int, NDArray]] | None) -> None:
         for k, s_k in (cached[1] if cached else {}).items():
             point.levels[k].curvature = s_k
 
-    def _step(self, point: _Point, lam: float, levels: list[LinearisedLevel] | None = None) -> NDArray:
+    def _step(self, point: Point, lam: float, levels: list[LinearisedLevel] | None = None) -> NDArray:
         """The hierarchical step with the level-0 active set (bounds, equalities, inequalities)."""
         q = point.q
         levels = point.levels if levels is None else levels
@@ -353,7 +282,7 @@ class HierarchicalGaussNewton:
         return dq
 
     def _coupled_levels(
-        self, point: _Point, levels: list[LinearisedLevel], free: NDArray[np.bool_], dq: NDArray
+        self, point: Point, levels: list[LinearisedLevel], free: NDArray[np.bool_], dq: NDArray
     ) -> list[LinearisedLevel] | None:
         """Levels whose Hessians include the curvature of the higher levels they must keep.
 
@@ -484,7 +413,7 @@ class HierarchicalGaussNewton:
             allowed = best + np.concatenate(
                 [[st.feasibility_tol**2], [lv.delta(float(v)) for lv, v in zip(levels, best[1:])]]
             )
-            verdict = _judge(new_merit, merit, allowed)
+            verdict = judge(new_merit, merit, allowed)
             if verdict < 0:
                 # second-order correction: a lower level's step, taken in the null space of the
                 # linearised higher levels, raises them at second order; a step on the levels it
@@ -500,7 +429,7 @@ class HierarchicalGaussNewton:
                     if size > biggest:  # a correction is second order: larger than the step, it is no correction
                         break
                     corr = self._evaluate(np.clip(corr.q + dq_corr, self._lb, self._ub), p)
-                    if _judge(corr.merit(), merit, allowed) > 0:
+                    if judge(corr.merit(), merit, allowed) > 0:
                         new, new_merit, verdict = corr, corr.merit(), 1
                         break
             if verdict >= 0:

@@ -1,0 +1,84 @@
+"""What the fast path evaluates and compares per iteration: a CasADi Function evaluated into
+preallocated arrays, everything evaluated at one posture, and the lexicographic step judge."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from casmocap.ik._hierarchical_step import LinearisedLevel
+
+
+def judge(new: NDArray, old: NDArray, allowed: NDArray) -> int:
+    """Lexicographic comparison with the tolerance rule: +1 take the step, 0 stationary, -1 reject.
+
+    Levels are compared from the highest: a level that rises above ``allowed`` (its best value so
+    far plus its tolerance delta_j, the rule of the IPOPT path) rejects the step; a level that
+    improves accepts it; a level within its window defers to the levels below it. Changes
+    within ``1e-13`` relative (a few hundred round-offs of a sum of squares) count as none: a
+    wider window would let a lower level block a higher one's last digits.
+    """
+    eps = 1e-16 + 1e-13 * np.abs(old)
+    for j in range(len(new)):
+        if new[j] > old[j] + eps[j] and new[j] > allowed[j]:
+            return -1
+        if new[j] < old[j] - eps[j]:
+            return 1
+    return 0
+
+
+@dataclass
+class Point:
+    """Everything evaluated at one posture."""
+
+    q: NDArray[np.float64]
+    levels: list[LinearisedLevel]
+    eq: NDArray[np.float64]  # (n_eq,) equality residuals
+    eq_jac: NDArray[np.float64]
+    ineq: NDArray[np.float64]  # (n_ineq,) c(q) - lower, >= 0 when satisfied
+    ineq_jac: NDArray[np.float64]
+    p: NDArray[np.float64]  # the frame's task parameters
+
+    @property
+    def objectives(self) -> NDArray[np.float64]:
+        return np.array([lv.residual @ lv.residual for lv in self.levels])
+
+    @property
+    def violation(self) -> float:
+        return float(self.eq @ self.eq + np.sum(np.minimum(self.ineq, 0.0) ** 2))
+
+    def merit(self) -> NDArray[np.float64]:
+        """(violation, F_1, ..., F_K): what the lexicographic judge compares."""
+        return np.concatenate([[self.violation], self.objectives])
+
+    def max_violation(self) -> float:
+        parts = [np.abs(self.eq), np.maximum(-self.ineq, 0.0)]
+        return float(max((float(x.max()) for x in parts if x.size), default=0.0))
+
+
+class BufferedFunction:
+    """A CasADi Function evaluated into preallocated NumPy arrays (CasADi's buffer API)."""
+
+    def __init__(self, f: ca.Function):
+        self._buffer, self._eval = f.buffer()
+        self.inputs = [np.zeros(f.numel_in(i)) for i in range(f.n_in())]
+        for i, arr in enumerate(self.inputs):
+            self._buffer.set_arg(i, memoryview(arr))  # type: ignore[call-arg,arg-type]
+        self.outputs = []
+        for i in range(f.n_out()):
+            rows, cols = f.size_out(i)
+            out = np.zeros(rows * cols)
+            self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
+            self.outputs.append((out, rows, cols))
+
+    def __call__(self, *args: NDArray) -> list[NDArray]:
+        for buf, value in zip(self.inputs, args):
+            buf[:] = value
+        self._eval()
+        res = []
+        for out, rows, cols in self.outputs:
+            res.append(out.reshape(cols, rows).T.copy())  # (rows, cols); CasADi is column-major
+        return res

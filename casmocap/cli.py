@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--method", default="gauss-newton", choices=["ipopt", "gauss-newton"],
-        help="hierarchical Gauss-Newton fast path with IPOPT fallback (default), or IPOPT per level",
+        help="hierarchical Newton fast path with IPOPT fallback (default), or IPOPT per level",
     )
     p.add_argument(
         "--jobs", type=int, default=1,

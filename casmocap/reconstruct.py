@@ -35,8 +35,8 @@ from casmocap.tasks import CoordinateTask, FrameData, PostureTask
 from casmocap.threads import single_threaded
 
 #: ``ipopt``: one IPOPT NLP per level (the reference formulation); ``gauss-newton``: the
-#: hierarchical Gauss-Newton fast path, IPOPT where it does not converge or where level 0 has
-#: constraints (the default: the same optimum, measured 2-3x faster; BENCHMARKS.md).
+#: hierarchical Newton fast path (level-0 constraints included), IPOPT for a frame it does not
+#: finish (the default: the same optimum or better, measured 2-8x faster; BENCHMARKS.md).
 Method = Literal["ipopt", "gauss-newton"]
 
 #: Largest difference [rad or m] between a chunk's overlap and the sequential solve of the same

@@ -1,12 +1,12 @@
-"""casmocap's own solvers as entrants: the lexicographic IPOPT and the hierarchical Gauss-Newton.
+"""casmocap's own solvers as entrants: the lexicographic IPOPT and the hierarchical Newton path.
 
 - ``casmocap-ipopt-1level``: the problem's objective in one level (its ``single_level``, else
   every task in one level): what a non-prioritised IK minimises, OpenSim's formulation.
 - ``casmocap-ipopt-levels``: the problem's hierarchy, one IPOPT NLP per level.
 - ``...-codegen``: the same with the NLP functions compiled to C (cached on disk by a hash of the
   generated code; the first run pays the compilation, reported as setup time).
-- ``casmocap-gn-levels``: the hierarchical Gauss-Newton fast path, IPOPT where it does not
-  converge.
+- ``casmocap-gn-levels``: the hierarchical Newton fast path (``--method gauss-newton``), IPOPT
+  where it does not converge.
 
 Marker trials go through :class:`casmocap.reconstruct.TrialReconstructor` (root fit on the first
 frame, warm starts); effector problems through the solver frame by frame.
@@ -31,7 +31,7 @@ class CasmocapEntrant:
     Attributes:
         name: the entrant's name in the tables.
         structure: one level, or the problem's priority levels.
-        method: IPOPT per level, or hierarchical Gauss-Newton with IPOPT fallback.
+        method: IPOPT per level, or the hierarchical Newton fast path with IPOPT fallback.
         codegen: compile the NLP functions to C.
     """
 

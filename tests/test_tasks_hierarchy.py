@@ -1,4 +1,4 @@
-"""Task residuals, the TOML hierarchy format, and the Gauss-Newton fast path."""
+"""Task residuals, the TOML hierarchy format, and the fast path (hierarchical Newton)."""
 
 from __future__ import annotations
 

@@ -56,7 +56,7 @@ def run_demo(output: Path, *, n_frames: int = 60, seed: int = 0, progress: bool 
         f"gap in {gap_marker}",
         f"wrote {output}/: truth.mot markers.trc reconstructed.mot reconstructed.frames.csv",
         f"solved {sum(r.success for r in result.records)}/{len(result.records)} frames, "
-        f"median {np.median(walls):.2f} ms/frame (default hierarchy: all markers, then hold the posture; Gauss-Newton path)",
+        f"median {np.median(walls):.2f} ms/frame (default hierarchy: all markers, then hold the posture; fast path)",
         f"joint-angle error vs ground truth: mean RMS {rot_deg.mean():.3f} deg, "
         f"worst {rot_deg[order[0]]:.3f} deg ({names[order[0]]})",
         "largest errors: " + ", ".join(f"{names[i]} {rot_deg[i]:.2f}" for i in order[:5]),

@@ -59,31 +59,43 @@ class LinearisedLevel:
 
 
 def _newton_system(
-    gn: NDArray, g: NDArray, dq: NDArray, level: LinearisedLevel, to_full: NDArray, damping: float
+    gn: NDArray, g: NDArray, dq: NDArray, level: LinearisedLevel, directions: NDArray, damping: float
 ) -> tuple[NDArray, NDArray]:
     """The system matrix and gradient of a level's step on some directions.
 
-    ``gn`` is Gauss-Newton's curvature on the directions, ``g`` the model gradient there,
-    ``to_full`` (n_q, k) maps the directions to q. Returns (matrix, gradient).
+    ``gn`` is Gauss-Newton's curvature on the directions, ``g`` the model gradient there;
+    ``directions`` is either an index array of variables (the directions are coordinate axes) or
+    an (n_q, k) matrix of orthonormal columns. Returns (matrix, gradient).
     """
+    if directions.ndim == 1:
+        def project(m: NDArray) -> NDArray:
+            return m[np.ix_(directions, directions)]
+
+        def project_vec(v: NDArray) -> NDArray:
+            return v[directions]
+    else:
+        def project(m: NDArray) -> NDArray:
+            return directions.T @ m @ directions
+
+        def project_vec(v: NDArray) -> NDArray:
+            return directions.T @ v
     eye = np.eye(gn.shape[0])
-    s_d = None if level.curvature is None else to_full.T @ level.curvature @ to_full
-    c_d = None if level.coupling is None else to_full.T @ level.coupling @ to_full
+    s_d = None if level.curvature is None else project(level.curvature)
+    c_d = None if level.coupling is None else project(level.coupling)
     # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's; a
     # coupling alone (a level with linear residuals on a curved set) only needs the total convex
-    terms = []
-    if c_d is not None:
+    terms: list[NDArray] = []
+    system = gn
+    if c_d is not None and level.coupling is not None:
         full = c_d if s_d is None else c_d + s_d
         if _cholesky(0.5 * gn + full) is not None or (s_d is None and _cholesky(gn + full - damping * eye) is not None):
-            terms = [level.coupling] if s_d is None else [level.coupling, level.curvature]
+            terms = [level.coupling] if level.curvature is None else [level.coupling, level.curvature]
             system = gn + full
-    if not terms and s_d is not None and _cholesky(0.5 * gn + s_d) is not None:
+    if not terms and s_d is not None and level.curvature is not None and _cholesky(0.5 * gn + s_d) is not None:
         terms, system = [level.curvature], gn + s_d
-    if not terms:
-        system = gn
-    grad = g + sum((to_full.T @ (t @ dq) for t in terms if t is not None), np.zeros_like(g))
-    system = system + damping * eye
-    return system, grad
+    for t in terms:
+        g = g + project_vec(t @ dq)
+    return system + damping * eye, g
 
 
 def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, NDArray]:
@@ -137,9 +149,8 @@ def _selected_level(
     eye = np.eye(m.shape[0])
     if _cholesky(m - threshold * eye) is None:
         return None
-    to_full = np.eye(dq.size)[:, selected[observed]]
     g = jo.T @ (level.residual + level.jacobian @ dq)
-    system, g = _newton_system(m, g, dq, level, to_full, lam * float(np.max(np.diag(m))))
+    system, g = _newton_system(m, g, dq, level, selected[observed], lam * float(np.max(np.diag(m))))
     step = np.zeros(selected.size)
     step[observed] = -np.linalg.solve(system, g)  # symmetric positive definite: LU is fine
     return step, observed

@@ -134,7 +134,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
         markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
         start=args.start, end=args.end, output=args.output, single_level=args.single_level,
         pelvis_feet=args.pelvis_feet,
-        codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs,
+        codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs, environment=args.environment,
     )
     summary = run_ik(run, progress=not args.quiet)
     if not args.quiet:
@@ -196,6 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--method", default="gauss-newton", choices=["ipopt", "gauss-newton"],
         help="hierarchical Newton fast path with IPOPT fallback (default), or IPOPT per level",
+    )
+    p.add_argument(
+        "--environment", metavar="SCENE.toml",
+        help="obstacles the body's proxies must stay out of (planes, spheres; see casmocap.collision)",
     )
     p.add_argument(
         "--jobs", type=int, default=1,

@@ -54,6 +54,7 @@ class IKRun:
     method: str = "gauss-newton"
     hessian: str | None = None
     jobs: int = 1
+    environment: str | Path | None = None
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,10 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         hierarchy = pelvis_feet_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
     else:
         hierarchy = default_marker_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
+    if run.environment is not None:  # non-penetration of the model's proxies, in level 0
+        from casmocap.collision import load_scene, with_environment
+
+        hierarchy = with_environment(hierarchy, model, load_scene(run.environment))
     start, end = run.start, run.end
     if setup is not None:
         lo, hi = setup.time_range

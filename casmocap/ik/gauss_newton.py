@@ -245,7 +245,9 @@ class HierarchicalGaussNewton:
         active = np.zeros(point.ineq.size, dtype=bool)
         dq = dq0
         eq_rows = eq_rhs = None
+        used = active.copy()  # the inequalities in eq_rows
         for _ in range(self.settings.active_set_passes):
+            used = active.copy()
             eq_rows = np.vstack([point.eq_jac, point.ineq_jac[active]]) if point.eq.size or active.any() else None
             eq_rhs = np.concatenate([-point.eq, -point.ineq[active]]) if eq_rows is not None else None
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
@@ -270,7 +272,7 @@ class HierarchicalGaussNewton:
             mu = np.linalg.lstsq(eq_rows[:, free].T, grad[free], rcond=None)[0]
             weights = np.zeros(point.eq.size + point.ineq.size)
             weights[: point.eq.size] = mu[: point.eq.size]
-            weights[point.eq.size + np.flatnonzero(active)] = mu[point.eq.size:]
+            weights[point.eq.size + np.flatnonzero(used)] = mu[point.eq.size:]
             (c_curv,) = self._cons_curv_fn(q, weights)
             lagrangian = LinearisedLevel(top.residual, top.jacobian, top.curvature, -c_curv)
             levels = [lagrangian, *levels[1:]]

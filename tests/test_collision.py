@@ -96,8 +96,7 @@ def test_the_body_stays_out_of_the_floor_where_the_markers_do_not(sunk):
     clear = np.array([np.asarray(f(q)).ravel() for q in held.q])
     assert clear.min() >= -1e-8
     assert (clear.min(axis=1) < 1e-6).all()  # in contact on every frame
-    assert all(r.success for r in held.records)
-    # (most of these contact frames still go from the fast path to IPOPT, which solves them)
+    assert all(r.success and "fallback" not in r.flags for r in held.records)  # on the fast path
     # the same constrained problem through IPOPT: no better marker fit than the fast path's, up to
     # what IPOPT's constraint tolerance buys it (it stops up to 1e-8 m inside the floor, the fast
     # path at 1e-9 m: about 1e-6 of the objective here)

@@ -52,6 +52,11 @@ from casmocap.tasks import FrameData
 from casmocap.threads import single_threaded
 
 
+#: A level-0 inequality within this of its boundary [m or rad] is held on it when a step would
+#: cross it; one farther away blocks the step where it is reached (a ratio test).
+BOUNDARY_M = 1e-6
+
+
 @dataclass(frozen=True)
 class GaussNewtonSettings:
     """Settings of the hierarchical Newton path.
@@ -255,6 +260,10 @@ class HierarchicalGaussNewton:
             below = free & (q_new < self._lb)
             above = free & (q_new > self._ub)
             crossing = (point.ineq + point.ineq_jac @ dq < -self.settings.feasibility_tol) & ~active
+            # only constraints at their boundary (or violated) are held on it; one still clear
+            # of it blocks the step instead (below): pinning it to its boundary at once could
+            # force a step that is worse than not moving
+            crossing &= point.ineq <= BOUNDARY_M
             if not (below.any() or above.any() or crossing.any()):
                 break
             dq0[below] = self._lb[below] - q[below]
@@ -281,6 +290,12 @@ class HierarchicalGaussNewton:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
                 dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+        if point.ineq.size:
+            # ratio test: stop where the first constraint still clear of its boundary is reached
+            lin = point.ineq_jac @ dq
+            blocking = ~used & (point.ineq > BOUNDARY_M) & (point.ineq + lin < 0.0)
+            if blocking.any():
+                dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
 
     def _coupled_levels(

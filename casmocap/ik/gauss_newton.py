@@ -51,7 +51,6 @@ from casmocap.model.model import Model
 from casmocap.tasks import FrameData
 from casmocap.threads import single_threaded
 
-
 #: A level-0 inequality within this of its boundary [m or rad] is held on it when a step would
 #: cross it; one farther away blocks the step where it is reached (a ratio test).
 BOUNDARY_M = 1e-6

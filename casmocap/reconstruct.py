@@ -192,7 +192,8 @@ class TrialReconstructor:
             elif isinstance(task, PostureTask) and task.weight > 0:
                 self._held.update(task.selected(model))
         self._used_idx = np.array([model.marker_names.index(m) for m in self._used], dtype=int)
-        self._unobserved_cache: tuple[bytes, tuple[str, ...]] | None = None
+        # (visibility pattern, unobserved coordinate names, their mask over q)
+        self._unobserved_cache: tuple[bytes, tuple[str, ...], NDArray[np.bool_] | None] | None = None
         lb, ub = model.q_bounds()
         self._free = lb < ub
 
@@ -290,7 +291,7 @@ class TrialReconstructor:
             notes.append(f"jobs={jobs} ignored: no 'fork' start method on this platform")
             chunks = [Chunk(0, 0, len(data))]
         if len(chunks) == 1:
-            self._reset()
+            self.reset()
             qs, records = self._solve_frames(data, traj.times, targets, FrameState(q_initial), progress)
         else:
             qs, records = self._solve_chunks(chunks, data, traj.times, targets, q_initial, notes)
@@ -300,7 +301,8 @@ class TrialReconstructor:
         motion = Motion(self.model.coordinate_names, traj.times, values, None)
         return Reconstruction(motion, qs, tuple(records), absent, unused, self.setup_seconds, tuple(notes))
 
-    def _reset(self) -> None:
+    def reset(self) -> None:
+        """Forget the warm data of the last frames (solver warm starts, diagnostics caches)."""
         self.solver.reset_warm_start()
         self._unobserved_cache = None
 
@@ -312,7 +314,7 @@ class TrialReconstructor:
         """Chunks in parallel, stitched; an overlap that disagrees is re-solved in sequence."""
 
         def solve_span(first: int, end: int) -> tuple[NDArray, list[FrameRecord]]:
-            self._reset()
+            self.reset()
             state = FrameState(q_initial if first == 0 else None)
             return self._solve_frames(data[:end], times, targets, state, False, first)
 
@@ -326,7 +328,7 @@ class TrialReconstructor:
                 sequential = qs[chunk.warm: chunk.start]
                 if np.max(np.abs(overlap - sequential)) > OVERLAP_CHECK_TOL:
                     state = FrameState(qs[chunk.start - 1].copy(), qs[chunk.start - 2].copy())
-                    self._reset()
+                    self.reset()
                     q_span, rec_span = self._solve_frames(data[: chunk.end], times, targets, state, False, chunk.start)
                     resolved.append(chunk.start)
                 else:
@@ -402,7 +404,7 @@ class TrialReconstructor:
         else:
             state.q_before = None
         record = self._record(i, t, result, positions, wall, self._free, notes)
-        state.still = np.isin(self.model.q_names, record.unobserved) if record.unobserved else None
+        state.still = self._unobserved_cache[2] if self._unobserved_cache is not None else None
         return result, record
 
     def _record(
@@ -428,7 +430,9 @@ class TrialReconstructor:
         # posture-dependent rank loss needs a degenerate marker layout): evaluated per pattern
         key = rows.tobytes()
         if self._unobserved_cache is None or self._unobserved_cache[0] != key:
-            self._unobserved_cache = (key, _unobserved(self.kin, result.q, rows, free))
+            names = _unobserved(self.kin, result.q, rows, free)
+            mask = np.isin(self.model.q_names, names) if names else None
+            self._unobserved_cache = (key, names, mask)
         unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
         if set(unobserved) - self._held:

@@ -87,8 +87,7 @@ class Tracker:
     def reset(self, q_initial: ArrayLike | None = None) -> None:
         """Forget the stream: the next frame starts with a root fit (or from ``q_initial``)."""
         self._state = FrameState(None if q_initial is None else np.asarray(q_initial, dtype=float))
-        self._driver.solver.reset_warm_start()
-        self._driver._unobserved_cache = None
+        self._driver.reset()
         self._frame = 0
 
     def update(self, positions: ArrayLike, targets: dict[str, Any] | None = None) -> TrackerResult:

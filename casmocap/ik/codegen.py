@@ -12,6 +12,8 @@ little run-time gain (IK-NOTES).
 
 from __future__ import annotations
 
+import atexit
+import functools
 import hashlib
 import os
 import shutil
@@ -23,11 +25,23 @@ from pathlib import Path
 
 import casadi as ca
 
+from casmocap.function_cache import cache_root
+
 
 def default_cache_dir() -> Path:
-    """``$CASMOCAP_CACHE/codegen``, default ``~/.cache/casmocap/codegen``."""
-    base = os.environ.get("CASMOCAP_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "casmocap")
-    return Path(base) / "codegen"
+    """``$CASMOCAP_CACHE/codegen``, default ``~/.cache/casmocap/codegen``; with the cache off
+    (``CASMOCAP_CACHE=off``) a folder of this process's, removed at exit."""
+    root = cache_root()
+    if root is None:
+        return _private_dir()
+    return root / "codegen"
+
+
+@functools.lru_cache(maxsize=1)
+def _private_dir() -> Path:
+    folder = Path(tempfile.mkdtemp(prefix="casmocap-codegen-"))
+    atexit.register(shutil.rmtree, folder, True)
+    return folder
 
 
 def _compile(name: str, write_source: Callable[[str], object], directory: Path | None) -> Path | None:

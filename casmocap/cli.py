@@ -123,6 +123,40 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     write_markers(args.output, traj, units=args.units)
     if not args.quiet:
         print(f"wrote {args.output}: {traj.n_markers} markers x {traj.n_frames} frames")
+    if args.proxies_out:
+        from casmocap.collision import Contacts, Environment, Scene, load_proxies
+        from casmocap.fk import q_from_motion
+        from casmocap.io.records import write_rows_csv
+
+        extra = load_proxies(args.proxies, model) if args.proxies else ()
+        contacts = Contacts(model, Environment(Scene(()), extra))
+        rows = []
+        for t, q in zip(motion.times, q_from_motion(model, motion)):
+            a, b = contacts.proxy_ends(q)
+            for proxy, pa, pb in zip(contacts.proxies, a, b):
+                rows.append({"time": f"{t:.6f}", "proxy": proxy.name, "body": proxy.body,
+                             "ax": f"{pa[0]:.6f}", "ay": f"{pa[1]:.6f}", "az": f"{pa[2]:.6f}",
+                             "bx": f"{pb[0]:.6f}", "by": f"{pb[1]:.6f}", "bz": f"{pb[2]:.6f}",
+                             "radius": f"{proxy.radius:.6f}"})
+        write_rows_csv(args.proxies_out, rows)
+        if not args.quiet:
+            print(f"wrote {args.proxies_out}: {len(contacts.proxies)} proxies x {motion.n_frames} frames [m]")
+    return 0
+
+
+# -- proxies ----------------------------------------------------------------------------------
+def _cmd_proxies(args: argparse.Namespace) -> int:
+    from casmocap.collision import default_proxies, write_proxies
+    from casmocap.collision.proxies import model_proxies
+    from casmocap.model.loading import load_model
+
+    model = load_model(args.model)
+    own = model_proxies(model)
+    proxies = own if own and not args.defaults else default_proxies(model)
+    write_proxies(args.output, proxies)
+    if not args.quiet:
+        kind = "the model's own" if proxies is own else "defaults derived from its joints and markers"
+        print(f"wrote {args.output}: {len(proxies)} proxies ({kind})")
     return 0
 
 
@@ -135,6 +169,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
         start=args.start, end=args.end, output=args.output, single_level=args.single_level,
         pelvis_feet=args.pelvis_feet,
         codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs, environment=args.environment,
+        proxies=args.proxies,
     )
     summary = run_ik(run, progress=not args.quiet)
     if not args.quiet:
@@ -174,8 +209,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion", required=True, help=".mot/.sto coordinates")
     p.add_argument("-o", "--output", required=True, help="output .trc or .c3d")
     p.add_argument("--units", default="m", choices=["m", "mm"], help="units of the output file")
+    p.add_argument("--proxies-out", metavar="PROXIES.csv",
+                   help="also write the proxies' end points [m] per frame (with --proxies: those added)")
+    p.add_argument("--proxies", metavar="PROXIES.toml", help="proxies added to the model's")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_fk)
+
+    p = sub.add_parser("proxies", help="write a model's collision proxies as an editable TOML file")
+    p.add_argument("model", help=".osim file or 'human[:HEIGHT]'")
+    p.add_argument("-o", "--output", required=True, help="output PROXIES.toml")
+    p.add_argument("--defaults", action="store_true", help="the defaults derived from joints and markers, "
+                   "even where the model has its own")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_proxies)
 
     p = sub.add_parser("ik", help="reconstruct a trial (prioritised IK)")
     p.add_argument("markers", nargs="?", help="marker file (.trc, .c3d); default: from --setup")
@@ -199,7 +245,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--environment", metavar="SCENE.toml",
-        help="obstacles the body's proxies must stay out of (planes, spheres; see casmocap.collision)",
+        help="obstacles the body's proxies must stay out of (planes, spheres, boxes, capsules, meshes; "
+        "see casmocap.collision)",
+    )
+    p.add_argument(
+        "--proxies", metavar="PROXIES.toml",
+        help="proxies added to the model's (its own, or defaults from its joints and markers; see "
+        "'casmocap proxies')",
     )
     p.add_argument(
         "--jobs", type=int, default=1,

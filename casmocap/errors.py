@@ -53,6 +53,18 @@ class UnitsError(FileFormatError):
     """Declared units contradict the data (e.g. 'mm' but markers spread over a few units)."""
 
 
+class MeshError(FileFormatError):
+    """A mesh whose inside cannot be trusted (open, inconsistently wound, degenerate).
+
+    Attributes:
+        defect: what is wrong, e.g. ``not watertight``.
+    """
+
+    def __init__(self, path: str | Path, message: str, *, defect: str):
+        super().__init__(path, message)
+        self.defect = defect
+
+
 class MarkerError(CasmocapError, KeyError):
     """Markers named by the user or a model are absent from the data, or vice versa."""
 

@@ -27,6 +27,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import NDArray
 
 from casmocap.errors import FileFormatError, HierarchyError
 from casmocap.kinematics import Kinematics
@@ -50,17 +51,43 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
+#: ``relinearise(q, p_old) -> (p_new, settled)`` of a parameterised inequality (see
+#: :class:`Inequality`); ``p_old`` is None before the first solve of a frame.
+Relinearise = Callable[[NDArray[np.float64], "NDArray[np.float64] | None"], "tuple[NDArray[np.float64], bool]"]
+
+
 @dataclass(frozen=True)
 class Inequality:
     """A level-0 inequality ``function(kin, q) >= lower`` (element-wise).
 
     This is the hook through which non-penetration (signed distances of body proxies to
     environment meshes) enters every level.
+
+    A **parameterised** inequality (``n_params > 0``) is ``function(kin, q, p) >= lower`` with
+    per-frame parameters ``p`` (n_params,) that depend on the posture: e.g. the separating planes
+    of the closest features of a proxy and a mesh, exact at the posture they were taken at. The
+    NLP is built once; ``relinearise(q, p_old)`` gives the parameters at posture ``q`` and whether
+    the constraint evaluated with ``p_old`` already agrees with the exact one there (the frame is
+    then solved; otherwise it is solved again from ``q`` with the new parameters). The parameters
+    travel in :attr:`casmocap.tasks.FrameData.constraint_parameters` under the inequality's name.
     """
 
     name: str
-    function: Callable[[Kinematics, ca.SX], ca.SX]
+    function: Callable[..., ca.SX]
     lower: float = 0.0
+    n_params: int = 0
+    relinearise: Relinearise | None = None
+
+    def __post_init__(self) -> None:
+        if self.n_params < 0 or (self.n_params > 0) != (self.relinearise is not None):
+            raise HierarchyError(
+                f"inequality '{self.name}': a parameterised inequality needs n_params > 0 and relinearise"
+            )
+
+    def build(self, kin: Kinematics, q: ca.SX, p: ca.SX) -> ca.SX:
+        """``function - lower`` as a column (p: this inequality's parameter symbols)."""
+        value = self.function(kin, q, p) if self.n_params else self.function(kin, q)
+        return ca.vec(value) - self.lower
 
 
 @dataclass(frozen=True)
@@ -155,12 +182,16 @@ class SymbolicLevels:
         p: (n_p,) symbol: every task's parameters, in hierarchy order.
         terms: per level, the residual/weight terms of its tasks.
         level_param_end: per level, the end of its tasks' parameters in ``p``.
+        p_constraints: the parameterised level-0 inequalities' parameters, in hierarchy order.
+        inequalities: every level-0 inequality ``c(q, p_constraints) - lower`` (>= 0), stacked.
     """
 
     q: ca.SX
     p: ca.SX
     terms: tuple[tuple[TaskTerms, ...], ...]
     level_param_end: tuple[int, ...]
+    p_constraints: ca.SX
+    inequalities: ca.SX
 
 
 def symbolic_levels(kin: Kinematics, hierarchy: Hierarchy) -> SymbolicLevels:
@@ -182,12 +213,44 @@ def symbolic_levels(kin: Kinematics, hierarchy: Hierarchy) -> SymbolicLevels:
         terms.append(tuple(level_terms))
         ends.append(size)
     p = ca.vertcat(*syms) if syms else ca.SX(0, 1)
-    return SymbolicLevels(q, p, tuple(terms), tuple(ends))
+    c_syms, rows = [], []
+    for c in hierarchy.constraints.inequalities:
+        pc = ca.SX.sym(f"p_{c.name}", c.n_params)
+        c_syms.append(pc)
+        rows.append(c.build(kin, q, pc))
+    p_c = ca.vertcat(*c_syms) if c_syms else ca.SX(0, 1)
+    c_all = ca.vertcat(*rows) if rows else ca.SX(0, 1)
+    return SymbolicLevels(q, p, tuple(terms), tuple(ends), p_c, c_all)
 
 
 def task_parameters(model: Model, hierarchy: Hierarchy, frame: FrameData) -> np.ndarray:
     """Numeric parameters of every task for one frame, in hierarchy order."""
     parts = [t.values(model, frame) for t in hierarchy.tasks]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def parameterised(hierarchy: Hierarchy) -> tuple[Inequality, ...]:
+    """The level-0 inequalities with per-frame parameters."""
+    return tuple(c for c in hierarchy.constraints.inequalities if c.n_params)
+
+
+def constraint_parameters(hierarchy: Hierarchy, frame: FrameData, q: NDArray[np.float64]) -> np.ndarray:
+    """Numeric parameters of the parameterised inequalities for one frame: those the frame
+    carries, else their linearisation at posture ``q``.
+
+    Raises:
+        HierarchyError: a frame's parameters of the wrong size.
+    """
+    parts = []
+    for c in parameterised(hierarchy):
+        value = frame.constraint_parameters.get(c.name)
+        if value is None:
+            assert c.relinearise is not None
+            value = c.relinearise(np.asarray(q, dtype=float), None)[0]
+        value = np.asarray(value, dtype=float).reshape(-1)
+        if value.size != c.n_params:
+            raise HierarchyError(f"inequality '{c.name}': {value.size} parameters given, {c.n_params} expected")
+        parts.append(value)
     return np.concatenate(parts) if parts else np.zeros(0)
 
 

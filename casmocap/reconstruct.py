@@ -16,15 +16,15 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.chunks import Chunk, fork_available, plan_chunks, run_chunks
 from casmocap.errors import MarkerError
-from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, single_level
+from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, parameterised, single_level
 from casmocap.ik.base import IKResult
 from casmocap.ik.gauss_newton import GaussNewtonSettings, HierarchicalGaussNewton
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
@@ -33,6 +33,9 @@ from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories, Motion
 from casmocap.tasks import CoordinateTask, FrameData, PostureTask
 from casmocap.threads import single_threaded
+
+if TYPE_CHECKING:
+    from casmocap.collision.constraints import ContactReport, Contacts, Environment
 
 #: ``ipopt``: one IPOPT NLP per level (the reference formulation); ``gauss-newton``: the
 #: hierarchical Newton fast path (level-0 constraints included), IPOPT for a frame it does not
@@ -48,6 +51,14 @@ RECORD_COLUMNS = (
     "marker_rms_mm", "marker_max_mm", "worst_marker", "markers_used", "markers_missing",
     "unobserved", "active_limits", "flags",
 )
+#: further columns of a trial solved with an environment (:mod:`casmocap.collision`)
+CONTACT_COLUMNS = (
+    "min_clearance_mm", "penetration_mm", "contacts", "markers_inside", "discrepancy_mm",
+    "clearance_error_mm",
+)
+
+#: most solves of one frame while parameterised constraints (contacts with meshes, boxes) settle
+SETTLE_ROUNDS = 8
 
 
 @dataclass(frozen=True)
@@ -72,6 +83,14 @@ class FrameRecord:
     unobserved: tuple[str, ...]
     active_limits: tuple[str, ...]
     flags: tuple[str, ...]
+    #: contact diagnostics, where the trial had an environment
+    contact: ContactReport | None = None
+
+    @property
+    def discrepancy_mm(self) -> float:
+        """On a frame in contact, the largest distance between a measured marker and its model
+        marker (the visual-proprioceptive discrepancy); NaN otherwise."""
+        return self.marker_max_mm if self.contact is not None and self.contact.contacts else float("nan")
 
     def as_row(self) -> dict[str, Any]:
         """Flat row for CSV: one ``objective_L<k>`` column per level, lists joined by ';'."""
@@ -89,6 +108,14 @@ class FrameRecord:
             "unobserved": ";".join(self.unobserved),
             "active_limits": ";".join(self.active_limits), "flags": ";".join(self.flags),
         })
+        if self.contact is not None:
+            c = self.contact
+            row.update({
+                "min_clearance_mm": f"{c.min_clearance_mm:.6f}", "penetration_mm": f"{c.penetration_mm:.6f}",
+                "contacts": ";".join(c.contacts), "markers_inside": ";".join(c.markers_inside),
+                "discrepancy_mm": "" if np.isnan(self.discrepancy_mm) else f"{self.discrepancy_mm:.6f}",
+                "clearance_error_mm": f"{c.clearance_error_mm:.6f}",
+            })
         return row
 
 
@@ -167,11 +194,21 @@ class TrialReconstructor:
         settings: IpoptSettings | None = None,
         method: Method = "gauss-newton",
         gauss_newton: GaussNewtonSettings | None = None,
+        environment: Environment | None = None,
     ):
         self.model = model
         self.kin = Kinematics(model)
         t0 = time.perf_counter()
         self.hierarchy = hierarchy or default_marker_hierarchy(model)
+        self.contacts: Contacts | None = None
+        if environment is not None:  # non-penetration of the body's proxies, in level 0
+            from casmocap.collision.constraints import Contacts
+
+            self.contacts = Contacts(model, environment, self.kin)
+            cons = self.hierarchy.constraints
+            self.hierarchy = replace(self.hierarchy, constraints=replace(
+                cons, inequalities=(*cons.inequalities, *self.contacts.inequalities())))
+        self._relinearised = parameterised(self.hierarchy)
         self.settings = settings or IpoptSettings()
         self.solver: LexicographicSolver | HierarchicalGaussNewton
         if method == "ipopt":
@@ -393,23 +430,56 @@ class TrialReconstructor:
             q_start = state.q_good + velocity
         else:
             q_start = state.q_good
-        if budget_ms is not None and isinstance(self.solver, HierarchicalGaussNewton):
-            result = self.solver.solve(frame, q_start, budget_ms=budget_ms - (time.perf_counter() - t0) * 1e3)
+        deadline = None if budget_ms is None else t0 + budget_ms * 1e-3
+        if self._relinearised:
+            result, frame = self._solve_settled(frame, q_start, deadline)
         else:
-            result = self.solver.solve(frame, q_start)
+            result = self._solve(frame, q_start, deadline)
         wall = (time.perf_counter() - t0) * 1e3
         if result.success or "time_budget" in result.flags:
             state.q_before = state.q_good if result.success else None
             state.q_good = result.q
         else:
             state.q_before = None
-        record = self._record(i, t, result, positions, wall, self._free, notes)
+        record = self._record(i, t, result, positions, wall, self._free, notes, frame)
         state.still = self._unobserved_cache[2] if self._unobserved_cache is not None else None
         return result, record
 
+    def _solve(self, frame: FrameData, q_start: NDArray, deadline: float | None) -> IKResult:
+        if deadline is not None and isinstance(self.solver, HierarchicalGaussNewton):
+            return self.solver.solve(frame, q_start, budget_ms=(deadline - time.perf_counter()) * 1e3)
+        return self.solver.solve(frame, q_start)
+
+    def _solve_settled(
+        self, frame: FrameData, q_start: NDArray, deadline: float | None
+    ) -> tuple[IKResult, FrameData]:
+        """Solve with the parameterised constraints linearised at the start, then again from each
+        solution with them re-taken there, until they agree with the exact constraints at the
+        solution (at most :data:`SETTLE_ROUNDS` solves; ``contact_unsettled`` otherwise)."""
+        params = {c.name: c.relinearise(q_start, None)[0] for c in self._relinearised}  # type: ignore[misc]
+        frame = replace(frame, constraint_parameters=params)
+        result = self._solve(frame, q_start, deadline)
+        iterations, rounds, settled = result.iterations, 1, False
+        while True:
+            new: dict[str, NDArray] = {}
+            settled = True
+            for c in self._relinearised:
+                new[c.name], ok = c.relinearise(result.q, params[c.name])  # type: ignore[misc]
+                settled &= ok
+            out_of_time = deadline is not None and time.perf_counter() > deadline
+            if settled or rounds >= SETTLE_ROUNDS or out_of_time:
+                break
+            params = new
+            frame = replace(frame, constraint_parameters=params)
+            result = self._solve(frame, result.q, deadline)
+            iterations += result.iterations
+            rounds += 1
+        flags = result.flags if settled else (*result.flags, "contact_unsettled")
+        return replace(result, iterations=iterations, flags=flags), frame
+
     def _record(
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,
-        free: NDArray[np.bool_], notes: Sequence[str],
+        free: NDArray[np.bool_], notes: Sequence[str], frame: FrameData | None = None,
     ) -> FrameRecord:
         model_markers = self.kin.markers(result.q)[self._used_idx]
         meas = measured[self._used_idx]
@@ -437,10 +507,17 @@ class TrialReconstructor:
         flags = list(result.flags) + list(notes)
         if set(unobserved) - self._held:
             flags.append("underdetermined")
+        contact = None
+        if self.contacts is not None:
+            params = frame.constraint_parameters.get("non_penetration_linearised") if frame is not None else None
+            contact = self.contacts.report(result.q, measured, self.model.marker_names, params)
+            if contact.contacts:
+                flags.append("contact")
+            flags.extend(f"infeasible_contact:{pair}" for pair in contact.infeasible)
         return FrameRecord(
             i, t, result.status, result.success, result.iterations, wall_ms, result.objectives,
             rms, mx, worst, int(vis.sum()), missing, unobserved,
-            self.solver.active_limits(result.q), tuple(dict.fromkeys(flags)),
+            self.solver.active_limits(result.q), tuple(dict.fromkeys(flags)), contact,
         )
 
 
@@ -474,7 +551,12 @@ def reconstruct(
     hierarchy: Hierarchy | None = None,
     settings: IpoptSettings | None = None,
     method: Method = "gauss-newton",
+    environment: Environment | None = None,
     **options: Any,
 ) -> Reconstruction:
-    """Reconstruct a trial in one call (see :meth:`TrialReconstructor.run` for ``options``)."""
-    return TrialReconstructor(model, hierarchy, settings, method).run(trajectories, **options)
+    """Reconstruct a trial in one call (see :meth:`TrialReconstructor.run` for ``options``).
+
+    ``environment``: obstacles the body's proxies stay out of (:class:`casmocap.collision.Environment`,
+    e.g. ``Environment(load_scene("scene.toml"), load_proxies("proxies.toml", model))``).
+    """
+    return TrialReconstructor(model, hierarchy, settings, method, environment=environment).run(trajectories, **options)

@@ -55,6 +55,7 @@ class IKRun:
     hessian: str | None = None
     jobs: int = 1
     environment: str | Path | None = None
+    proxies: str | Path | None = None
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,13 @@ class IKSummary:
         if self.reconstruction.data_markers_unused:
             yield f"data markers not used: {', '.join(self.reconstruction.data_markers_unused)}"
         yield from self.reconstruction.notes
+        contact = [r for r in rec if r.contact is not None]
+        if contact:
+            in_contact = sum(bool(r.contact.contacts) for r in contact if r.contact is not None)
+            worst = min(r.contact.min_clearance_mm for r in contact if r.contact is not None)
+            inside = sum(bool(r.contact.markers_inside) for r in contact if r.contact is not None)
+            yield (f"environment: {in_contact} frames in contact, smallest clearance {worst:.4f} mm, "
+                   f"{inside} frames with markers inside an obstacle")
         failed = [r.frame for r in rec if not r.success]
         if failed:
             yield f"frames flagged failed: {failed[:20]}{' ...' if len(failed) > 20 else ''}"
@@ -136,10 +144,14 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         hierarchy = pelvis_feet_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
     else:
         hierarchy = default_marker_hierarchy(model, [m for m in model.marker_names if m in trajectories.names])
-    if run.environment is not None:  # non-penetration of the model's proxies, in level 0
-        from casmocap.collision import load_scene, with_environment
+    environment = None
+    if run.environment is not None:  # non-penetration of the body's proxies, in level 0
+        from casmocap.collision import Environment, load_proxies, load_scene
 
-        hierarchy = with_environment(hierarchy, model, load_scene(run.environment))
+        extra = load_proxies(run.proxies, model) if run.proxies is not None else ()
+        environment = Environment(load_scene(run.environment), extra)
+    elif run.proxies is not None:
+        raise CasmocapError("--proxies without --environment: the proxies keep the body out of a scene; give one")
     start, end = run.start, run.end
     if setup is not None:
         lo, hi = setup.time_range
@@ -159,7 +171,7 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     gn = GaussNewtonSettings(codegen=run.codegen)
     if run.method not in ("ipopt", "gauss-newton"):
         raise CasmocapError(f"unknown method '{run.method}': use ipopt or gauss-newton")
-    reconstructor = TrialReconstructor(model, hierarchy, st, run.method, gn)  # type: ignore[arg-type]
+    reconstructor = TrialReconstructor(model, hierarchy, st, run.method, gn, environment)  # type: ignore[arg-type]
     if run.jobs < 1:
         raise CasmocapError(f"--jobs {run.jobs}: give a number of processes >= 1")
     recon = reconstructor.run(trajectories, start=start, end=end, progress=progress and run.jobs == 1, jobs=run.jobs)

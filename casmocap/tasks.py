@@ -44,11 +44,14 @@ class FrameData:
         markers: measured marker positions by name, (3,) [m]; NaN or absent = missing.
         targets: explicit per-task targets by task name (points, values, rotations).
         q_previous: the posture of the previous frame (n_q,), or None.
+        constraint_parameters: parameters of parameterised level-0 inequalities by name (see
+            :class:`casmocap.hierarchy.Inequality`); absent ones are linearised at the start.
     """
 
     markers: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
     targets: Mapping[str, Any] = field(default_factory=dict)
     q_previous: NDArray[np.float64] | None = None
+    constraint_parameters: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
 
     def marker(self, name: str) -> NDArray[np.float64]:
         value = self.markers.get(name)

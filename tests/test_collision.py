@@ -1,21 +1,35 @@
-"""Non-penetration: exact clearances, the scene file, and the constraint held in the IK."""
+"""Non-penetration: exact clearances, scene and proxies files, and the constraint held in the IK.
+
+The IK results are judged by an independent check: forward kinematics of the returned postures,
+proxy cores placed from the body frames, and trimesh's own signed distance sampled densely along
+each core (trimesh is positive inside: negated here).
+"""
 
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
 import pytest
+import trimesh
 
 from casmocap.collision import (
+    Box,
+    CapsuleObstacle,
+    Contacts,
+    Environment,
     HalfSpace,
+    MeshObstacle,
+    Proxy,
     Scene,
     Sphere,
-    clearance_function,
+    default_proxies,
+    load_proxies,
     load_scene,
     pair_names,
     with_environment,
+    write_proxies,
 )
-from casmocap.errors import FileFormatError, HierarchyError, UnsupportedElementError
+from casmocap.errors import FileFormatError, MeshError, ModelError, UnitsError
 from casmocap.hierarchy import default_marker_hierarchy
 from casmocap.kinematics import Kinematics
 from casmocap.model.human import human
@@ -23,14 +37,25 @@ from casmocap.motion import MarkerTrajectories
 from casmocap.reconstruct import TrialReconstructor
 from casmocap.synthetic import markers_from_motion, walking
 
+RNG = np.random.default_rng(0)
 
-def _brute_clearance(obstacle, a, b, radius):
-    t = np.linspace(0.0, 1.0, 20001)[:, None]
+
+def _brute_clearance(obstacle, a, b, radius, n=20001):
+    t = np.linspace(0.0, 1.0, n)[:, None]
     return float(obstacle.signed_distance(a + t * (b - a)).min()) - radius
 
 
-def test_clearances_are_exact_and_signed_positive_outside():
-    rng = np.random.default_rng(0)
+def _box_mesh(center, size, rotation=None):
+    mesh = trimesh.creation.box(size)
+    rotation = np.eye(3) if rotation is None else rotation
+    transform = np.eye(4)
+    transform[:3, :3], transform[:3, 3] = rotation, center
+    mesh.apply_transform(transform)
+    return mesh
+
+
+# -- exact distances --------------------------------------------------------------------------
+def test_analytic_clearances_are_exact_and_signed_positive_outside():
     floor = HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0]))
     ball = Sphere("ball", np.array([0.1, 0.5, -0.2]), 0.3)
     assert floor.signed_distance([[0, 2, 0]])[0] == pytest.approx(2.0)
@@ -41,103 +66,355 @@ def test_clearances_are_exact_and_signed_positive_outside():
     for obstacle in (floor, ball):
         f = ca.Function("c", [a_sym, b_sym], [ca.mmin(obstacle.segment_clearance(a_sym, b_sym, 0.05))])
         for _ in range(50):
-            a, b = rng.normal(0, 0.6, 3), rng.normal(0, 0.6, 3)
+            a, b = RNG.normal(0, 0.6, 3), RNG.normal(0, 0.6, 3)
             assert float(f(a, b)) == pytest.approx(_brute_clearance(obstacle, a, b, 0.05), abs=1e-6)
 
 
-def test_scene_file(tmp_path):
+def test_mesh_sign_convention_on_a_sphere():
+    """One convention: positive outside. trimesh's signed_distance is positive inside."""
+    sphere = trimesh.creation.icosphere(4, radius=0.3)
+    obstacle = MeshObstacle("ball", sphere)
+    pts = RNG.normal(0, 0.3, (200, 3))
+    ours = obstacle.signed_distance(pts)
+    theirs = -trimesh.proximity.signed_distance(sphere, pts)
+    np.testing.assert_allclose(ours, theirs, atol=1e-9)
+    inside = np.linalg.norm(pts, axis=1) < 0.29
+    outside = np.linalg.norm(pts, axis=1) > 0.31
+    assert np.all(ours[inside] < 0) and np.all(ours[outside] > 0)
+
+
+def test_segment_distances_of_linearised_obstacles_are_exact_where_clear():
+    rot = trimesh.transformations.rotation_matrix(0.7, [1, 2, 0])[:3, :3]
+    box = Box("box", np.array([0.1, 0.2, 0.0]), np.array([0.4, 0.3, 0.2]), rot)
+    capsule = CapsuleObstacle("rail", np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.1, 0.0]), 0.1)
+    mesh = MeshObstacle("mbox", _box_mesh(box.center, box.size, rot))
+    a = RNG.normal(0.1, 0.4, (80, 3))
+    b = a + RNG.normal(0, 0.25, (80, 3))
+    for obstacle in (box, capsule, mesh):
+        # (a mesh looks for triangles within ``search`` of a segment; farther ones get that bound)
+        sd, _, normal = obstacle.segment_closest(a, b, 2.0) if obstacle is mesh else obstacle.segment_closest(a, b)
+        for i in range(len(a)):
+            brute = _brute_clearance(obstacle, a[i], b[i], 0.0, 4001)
+            length = float(np.linalg.norm(b[i] - a[i]))
+            if obstacle is mesh and brute < 0:
+                # inside a mesh the depth is sampled at 33 points (1-Lipschitz: within half a spacing)
+                assert brute - 1e-9 <= sd[i] <= brute + length / 64 + 1e-9
+                assert sd[i] < 0
+                continue
+            assert sd[i] <= brute + 1e-9  # never above a sampled value
+            if sd[i] > 0:  # clear: exact (the sampled minimum is within its spacing)
+                assert sd[i] == pytest.approx(brute, abs=2e-4 * length)
+                # the separating plane through the closest point bounds the obstacle: its
+                # distance is reached at p
+                assert np.linalg.norm(normal[i]) == pytest.approx(1.0)
+    # the mesh box and the analytic box agree everywhere (exact both)
+    sd_mesh, sd_box = mesh.segment_closest(a, b, 2.0)[0], box.segment_closest(a, b)[0]
+    np.testing.assert_allclose(sd_mesh[sd_mesh > 0], sd_box[sd_mesh > 0], atol=1e-9)
+    np.testing.assert_allclose(mesh.signed_distance(a), box.signed_distance(a), atol=1e-12)
+
+
+# -- files ------------------------------------------------------------------------------------
+def test_scene_file_with_every_kind_and_placements(tmp_path):
+    _box_mesh(np.zeros(3), [400, 30, 800]).export(tmp_path / "table.stl")
     path = tmp_path / "scene.toml"
     path.write_text(
         'units = "mm"\nmargin = 5\n'
         '[[obstacle]]\nname = "floor"\nplane = { point = [0, 10, 0], normal = [0, 2, 0] }\n'
         '[[obstacle]]\nname = "ball"\nsphere = { center = [100, 200, 300], radius = 50 }\n'
+        '[[obstacle]]\nname = "stool"\nbox = { center = [400, 250, 300], size = [400, 500, 400] }\n'
+        '[[obstacle]]\nname = "rail"\ncapsule = { a = [0, 1000, -1000], b = [0, 1000, 1000], radius = 30 }\n'
+        '[[obstacle]]\nname = "table"\nmesh = "table.stl"\ntranslation = [600, 750, 0]\n'
+        'rotation_xyz_deg = [0, 90, 0]\n'
     )
     scene = load_scene(path)
     assert scene.margin == pytest.approx(0.005)
-    floor, ball = scene.obstacles
+    floor, ball, stool, rail, table = scene.obstacles
     np.testing.assert_allclose(floor.point, [0, 0.01, 0])
     np.testing.assert_allclose(floor.normal, [0, 1, 0])
     np.testing.assert_allclose(ball.center, [0.1, 0.2, 0.3])
     assert ball.radius == pytest.approx(0.05)
+    assert stool.signed_distance([[0.4, 0.25, 0.3]])[0] == pytest.approx(-0.2)
+    assert rail.signed_distance([[0, 1.0, 0.5]])[0] == pytest.approx(-0.03)
+    # the table (0.4 x 0.03 x 0.8 m) turned 90 deg about y: 0.8 m along x, centred at x = 0.6
+    np.testing.assert_allclose(table.bounds, [[0.2, 0.735, -0.2], [1.0, 0.765, 0.2]], atol=1e-9)
+    assert table.signed_distance([[0.6, 0.8, 0.0]])[0] == pytest.approx(0.035)
+
+
+def _write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_scene_file_errors_name_the_file_and_obstacle(tmp_path):
     bad = {
-        "no units": ("", FileFormatError, "units"),
+        "no units": ('[[obstacle]]\nname = "f"\nplane = { normal = [0, 1, 0] }\n', FileFormatError, "units"),
         "zero normal": ('units = "m"\n[[obstacle]]\nname = "w"\nplane = { normal = [0, 0, 0] }\n', FileFormatError, "normal is zero"),
-        "radius": ('units = "m"\n[[obstacle]]\nname = "s"\nsphere = { center = [0, 0, 0], radius = -1 }\n', FileFormatError, "radius"),
-        "mesh": ('units = "m"\n[[obstacle]]\nname = "table"\nmesh = "table.stl"\n', UnsupportedElementError, "table"),
+        "radius": ('units = "m"\n[[obstacle]]\nname = "s"\nsphere = { center = [0, 0, 0], radius = -1 }\n', FileFormatError, "'s'.*radius"),
+        "box size": ('units = "m"\n[[obstacle]]\nname = "b"\nbox = { center = [0, 0, 0], size = [1, 0, 1] }\n', FileFormatError, "'b'.*size"),
+        "no mesh file": ('units = "m"\n[[obstacle]]\nname = "table"\nmesh = "table.stl"\n', FileFormatError, "table.stl"),
+        "no obstacles": ('units = "m"\n', FileFormatError, "no \\[\\[obstacle\\]\\]"),
+        "two kinds": ('units = "m"\n[[obstacle]]\nname = "x"\nplane = { normal = [0, 1, 0] }\nsphere = { center = [0, 0, 0], radius = 1 }\n', FileFormatError, "exactly one"),
+        "not a rotation": ('units = "m"\n[[obstacle]]\nname = "r"\nmatrix = [[1, 0, 0], [0, 2, 0], [0, 0, 1]]\nsphere = { center = [0, 0, 0], radius = 1 }\n', FileFormatError, "not a rotation"),
     }
     for label, (text, error, match) in bad.items():
-        p = tmp_path / f"{label.replace(' ', '_')}.toml"
-        p.write_text(text)
+        p = _write(tmp_path, f"{label.replace(' ', '_')}.toml", text)
         with pytest.raises(error, match=match) as info:
             load_scene(p)
         assert p.name in str(info.value), label
+
+
+def test_meshes_are_validated_repaired_or_refused(tmp_path):
+    box = _box_mesh(np.zeros(3), [0.5, 0.5, 0.5])
+    scene_text = 'units = "m"\n[[obstacle]]\nname = "crate"\nmesh = "{}"\n'
+    # open: a face missing that fill_holes cannot close (two adjacent faces removed: a square hole
+    # is filled; remove a whole side and a neighbour's triangle)
+    open_mesh = trimesh.Trimesh(box.vertices, box.faces[3:], process=False)
+    open_mesh.export(tmp_path / "open.stl")
+    with pytest.raises(MeshError, match="not watertight") as info:
+        load_scene(_write(tmp_path, "open.toml", scene_text.format("open.stl")))
+    assert "open.stl" in str(info.value) and info.value.defect == "not watertight"
+    # flipped normals: repaired (inverted) and said so; the sign is right afterwards
+    flipped = box.copy()
+    flipped.invert()
+    flipped.export(tmp_path / "flipped.obj")
+    scene = load_scene(_write(tmp_path, "flipped.toml", scene_text.format("flipped.obj")))
+    assert any("inverted" in n for n in scene.notes)
+    assert scene.obstacles[0].signed_distance([[0, 0, 0]])[0] == pytest.approx(-0.25)
+    # a degenerate (zero-area) face is removed and said so
+    degenerate = trimesh.Trimesh(box.vertices, np.vstack([box.faces, [[0, 0, 1]]]), process=False)
+    degenerate.export(tmp_path / "degenerate.ply")
+    scene = load_scene(_write(tmp_path, "degenerate.toml", scene_text.format("degenerate.ply")))
+    assert any("degenerate" in n for n in scene.notes)
+    assert scene.obstacles[0].signed_distance([[0, 1, 0]])[0] == pytest.approx(0.75)
+
+
+def test_an_obstacle_in_mm_declared_as_m_is_caught_from_its_size(tmp_path):
+    _box_mesh(np.zeros(3), [1200, 40, 800]).export(tmp_path / "table_mm.stl")  # a table, in mm
+    scene = load_scene(_write(tmp_path, "t.toml", 'units = "m"\n[[obstacle]]\nname = "table"\nmesh = "table_mm.stl"\n'))
+    with pytest.raises(UnitsError, match=r"table.*mm") as info:
+        Contacts(human(), Environment(scene))
+    assert "t.toml" in str(info.value)
+
+
+def test_proxies_file_and_defaults(tmp_path):
+    from _models import leg_model
+
+    model = leg_model()
+    defaults = default_proxies(model)
+    assert {p.body for p in defaults} == {"pelvis", "thigh", "shank", "foot"}
+    for p in defaults:
+        assert 0.015 <= p.radius <= 0.09 and np.linalg.norm(p.b - p.a) > 0.02
+    thigh = next(p for p in defaults if p.body == "thigh")
+    np.testing.assert_allclose(thigh.b, [0, -0.42, 0])  # hip to knee
+    write_proxies(tmp_path / "p.toml", defaults)
+    back = load_proxies(tmp_path / "p.toml", model)
+    assert [p.name for p in back] == [p.name for p in defaults]
+    for p, q in zip(back, defaults):
+        np.testing.assert_allclose(p.a, q.a, atol=1e-6)
+        assert p.radius == pytest.approx(q.radius, abs=1e-6)
+    hand = _write(tmp_path, "hand.toml", 'units = "mm"\n[[sphere]]\nbody = "foot"\ncenter = [100, -30, 0]\nradius = 40\n')
+    (sphere,) = load_proxies(hand, model)
+    assert sphere.is_sphere and sphere.radius == pytest.approx(0.04)
+    np.testing.assert_allclose(sphere.a, [0.1, -0.03, 0])
+    with pytest.raises(FileFormatError, match="radius") as info:
+        load_proxies(_write(tmp_path, "r0.toml", 'units = "m"\n[[sphere]]\nbody = "foot"\ncenter = [0, 0, 0]\nradius = 0\n'), model)
+    assert "r0.toml" in str(info.value)
+    with pytest.raises(FileFormatError, match="radius"):
+        load_proxies(_write(tmp_path, "rn.toml", 'units = "m"\n[[capsule]]\nbody = "foot"\na = [0, 0, 0]\nb = [0.1, 0, 0]\nradius = -0.01\n'), model)
+    with pytest.raises(ModelError, match="hand_r"):
+        load_proxies(_write(tmp_path, "nb.toml", 'units = "m"\n[[sphere]]\nbody = "hand_r"\ncenter = [0, 0, 0]\nradius = 0.05\n'), model)
+    with pytest.raises(ValueError, match="radius"):
+        Proxy("p", "foot", np.zeros(3), np.zeros(3), 0.0)
+
+
+# -- in the IK --------------------------------------------------------------------------------
+def _independent_min_clearance(model, proxies, obstacle, q, n=801):
+    """Smallest clearance of any proxy at posture q: body frames from FK, trimesh's signed
+    distance (negated) sampled along each core for meshes, the analytic one otherwise."""
+    kin = Kinematics(model)
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    worst = np.inf
+    for p in proxies:
+        rotation, origin = (np.asarray(v) for v in kin.frame_function(p.body)(q))
+        a, b = origin.ravel() + rotation @ p.a, origin.ravel() + rotation @ p.b
+        pts = a + t * (b - a)
+        lo, hi = np.minimum(a, b) - p.radius - 0.05, np.maximum(a, b) + p.radius + 0.05
+        if isinstance(obstacle, MeshObstacle):
+            blo, bhi = obstacle.bounds
+            if np.any(hi < blo) or np.any(lo > bhi):
+                continue
+            sd = -trimesh.proximity.signed_distance(obstacle.mesh, pts)
+        else:
+            sd = obstacle.signed_distance(pts)
+        worst = min(worst, float(sd.min()) - p.radius)
+    return worst
 
 
 @pytest.fixture(scope="module")
 def sunk():
     """A walk whose markers are 3 cm too low: the fit would push the feet through the floor."""
     model = human()
-    kin = Kinematics(model)
     motion = walking(model, 12, 100.0, 1.3, np.random.default_rng(1))
     markers = markers_from_motion(model, motion)
-    scene = Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),))
-    f = clearance_function(kin, scene)
     lowered = MarkerTrajectories(markers.names, markers.times, markers.positions - [0.0, 0.03, 0.0], None, markers.rate)
-    return model, kin, scene, f, lowered
+    free = TrialReconstructor(model).run(lowered)
+    return model, lowered, free
 
 
 def test_the_body_stays_out_of_the_floor_where_the_markers_do_not(sunk):
-    model, _, scene, f, lowered = sunk
-    free = TrialReconstructor(model).run(lowered)
-    worst_free = min(float(np.min(np.asarray(f(q)))) for q in free.q)
-    assert worst_free < -0.01  # without the scene the feet go through the floor
-    h = with_environment(default_marker_hierarchy(model), model, scene)
-    held = TrialReconstructor(model, h).run(lowered)
-    clear = np.array([np.asarray(f(q)).ravel() for q in held.q])
+    model, lowered, free = sunk
+    floor = HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0]))
+    contacts = Contacts(model, Environment(Scene((floor,))))
+    assert min(contacts.clearances(q).min() for q in free.q) < -0.01  # without the scene: through the floor
+    held = TrialReconstructor(model, environment=Environment(Scene((floor,)))).run(lowered)
+    clear = np.array([contacts.clearances(q) for q in held.q])
     assert clear.min() >= -1e-8
     assert (clear.min(axis=1) < 1e-6).all()  # in contact on every frame
-    assert all(r.success and "fallback" not in r.flags for r in held.records)  # on the fast path
+    assert all(r.success and "fallback" not in r.flags and "contact" in r.flags for r in held.records)
+    for r, c in zip(held.records, clear):
+        assert r.contact.min_clearance_mm == pytest.approx(c.min() * 1e3, abs=1e-9)
+        assert r.discrepancy_mm == r.marker_max_mm
     # the same constrained problem through IPOPT: no better marker fit than the fast path's, up to
-    # what IPOPT's constraint tolerance buys it (it stops up to 1e-8 m inside the floor, the fast
-    # path at 1e-9 m: about 1e-6 of the objective here)
+    # what IPOPT's constraint tolerance buys it (it stops up to 1e-8 m inside the floor)
+    h = with_environment(default_marker_hierarchy(model), model, Scene((floor,)))
     slow = TrialReconstructor(model, h, method="ipopt").run(lowered)
     f1_fast = np.array([r.objectives[0] for r in held.records])
     f1_slow = np.array([r.objectives[0] for r in slow.records])
-    assert min(float(np.min(np.asarray(f(q)))) for q in slow.q) >= -2e-8
+    assert min(contacts.clearances(q).min() for q in slow.q) >= -2e-8
     assert np.all(f1_fast <= f1_slow * (1 + 1e-5))
 
 
-def test_a_far_scene_changes_nothing(sunk):
-    model, _, _, _, lowered = sunk
-    far = Scene((HalfSpace("deep", np.array([0.0, -50.0, 0.0]), np.array([0.0, 1.0, 0.0])), Sphere("moon", np.array([0, 80.0, 0]), 1.0)))
-    none = TrialReconstructor(model).run(lowered)
-    scene = TrialReconstructor(model, with_environment(default_marker_hierarchy(model), model, far)).run(lowered)
-    np.testing.assert_allclose(np.degrees(scene.q), np.degrees(none.q), atol=1e-6)
-    assert len(pair_names(model, far)) == 3 * sum(len(b.proxies) for b in model.bodies)
+@pytest.mark.parametrize("kind", ["box", "mesh"])
+def test_a_floor_slab_holds_like_the_plane_and_the_independent_check_agrees(sunk, kind, tmp_path):
+    """Linearised obstacles (separating planes re-taken until they settle) against the exact
+    half-space: the same postures, no penetration by trimesh's own distance."""
+    model, lowered, _ = sunk
+    if kind == "box":
+        slab = Box("slab", np.array([0.0, -0.25, 0.0]), np.array([8.0, 0.5, 8.0]), np.eye(3))
+    else:
+        _box_mesh(np.array([0.0, -0.25, 0.0]), [8.0, 0.5, 8.0]).export(tmp_path / "slab.stl")
+        (tmp_path / "slab.toml").write_text('units = "m"\n[[obstacle]]\nname = "slab"\nmesh = "slab.stl"\n')
+        (slab,) = load_scene(tmp_path / "slab.toml").obstacles
+    plane = TrialReconstructor(model, environment=Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))).run(lowered)
+    held = TrialReconstructor(model, environment=Environment(Scene((slab,)))).run(lowered)
+    proxies = Contacts(model, Environment(Scene((slab,)))).proxies
+    for r, q in zip(held.records, held.q):
+        assert r.success and "contact" in r.flags and "contact_unsettled" not in r.flags
+        check = _independent_min_clearance(model, proxies, slab, q)
+        assert check >= -1e-4  # no penetration beyond 0.1 mm
+        assert r.contact.min_clearance_mm == pytest.approx(check * 1e3, abs=0.05)
+        assert r.contact.clearance_error_mm <= 0.01
+    np.testing.assert_allclose(np.degrees(held.q), np.degrees(plane.q), atol=1e-4)
 
 
-def test_a_model_without_proxies_is_refused():
-    from _models import leg_model
+def test_a_hand_pushed_into_a_box_reports_markers_inside_and_the_discrepancy():
+    model = human()
+    kin = Kinematics(model)
+    motion = walking(model, 12, 100.0, 1.3, np.random.default_rng(2))
+    markers = markers_from_motion(model, motion)
+    free = TrialReconstructor(model).run(markers)
+    hand = [m for m in model.markers if m.body == "hand_r"]
+    assert hand
+    first = np.asarray(kin.markers(free.q[6]))[model.marker_names.index(hand[0].name)]
+    # a box whose face is 2 cm inside the hand's marker at mid-trial, on its lateral side
+    box = Box("wall", first + np.array([0.0, 0.0, 0.5 - 0.02]), np.array([2.0, 2.0, 1.0]), np.eye(3))
+    held = TrialReconstructor(model, environment=Environment(Scene((box,)))).run(markers)
+    contacts = Contacts(model, Environment(Scene((box,))))
+    inside = [r for r in held.records if r.contact.markers_inside]
+    assert inside, "the scenario must push markers into the box"
+    for r, q in zip(held.records, held.q):
+        assert r.contact.min_clearance_mm >= -1e-3
+        assert _independent_min_clearance(model, contacts.proxies, box, q) >= -1e-4
+        if r.contact.markers_inside:
+            assert "contact" in r.flags and r.contact.contacts
+            assert any(c.startswith("hand_r") for c in r.contact.contacts)
+            assert r.discrepancy_mm > free.records[r.frame].marker_max_mm
 
-    model = leg_model()
-    with pytest.raises(HierarchyError, match="no collision proxies"):
-        with_environment(default_marker_hierarchy(model), model, Scene((HalfSpace("f", np.zeros(3), np.array([0, 1.0, 0])),)))
+
+def test_a_far_scene_changes_nothing(sunk, tmp_path):
+    model, lowered, free = sunk
+    _box_mesh(np.array([40.0, 0.0, 0.0]), [1.0, 1.0, 1.0]).export(tmp_path / "far.stl")
+    (tmp_path / "far.toml").write_text(
+        'units = "m"\n'
+        '[[obstacle]]\nname = "deep"\nplane = { point = [0, -50, 0], normal = [0, 1, 0] }\n'
+        '[[obstacle]]\nname = "moon"\nsphere = { center = [0, 80, 0], radius = 1 }\n'
+        '[[obstacle]]\nname = "crate"\nbox = { center = [0, 0, 30], size = [1, 1, 1] }\n'
+        '[[obstacle]]\nname = "shed"\nmesh = "far.stl"\n'
+    )
+    scene = load_scene(tmp_path / "far.toml")
+    far = TrialReconstructor(model, environment=Environment(scene)).run(lowered)
+    np.testing.assert_allclose(np.degrees(far.q), np.degrees(free.q), atol=1e-6)
+    assert [r.iterations for r in far.records] == [r.iterations for r in free.records]
+    assert not any("contact" in r.flags for r in far.records)
+    assert len(pair_names(model, scene)) == 4 * len(Contacts(model, Environment(scene)).proxies)
 
 
-def test_casmocap_ik_environment(tmp_path, sunk):
+def test_an_obstacle_overlapping_the_first_posture_pushes_the_body_out(sunk):
+    model, lowered, free = sunk
+    kin = Kinematics(model)
+    knee = np.asarray(kin.point_function("tibia_r", np.zeros(3))(free.q[0])).ravel()
+    ball = Sphere("ball", knee + np.array([0.05, 0.0, 0.0]), 0.06)  # the right knee starts inside
+    contacts = Contacts(model, Environment(Scene((ball,))))
+    assert contacts.clearances(free.q[0]).min() < -0.02
+    held = TrialReconstructor(model, environment=Environment(Scene((ball,)))).run(lowered)
+    assert all(r.success for r in held.records)
+    assert min(contacts.clearances(q).min() for q in held.q) >= -1e-8
+
+
+def test_infeasible_contacts_are_flagged_and_the_trial_goes_on(sunk):
+    """A floor and a ceiling 2 cm apart: no proxy fits; every frame is flagged, none is lost."""
+    model, lowered, _ = sunk
+    squeeze = Scene((
+        HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),
+        HalfSpace("ceiling", np.array([0.0, 0.02, 0.0]), np.array([0.0, -1.0, 0.0])),
+    ))
+    rec = TrialReconstructor(model, environment=Environment(squeeze)).run(lowered)
+    assert len(rec.records) == lowered.n_frames
+    for r in rec.records:
+        assert any(f.startswith("infeasible_contact:") for f in r.flags)
+        assert r.contact.infeasible
+
+
+def test_casmocap_ik_environment_and_proxies(tmp_path, sunk):
     from casmocap.cli import main
+    from casmocap.fk import q_from_motion
     from casmocap.io import read_motion, write_markers
+    from casmocap.io.records import read_rows_csv
 
-    model, _, _, f, lowered = sunk
+    model, lowered, _ = sunk
     write_markers(tmp_path / "walk.trc", lowered)
-    (tmp_path / "floor.toml").write_text('units = "m"\n[[obstacle]]\nname = "floor"\nplane = { normal = [0, 1, 0] }\n')
+    _box_mesh(np.array([0.0, -0.25, 0.0]), [8.0, 0.5, 8.0]).export(tmp_path / "slab.stl")
+    (tmp_path / "floor.toml").write_text('units = "m"\n[[obstacle]]\nname = "slab"\nmesh = "slab.stl"\n')
+    (tmp_path / "extra.toml").write_text('units = "m"\n[[sphere]]\nname = "heel_r"\nbody = "foot_r"\ncenter = [0, -0.02, 0]\nradius = 0.03\n')
     out = tmp_path / "walk.mot"
     args = ["ik", str(tmp_path / "walk.trc"), "--model", "human", "-o", str(out), "--quiet"]
-    assert main([*args, "--environment", str(tmp_path / "floor.toml")]) == 0
-    from casmocap.fk import q_from_motion
-
+    assert main([*args, "--environment", str(tmp_path / "floor.toml"), "--proxies", str(tmp_path / "extra.toml")]) == 0
+    rows = read_rows_csv(tmp_path / "walk.frames.csv")
+    for col in ("min_clearance_mm", "penetration_mm", "contacts", "markers_inside", "discrepancy_mm", "clearance_error_mm"):
+        assert col in rows[0]
+    assert all(float(r["penetration_mm"]) <= 1e-3 for r in rows)
+    assert all("@slab" in r["contacts"] for r in rows)
+    scene = load_scene(tmp_path / "floor.toml")
+    env = Environment(scene, load_proxies(tmp_path / "extra.toml", model))
+    contacts = Contacts(model, env)
+    assert "heel_r" in [p.name for p in contacts.proxies]
     q = q_from_motion(model, read_motion(out, rotational=model))
-    assert min(float(np.min(np.asarray(f(row)))) for row in q) >= -1e-6  # .mot keeps 6 decimals of degrees
-    bad = tmp_path / "bad.toml"
-    bad.write_text('units = "m"\n[[obstacle]]\nname = "t"\nmesh = "t.stl"\n')
-    assert main([*args, "--environment", str(bad)]) == 2
+    assert min(contacts.clearances(row).min() for row in q) >= -1e-5  # .mot keeps 6 decimals of degrees
+    # where the proxies are along the motion
+    assert main(["fk", "--model", "human", "--motion", str(out), "-o", str(tmp_path / "fk.trc"),
+                 "--proxies-out", str(tmp_path / "proxies.csv"), "--quiet"]) == 0
+    prox = read_rows_csv(tmp_path / "proxies.csv")
+    assert len(prox) == len(q) * len(Contacts(model, Environment(scene)).proxies)
+    first = [r for r in prox if r["time"] == prox[0]["time"]]
+    a, _ = Contacts(model, Environment(scene)).proxy_ends(q[0])
+    np.testing.assert_allclose([[float(r["ax"]), float(r["ay"]), float(r["az"])] for r in first], a, atol=1e-5)
+    # the proxies command writes an editable file that loads back
+    assert main(["proxies", "human", "-o", str(tmp_path / "human_proxies.toml"), "--quiet"]) == 0
+    assert len(load_proxies(tmp_path / "human_proxies.toml", model)) == len(contacts.proxies) - 1
+    # bad scene: a typed error, exit status 2, nothing written
+    (tmp_path / "bad.toml").write_text('units = "m"\n[[obstacle]]\nname = "t"\nmesh = "missing.stl"\n')
+    bad_out = tmp_path / "bad.mot"
+    assert main(["ik", str(tmp_path / "walk.trc"), "--model", "human", "-o", str(bad_out), "--quiet",
+                 "--environment", str(tmp_path / "bad.toml")]) == 2
+    assert not bad_out.exists()

@@ -13,26 +13,59 @@ path's active set and by IPOPT alike. The clearances are exact, not sampled: for
 minimum over the segment lies at an end (two constraints, one per end); for a sphere it is the
 distance from the centre to the segment's nearest point.
 
-Obstacles so far: half-spaces (floors, walls) and spheres. Boxes, capsules and triangle meshes
-(trimesh) are refused by the scene loader with a typed error until their exact distances are in.
+Half-spaces and spheres enter as exact expressions of q. Boxes, capsules and triangle meshes
+(trimesh, validated when loaded) enter through the separating plane of the closest features, a
+per-frame parameter re-taken at each solution until it agrees with the exact distance there
+(:mod:`casmocap.collision.constraints`). Proxies come from the model, a proxies file, or defaults
+derived from the model's joints and markers (:mod:`casmocap.collision.proxies`).
 """
 
 from casmocap.collision.constraints import (
+    ContactReport,
+    Contacts,
+    Environment,
     clearance_function,
     non_penetration,
     pair_names,
     with_environment,
 )
-from casmocap.collision.scene import HalfSpace, Obstacle, Scene, Sphere, load_scene
+from casmocap.collision.proxies import (
+    Proxy,
+    default_proxies,
+    load_proxies,
+    proxies_for,
+    write_proxies,
+)
+from casmocap.collision.scene import (
+    Box,
+    CapsuleObstacle,
+    HalfSpace,
+    MeshObstacle,
+    Obstacle,
+    Scene,
+    Sphere,
+    load_scene,
+)
 
 __all__ = [
+    "Box",
+    "CapsuleObstacle",
+    "ContactReport",
+    "Contacts",
+    "Environment",
     "HalfSpace",
+    "MeshObstacle",
     "Obstacle",
+    "Proxy",
     "Scene",
     "Sphere",
     "clearance_function",
+    "default_proxies",
+    "load_proxies",
     "load_scene",
     "non_penetration",
     "pair_names",
+    "proxies_for",
     "with_environment",
+    "write_proxies",
 ]

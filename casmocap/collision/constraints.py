@@ -1,64 +1,315 @@
-"""Clearances of the model's body proxies from a scene's obstacles, as a level-0 inequality."""
+"""Clearances of a model's body proxies from a scene's obstacles, as level-0 inequalities.
+
+Two kinds of rows enter level 0 (every level of the hierarchy keeps them):
+
+- **analytic** (half-spaces, spheres): the exact clearance as a CasADi expression of q (for a
+  half-space one row per end of the capsule: a linear function is smallest at an end);
+- **linearised** (boxes, capsules, meshes): per proxy-obstacle pair, the separating plane of their
+  closest features at a posture, ``n . x - d`` with ``n`` the outward normal at the obstacle's
+  closest point, one row per end of the proxy. The plane is a per-frame parameter of a NLP
+  built once (:class:`casmocap.hierarchy.Inequality` with ``relinearise``); after each solve it
+  is taken again at the solution, and the frame is solved again until the clearances the solver
+  saw agree with the exact ones there (:data:`SETTLE_TOL_M`). At the plane's own posture the row
+  equals the exact clearance (for a convex obstacle the plane through the closest points separates
+  the segment from the obstacle, so the segment's smallest distance to it is reached at the same
+  point); away from it, for a convex obstacle, it never over-estimates the clearance.
+
+A broad phase takes each pair's plane only where the proxy is within :data:`SEARCH_M` of the
+obstacle's bounding box; a pair farther away gets a parked plane (a row that is always satisfied
+by a kilometre), so a far-away scene costs no distance queries and leaves every step unchanged.
+"""
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
 
-from casmocap.collision.scene import HalfSpace, Scene
-from casmocap.errors import HierarchyError
+from casmocap.collision.proxies import Proxy, proxies_for
+from casmocap.collision.scene import HalfSpace, MeshObstacle, Obstacle, Scene, Sphere
+from casmocap.errors import HierarchyError, ModelError, UnitsError
 from casmocap.hierarchy import Hierarchy, Inequality
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 
+#: a pair whose proxy comes within this of an obstacle's bounding box (beyond its radius and the
+#: margin) gets its closest features each round [m]
+SEARCH_M = 0.05
+#: the contact has settled when the clearances the solver saw differ from the exact ones at its
+#: solution by less than this, on every pair within :data:`BAND_M` of the margin [m]
+SETTLE_TOL_M = 1e-6
+#: pairs this close to the margin count for the settle test [m]
+BAND_M = 1e-3
+#: a pair within the margin plus this is a contact (reported) [m]
+CONTACT_M = 1e-4
+#: a pair deeper than this below the margin after the rounds: ``infeasible_contact`` [m]
+INFEASIBLE_M = 1e-5
+_PARK = 1e3
 
-def pair_names(model: Model, scene: Scene) -> tuple[str, ...]:
-    """One name per clearance row: ``<body>#<proxy>@<obstacle>`` (``:a``/``:b`` for the two
-    ends of a capsule against a half-space)."""
-    names = []
-    for body in model.bodies:
-        for k, _ in enumerate(body.proxies):
-            for obstacle in scene.obstacles:
-                pair = f"{body.name}#{k}@{obstacle.name}"
-                names += [f"{pair}:a", f"{pair}:b"] if isinstance(obstacle, HalfSpace) else [pair]
-    return tuple(names)
+
+@dataclass(frozen=True)
+class Environment:
+    """What a reconstruction keeps the body out of.
+
+    Attributes:
+        scene: the obstacles.
+        proxies: proxies added to the model's own (the model's defaults where it has none; see
+            :func:`casmocap.collision.proxies.proxies_for`).
+        margin: clearance required [m]; None: the scene's.
+    """
+
+    scene: Scene
+    proxies: tuple[Proxy, ...] = ()
+    margin: float | None = None
 
 
-def _clearances(kin: Kinematics, q: ca.SX, scene: Scene) -> ca.SX:
-    rows = []
+@dataclass(frozen=True)
+class ContactReport:
+    """Contact diagnostics of one posture (the columns of the per-frame record).
+
+    Attributes:
+        min_clearance_mm: smallest exact clearance over all pairs (negative: penetration).
+        contacts: pairs within the margin + 0.1 mm, as ``proxy@obstacle``.
+        markers_inside: measured markers lying inside an obstacle.
+        clearance_error_mm: largest difference between the clearance the solver saw and the
+            exact one, over the pairs in contact (0 for analytic obstacles).
+        infeasible: pairs still deeper than the margin allows.
+    """
+
+    min_clearance_mm: float
+    contacts: tuple[str, ...] = ()
+    markers_inside: tuple[str, ...] = ()
+    clearance_error_mm: float = 0.0
+    infeasible: tuple[str, ...] = field(default=())
+
+    @property
+    def penetration_mm(self) -> float:
+        return max(0.0, -self.min_clearance_mm)
+
+
+def _model_size(kin: Kinematics) -> float:
+    """Extent of the model's markers and joint centres at its default posture [m]."""
+    q = kin.model.default_q()
+    pts = [np.asarray(kin.markers(q)).reshape(-1, 3)] if kin.model.markers else []
     for body in kin.model.bodies:
-        for capsule in body.proxies:
-            a = kin.point_function(body.name, capsule.start)(q)
-            b = kin.point_function(body.name, capsule.end)(q)
-            rows += [obstacle.segment_clearance(a, b, capsule.radius) for obstacle in scene.obstacles]
-    return ca.vertcat(*rows) if rows else ca.SX(0, 1)
+        pts.append(np.asarray(kin.point_function(body.name, np.zeros(3))(q)).reshape(1, 3))
+    allp = np.vstack(pts)
+    return float(np.linalg.norm(allp.max(axis=0) - allp.min(axis=0)))
 
 
-def non_penetration(model: Model, scene: Scene, margin: float | None = None) -> Inequality:
-    """``clearance(q) >= margin`` for every proxy of ``model`` and obstacle of ``scene`` [m].
+class Contacts:
+    """An :class:`Environment` compiled for one model: its level-0 inequalities, exact clearances
+    and per-frame contact diagnostics.
 
     Raises:
-        HierarchyError: the model has no proxies (nothing could be kept out of the obstacles).
+        HierarchyError: no proxies (the model has none and none can be derived).
+        ModelError: a proxy on a body the model lacks.
+        UnitsError: an obstacle over 100 times or under 1/1000 of the model's size (a mesh in mm
+            declared as m, or the reverse).
     """
-    if not any(body.proxies for body in model.bodies):
-        raise HierarchyError(
-            f"model '{model.name}' has no collision proxies: non-penetration needs capsules on its bodies"
-        )
-    return Inequality(
-        "non_penetration", lambda kin, q: _clearances(kin, q, scene),
-        scene.margin if margin is None else float(margin),
-    )
+
+    def __init__(self, model: Model, environment: Environment, kin: Kinematics | None = None):
+        self.model = model
+        self.kin = kin or Kinematics(model)
+        self.scene = environment.scene
+        self.margin = float(self.scene.margin if environment.margin is None else environment.margin)
+        self.proxies = proxies_for(model, environment.proxies)
+        if not self.proxies:
+            raise HierarchyError(
+                f"model '{model.name}' has no collision proxies and none can be derived (no markers or "
+                "child joints): non-penetration needs proxies; pass a proxies file"
+            )
+        bodies = {b.name for b in model.bodies}
+        for p in self.proxies:
+            if p.body not in bodies:
+                raise ModelError(f"proxy '{p.name}' is on body '{p.body}', which model '{model.name}' lacks", element=p.body)
+        self._check_sizes()
+        q = ca.SX.sym("q", self.kin.n_q)
+        ends = [self.kin.point_function(p.body, x)(q) for p in self.proxies for x in (p.a, p.b)]
+        self._ends_fn = ca.Function("proxy_ends", [q], [ca.horzcat(*ends).T])
+        self.radii = np.array([p.radius for p in self.proxies])
+        self.analytic = tuple(o for o in self.scene.obstacles if isinstance(o, (HalfSpace, Sphere)))
+        self.linearised = tuple(o for o in self.scene.obstacles if not isinstance(o, (HalfSpace, Sphere)))
+        self.pair_names = tuple(f"{p.name}@{o.name}" for p in self.proxies for o in self.scene.obstacles)
+        # (proxy, obstacle) of each linearised pair, and the rows of each
+        self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
+
+    # -- set-up -----------------------------------------------------------------------------------
+    def _check_sizes(self) -> None:
+        size = _model_size(self.kin)
+        for o in self.scene.obstacles:
+            extent = o.extent()
+            if extent <= 0 or size <= 0:
+                continue
+            if extent > 100 * size or extent < 1e-3 * size:
+                hint = "were its lengths in mm? declare units = \"mm\"" if extent > size else (
+                    "were its lengths in m? declare units = \"m\"")
+                raise UnitsError(
+                    self.scene.source or "scene",
+                    f"obstacle '{o.name}' is {extent:.4g} m across, {extent / size:.3g} times the size of model "
+                    f"'{self.model.name}' ({size:.3g} m): {hint}",
+                )
+
+    def inequalities(self) -> tuple[Inequality, ...]:
+        """The level-0 rows (``>= margin``): the analytic ones, then the linearised ones."""
+        out = []
+        if self.analytic:
+            out.append(Inequality("non_penetration", self._analytic_rows, self.margin))
+        if self.linearised:
+            out.append(Inequality(
+                "non_penetration_linearised", self._linearised_rows, self.margin,
+                n_params=4 * len(self._lin_pairs), relinearise=self.relinearise,
+            ))
+        return tuple(out)
+
+    def _proxy_points(self, kin: Kinematics, q: ca.SX) -> list[tuple[ca.SX, ca.SX]]:
+        return [(kin.point_function(p.body, p.a)(q), kin.point_function(p.body, p.b)(q)) for p in self.proxies]
+
+    def _analytic_rows(self, kin: Kinematics, q: ca.SX) -> ca.SX:
+        rows = []
+        for p, (a, b) in zip(self.proxies, self._proxy_points(kin, q)):
+            for o in self.analytic:
+                value = o.segment_clearance(a, b, p.radius)
+                rows.append(value[0] if p.is_sphere and value.numel() > 1 else value)
+        return ca.vertcat(*rows)
+
+    def _linearised_rows(self, kin: Kinematics, q: ca.SX, params: ca.SX) -> ca.SX:
+        points = self._proxy_points(kin, q)
+        rows = []
+        for k, (i, _) in enumerate(self._lin_pairs):
+            n, d = params[4 * k: 4 * k + 3], params[4 * k + 3]
+            a, b = points[i]
+            r = self.proxies[i].radius
+            rows.append(ca.dot(n, a) - d - r)
+            if not self.proxies[i].is_sphere:
+                rows.append(ca.dot(n, b) - d - r)
+        return ca.vertcat(*rows)
+
+    # -- numeric ----------------------------------------------------------------------------------
+    def proxy_ends(self, q: NDArray) -> tuple[NDArray, NDArray]:
+        """World positions of every proxy's ends a, b (n_proxies, 3) at posture q [m]."""
+        ends = np.asarray(self._ends_fn(np.asarray(q, dtype=float)))
+        return ends[0::2], ends[1::2]
+
+    def _closest(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(near, core signed distance, point, normal) of every proxy against a linearised obstacle."""
+        reach = self.radii + self.margin + SEARCH_M
+        lo, hi = o.bounds  # type: ignore[union-attr]
+        near = np.all((np.maximum(a, b) + reach[:, None] >= lo) & (np.minimum(a, b) - reach[:, None] <= hi), axis=1)
+        n = len(a)
+        sd, point, normal = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
+        idx = np.flatnonzero(near)
+        if idx.size:
+            if isinstance(o, MeshObstacle):
+                s, pt, nm = o.segment_closest(a[idx], b[idx], reach[idx])
+            else:
+                s, pt, nm = o.segment_closest(a[idx], b[idx])  # type: ignore[union-attr]
+            sd[idx], point[idx], normal[idx] = s, pt, nm
+        if isinstance(o, MeshObstacle) and (~near).any():
+            # a proxy wholly inside a large mesh is not near its surface: catch it
+            far = np.flatnonzero(~near)
+            inside = o.inside(a[far])
+            for i in far[inside]:
+                s, pt, nm = o.segment_closest(a[i:i + 1], b[i:i + 1], reach[i:i + 1])
+                near[i], sd[i], point[i], normal[i] = True, s[0], pt[0], nm[0]
+        return near, sd, point, normal
+
+    def relinearise(self, q: NDArray, p_old: NDArray | None) -> tuple[NDArray, bool]:
+        """The separating planes at posture q, and whether ``p_old`` agreed with them there."""
+        a, b = self.proxy_ends(q)
+        params = np.zeros(4 * len(self._lin_pairs))
+        exact = np.full(len(self._lin_pairs), np.inf)
+        for j, o in enumerate(self.linearised):
+            near, sd, point, normal = self._closest(a, b, o)
+            for i in range(len(self.proxies)):
+                k = i * len(self.linearised) + j
+                if near[i] and np.isfinite(sd[i]):
+                    params[4 * k: 4 * k + 3] = normal[i]
+                    params[4 * k + 3] = normal[i] @ point[i] - sd[i]
+                    exact[k] = sd[i] - self.radii[i]
+                else:
+                    params[4 * k + 3] = -_PARK
+        if p_old is None:
+            return params, False
+        seen = self._seen(a, b, p_old)
+        band = np.minimum(seen, exact) <= self.margin + BAND_M
+        settled = bool(np.all(exact >= self.margin - SETTLE_TOL_M) and np.all(np.abs(seen - exact)[band] <= SETTLE_TOL_M))
+        return params, settled
+
+    def _seen(self, a: NDArray, b: NDArray, params: NDArray) -> NDArray:
+        """Per linearised pair, the clearance its rows give at ends a, b [m]."""
+        out = np.empty(len(self._lin_pairs))
+        for k, (i, _) in enumerate(self._lin_pairs):
+            n, d = params[4 * k: 4 * k + 3], params[4 * k + 3]
+            out[k] = min(n @ a[i], n @ b[i]) - d - self.radii[i]
+        return out
+
+    def clearances(self, q: NDArray) -> NDArray[np.float64]:
+        """Exact clearance of every pair (:attr:`pair_names` order) at posture q [m]; a pair farther
+        than the broad phase looks gets a lower bound (>= :data:`SEARCH_M`)."""
+        a, b = self.proxy_ends(q)
+        n_o = len(self.scene.obstacles)
+        out = np.empty(len(self.proxies) * n_o)
+        for j, o in enumerate(self.scene.obstacles):
+            if isinstance(o, (HalfSpace, Sphere)):
+                values = o.segment_distance(a, b) - self.radii
+            else:
+                near, sd, _, _ = self._closest(a, b, o)
+                values = np.where(near, sd, self.margin + SEARCH_M + self.radii) - self.radii
+            out[j::n_o] = values
+        return out
+
+    def report(self, q: NDArray, markers: NDArray, marker_names: tuple[str, ...],
+               params: NDArray | None = None) -> ContactReport:
+        """The contact diagnostics of posture q, with the measured ``markers`` (n, 3) [m]."""
+        clear = self.clearances(q)
+        contacts = tuple(n for n, c in zip(self.pair_names, clear) if c <= self.margin + CONTACT_M)
+        infeasible = tuple(n for n, c in zip(self.pair_names, clear) if c < self.margin - INFEASIBLE_M)
+        visible = np.all(np.isfinite(markers), axis=1)
+        inside: tuple[str, ...] = ()
+        if visible.any():
+            sd = self.scene.signed_distance(markers[visible])
+            inside = tuple(np.asarray(marker_names)[visible][sd < 0])
+        error = 0.0
+        if params is not None and self.linearised:
+            a, b = self.proxy_ends(q)
+            seen = self._seen(a, b, params)
+            n_o = len(self.scene.obstacles)
+            lin_cols = [j for j, o in enumerate(self.scene.obstacles) if not isinstance(o, (HalfSpace, Sphere))]
+            exact = np.array([clear[i * n_o + lin_cols[j]] for i, j in self._lin_pairs])
+            close = exact <= self.margin + BAND_M
+            if close.any():
+                error = float(np.max(np.abs(seen - exact)[close]))
+        return ContactReport(float(clear.min()) * 1e3 if clear.size else float("inf"), contacts, inside, error * 1e3, infeasible)
 
 
-def clearance_function(kin: Kinematics, scene: Scene) -> ca.Function:
-    """q (n_q,) -> clearances (n_pairs,) [m] in :func:`pair_names` order."""
-    q = ca.SX.sym("q", kin.n_q)
-    return ca.Function("clearances", [q], [_clearances(kin, q, scene)])
-
-
-def with_environment(hierarchy: Hierarchy, model: Model, scene: Scene, margin: float | None = None) -> Hierarchy:
-    """``hierarchy`` with the scene's non-penetration added to level 0."""
+def with_environment(
+    hierarchy: Hierarchy, model: Model, environment: Environment | Scene, margin: float | None = None,
+    kin: Kinematics | None = None,
+) -> Hierarchy:
+    """``hierarchy`` with the environment's non-penetration added to level 0."""
+    env = environment if isinstance(environment, Environment) else Environment(environment, margin=margin)
+    if margin is not None:
+        env = replace(env, margin=margin)
+    contacts = Contacts(model, env, kin)
     constraints = hierarchy.constraints
-    extra = (non_penetration(model, scene, margin),) if scene.obstacles else ()
-    return replace(hierarchy, constraints=replace(constraints, inequalities=(*constraints.inequalities, *extra)))
+    return replace(hierarchy, constraints=replace(
+        constraints, inequalities=(*constraints.inequalities, *contacts.inequalities())))
+
+
+def non_penetration(model: Model, scene: Scene, margin: float | None = None) -> tuple[Inequality, ...]:
+    """The level-0 inequalities keeping ``model``'s proxies out of ``scene``."""
+    return Contacts(model, Environment(scene, margin=margin)).inequalities()
+
+
+def clearance_function(kin: Kinematics, scene: Scene):  # type: ignore[no-untyped-def]
+    """q (n_q,) -> exact clearances (n_pairs,) [m] in :attr:`Contacts.pair_names` order."""
+    contacts = Contacts(kin.model, Environment(scene), kin)
+    return contacts.clearances
+
+
+def pair_names(model: Model, scene: Scene) -> tuple[str, ...]:
+    """One name per proxy-obstacle pair: ``<proxy>@<obstacle>``."""
+    return Contacts(model, Environment(scene)).pair_names

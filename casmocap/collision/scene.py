@@ -1,6 +1,6 @@
 """Environment scenes: obstacles with exact signed distances, read from TOML.
 
-Scene file (lengths in the file's ``units``; paths relative to the file)::
+Scene file (lengths in the file's ``units``, mesh vertices included; paths relative to the file)::
 
     units = "m"                 # or "mm"
     margin = 0.0                # clearance required between a proxy and an obstacle
@@ -10,22 +10,50 @@ Scene file (lengths in the file's ``units``; paths relative to the file)::
     [[obstacle]]
     name = "ball"
     sphere = { center = [0.5, 1.0, 0.0], radius = 0.2 }
+    [[obstacle]]
+    name = "stool"
+    box = { center = [0.4, 0.25, 0.3], size = [0.4, 0.5, 0.4] }
+    [[obstacle]]
+    name = "rail"
+    capsule = { a = [0, 1, -1], b = [0, 1, 1], radius = 0.03 }
+    [[obstacle]]
+    name = "table"
+    mesh = "table.stl"          # anything trimesh loads: STL, OBJ, PLY, OFF, GLB/GLTF
+    translation = [0.6, 0.0, 0.0]
+    rotation_xyz_deg = [0, 90, 0]   # body-fixed X, then Y, then Z; or matrix = 3x3
 
-Signed distances are positive outside an obstacle and negative inside.
+The optional placement (``translation``, then ``rotation_xyz_deg`` or ``matrix``) maps the
+obstacle's own coordinates ``x`` to the scene's: ``R x + translation``; it applies to every kind.
+
+Signed distances are positive outside an obstacle and negative inside, for every kind (trimesh's
+own convention is the opposite: it is not used for signs here; meshes use the winding number).
+
+Meshes are validated when loaded: vertices merged, degenerate and duplicate faces removed,
+winding made consistent, inward-wound meshes inverted, simple holes filled; each repair is noted
+in :attr:`Scene.notes`. A mesh still open or inconsistently wound afterwards is refused
+(:class:`casmocap.errors.MeshError`): its inside is not defined, so no constraint is built on it.
 """
 
 from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
+import trimesh
 from numpy.typing import ArrayLike, NDArray
 
-from casmocap.errors import FileFormatError, UnsupportedElementError
+from casmocap.collision.geometry import (
+    closest_segment_segment,
+    closest_segment_triangle,
+    minimise_on_segments,
+    winding_number,
+)
+from casmocap.errors import FileFormatError, MeshError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -33,7 +61,10 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 _UNITS = {"m": 1.0, "mm": 1e-3}
-_NOT_YET = ("box", "capsule", "mesh")
+_KINDS = ("plane", "sphere", "box", "capsule", "mesh")
+#: penetration depth of a segment into a mesh is taken at this many points along it (only
+#: while the segment is inside: clear of the mesh the distance is exact)
+_DEPTH_SAMPLES = 33
 
 
 @dataclass(frozen=True)
@@ -53,6 +84,13 @@ class HalfSpace:
         of a linear function over a segment is at an end) [m]."""
         n = ca.DM(self.normal)
         return ca.vertcat(ca.dot(n, a - self.point) - radius, ca.dot(n, b - self.point) - radius)
+
+    def segment_distance(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
+        """(n,) smallest signed distance over each segment a-b (n, 3) [m]."""
+        return np.minimum(self.signed_distance(a), self.signed_distance(b))
+
+    def extent(self) -> float:
+        return 0.0
 
 
 @dataclass(frozen=True)
@@ -77,23 +115,247 @@ class Sphere:
         nearest = a + t * ab
         return ca.sqrt(ca.sumsqr(nearest - c) + 1e-24) - self.radius - radius
 
+    def segment_distance(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
+        c = np.broadcast_to(self.center, a.shape)
+        _, _, p, _ = closest_segment_segment(a, b, c, c)
+        return self.signed_distance(p)
 
-Obstacle = HalfSpace | Sphere
+    def extent(self) -> float:
+        return 2.0 * self.radius
+
+
+class _Linearised:
+    """An obstacle whose clearance enters the NLP through the separating plane of the closest
+    features (re-taken at each solution until the contact settles; see
+    :mod:`casmocap.collision.constraints`)."""
+
+    name: str
+
+    @property
+    def bounds(self) -> NDArray[np.float64]:
+        """(2, 3) axis-aligned bounding box [m]."""
+        raise NotImplementedError
+
+    def extent(self) -> float:
+        return float(np.linalg.norm(self.bounds[1] - self.bounds[0]))
+
+    def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+    def segment_closest(self, a: NDArray, b: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """For segments a-b (n, 3): their smallest signed distance (n,), the point of each segment
+        where it is reached (n, 3) and the outward unit normal of the separating plane there."""
+        raise NotImplementedError
+
+    def segment_distance(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
+        return self.segment_closest(a, b)[0]
+
+
+def _normals(p: NDArray, y: NDArray, sd: NDArray, fallback: NDArray) -> NDArray:
+    """Outward unit normals from the segment's point p to its closest surface point y."""
+    v = (p - y) * np.where(sd < 0, -1.0, 1.0)[:, None]
+    length = np.linalg.norm(v, axis=1)
+    ok = length > 1e-12
+    out = fallback.copy()
+    out[ok] = v[ok] / length[ok, None]
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Convex(_Linearised):
+    """A convex solid with an analytic signed distance: the smallest signed distance over a
+    segment is found by golden-section search (a convex function of the segment parameter)."""
+
+    def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:
+        """(closest surface points, outward normal there) of (n, 3) points."""
+        raise NotImplementedError
+
+    def segment_closest(self, a: NDArray, b: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        sd, t = minimise_on_segments(self.signed_distance, a, b)
+        p = a + t[:, None] * (b - a)
+        y, normal = self._closest_surface(p)
+        return sd, p, _normals(p, y, sd, normal)
+
+
+@dataclass(frozen=True, eq=False)
+class Box(_Convex):
+    """A box: ``center`` [m], edge lengths ``size`` [m] along the columns of ``rotation``."""
+
+    name: str
+    center: NDArray[np.float64]
+    size: NDArray[np.float64]
+    rotation: NDArray[np.float64]
+
+    def _local(self, points: ArrayLike) -> NDArray:
+        return (np.atleast_2d(np.asarray(points, dtype=float)) - self.center) @ self.rotation
+
+    @property
+    def bounds(self) -> NDArray[np.float64]:
+        half = np.abs(self.rotation) @ (self.size / 2)
+        return np.array([self.center - half, self.center + half])
+
+    def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        x = np.abs(self._local(points)) - self.size / 2
+        return np.linalg.norm(np.maximum(x, 0.0), axis=1) + np.minimum(np.max(x, axis=1), 0.0)
+
+    def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:
+        x = self._local(points)
+        h = self.size / 2
+        y = np.clip(x, -h, h)
+        inside = np.all(np.abs(x) <= h, axis=1)
+        axis = np.argmax(np.abs(x) - h, axis=1)
+        rows = np.arange(len(x))
+        sign = np.where(x[rows, axis] >= 0, 1.0, -1.0)
+        y[inside, axis[inside]] = (sign * h[axis])[inside]
+        normal = np.zeros_like(x)
+        normal[rows, axis] = sign
+        return y @ self.rotation.T + self.center, normal @ self.rotation.T
+
+
+@dataclass(frozen=True, eq=False)
+class CapsuleObstacle(_Convex):
+    """A capsule: the points within ``radius`` [m] of the segment ``a``-``b`` [m]."""
+
+    name: str
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    radius: float
+
+    @property
+    def bounds(self) -> NDArray[np.float64]:
+        return np.array([np.minimum(self.a, self.b) - self.radius, np.maximum(self.a, self.b) + self.radius])
+
+    def _axis(self, points: NDArray) -> NDArray:
+        n = len(points)
+        _, _, _, c = closest_segment_segment(points, points, np.broadcast_to(self.a, (n, 3)), np.broadcast_to(self.b, (n, 3)))
+        return c
+
+    def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        x = np.atleast_2d(np.asarray(points, dtype=float))
+        return np.linalg.norm(x - self._axis(x), axis=1) - self.radius
+
+    def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:
+        c = self._axis(points)
+        v = points - c
+        length = np.linalg.norm(v, axis=1)
+        ortho = np.cross(self.b - self.a if np.linalg.norm(self.b - self.a) > 0 else [1.0, 0, 0], [0.0, 0.0, 1.0])
+        if np.linalg.norm(ortho) < 1e-12:
+            ortho = np.array([1.0, 0.0, 0.0])
+        u = np.where(length[:, None] > 1e-12, v / np.maximum(length, 1e-300)[:, None], ortho / np.linalg.norm(ortho))
+        return c + self.radius * u, u
+
+
+@dataclass(frozen=True, eq=False)
+class MeshObstacle(_Linearised):
+    """A closed, consistently wound triangle mesh [m] (validated by :func:`load_scene`)."""
+
+    name: str
+    mesh: trimesh.Trimesh
+    source: str = ""
+
+    @property
+    def bounds(self) -> NDArray[np.float64]:
+        return np.asarray(self.mesh.bounds, dtype=float)
+
+    @cached_property
+    def _triangles(self) -> NDArray:
+        return np.asarray(self.mesh.triangles, dtype=float)
+
+    @cached_property
+    def _triangle_bounds(self) -> tuple[NDArray, NDArray]:
+        tri = self._triangles
+        return tri.min(axis=1), tri.max(axis=1)
+
+    def inside(self, points: ArrayLike) -> NDArray[np.bool_]:
+        """Points inside the mesh (winding number > 1/2)."""
+        x = np.atleast_2d(np.asarray(points, dtype=float))
+        lo, hi = self.bounds
+        within = np.all((x >= lo) & (x <= hi), axis=1)
+        out = np.zeros(len(x), dtype=bool)
+        if within.any():
+            out[within] = winding_number(x[within], self._triangles) > 0.5
+        return out
+
+    def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        """(n,) exact signed distances of (n, 3) points [m] (trimesh's closest points, the sign
+        from the winding number)."""
+        x = np.atleast_2d(np.asarray(points, dtype=float))
+        _, dist, _ = trimesh.proximity.closest_point(self.mesh, x)
+        return np.where(self.inside(x), -1.0, 1.0) * np.asarray(dist, dtype=float)
+
+    def segment_closest(
+        self, a: NDArray, b: NDArray, search: float | NDArray = 0.1
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """As for other obstacles; exact where a segment is clear of the mesh. Segments farther
+        than ``search`` [m] (per segment or one value) from every triangle get the lower bound
+        ``search`` (outside) without a closest point. Inside, the depth is that of the deepest of
+        33 points along the segment."""
+        n = len(a)
+        search = np.broadcast_to(np.asarray(search, dtype=float), (n,))
+        sd = np.array(search, dtype=float)
+        p = (a + b) / 2
+        normal = np.tile([0.0, 0.0, 1.0], (n, 1))
+        lo_t, hi_t = self._triangle_bounds
+        tri = self._triangles
+        deep: list[int] = []
+        for i in range(n):
+            lo = np.minimum(a[i], b[i]) - search[i]
+            hi = np.maximum(a[i], b[i]) + search[i]
+            cand = np.flatnonzero(np.all((hi_t >= lo) & (lo_t <= hi), axis=1))
+            if cand.size == 0:
+                if self.inside(a[i:i + 1])[0]:
+                    deep.append(i)
+                continue
+            m = cand.size
+            dist, ps, ys = closest_segment_triangle(np.repeat(a[i:i + 1], m, 0), np.repeat(b[i:i + 1], m, 0), tri[cand])
+            k = int(np.argmin(dist))
+            if dist[k] <= 1e-12 or self.inside(ps[k:k + 1])[0]:
+                deep.append(i)
+                continue
+            sd[i], p[i] = dist[k], ps[k]
+            normal[i] = (ps[k] - ys[k]) / dist[k]
+        if deep:
+            t = np.linspace(0.0, 1.0, _DEPTH_SAMPLES)
+            for i in deep:
+                pts = a[i] + t[:, None] * (b[i] - a[i])
+                closest, dist, face = trimesh.proximity.closest_point(self.mesh, pts)
+                signed = np.where(self.inside(pts), -1.0, 1.0) * dist
+                k = int(np.argmin(signed))
+                sd[i], p[i] = signed[k], pts[k]
+                v = closest[k] - pts[k] if signed[k] < 0 else pts[k] - closest[k]
+                length = float(np.linalg.norm(v))
+                normal[i] = v / length if length > 1e-12 else self.mesh.face_normals[face[k]]
+        return sd, p, normal
+
+
+Obstacle = HalfSpace | Sphere | Box | CapsuleObstacle | MeshObstacle
 
 
 @dataclass(frozen=True)
 class Scene:
-    """Obstacles [m] and the default clearance ``margin`` [m] required from them."""
+    """Obstacles [m] and the default clearance ``margin`` [m] required from them.
+
+    ``notes``: what the loader repaired in the meshes (one line each).
+    """
 
     obstacles: tuple[Obstacle, ...]
     margin: float = 0.0
     source: str | None = None
+    notes: tuple[str, ...] = ()
 
     def obstacle(self, name: str) -> Obstacle:
         for o in self.obstacles:
             if o.name == name:
                 return o
         raise KeyError(f"no obstacle '{name}' in the scene ({', '.join(o.name for o in self.obstacles)})")
+
+    def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        """(n,) smallest signed distance of (n, 3) points to any obstacle [m] (+inf: none)."""
+        x = np.atleast_2d(np.asarray(points, dtype=float))
+        out = np.full(len(x), np.inf)
+        for o in self.obstacles:
+            out = np.minimum(out, o.signed_distance(x))
+        return out
 
 
 def _vector(path: Path, where: str, value: Any, scale: float) -> NDArray[np.float64]:
@@ -106,19 +368,98 @@ def _vector(path: Path, where: str, value: Any, scale: float) -> NDArray[np.floa
     return v
 
 
-def _obstacle(path: Path, table: dict[str, Any], index: int, scale: float) -> Obstacle:
+def _positive(path: Path, where: str, value: Any, scale: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or not value > 0:
+        raise FileFormatError(path, f"{where} must be a number > 0, got {value!r}")
+    return float(value) * scale
+
+
+def _placement(path: Path, table: dict[str, Any], where: str, scale: float) -> tuple[NDArray, NDArray]:
+    """(R, t) of the obstacle's optional placement."""
+    t = _vector(path, f"{where} translation", table.get("translation", [0, 0, 0]), scale)
+    if "rotation_xyz_deg" in table and "matrix" in table:
+        raise FileFormatError(path, f"{where}: give rotation_xyz_deg or matrix, not both")
+    if "rotation_xyz_deg" in table:
+        from scipy.spatial.transform import Rotation
+
+        angles = _vector(path, f"{where} rotation_xyz_deg", table["rotation_xyz_deg"], 1.0)
+        return Rotation.from_euler("XYZ", angles, degrees=True).as_matrix(), t
+    if "matrix" in table:
+        try:
+            r = np.asarray(table["matrix"], dtype=float).reshape(3, 3)
+        except (TypeError, ValueError) as exc:
+            raise FileFormatError(path, f"{where}: matrix must be 3x3 numbers") from exc
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+            raise FileFormatError(path, f"{where}: matrix is not a rotation (orthonormal, det +1)")
+        return r, t
+    return np.eye(3), t
+
+
+def _load_mesh(path: Path, file: str, where: str, scale: float, notes: list[str]) -> trimesh.Trimesh:
+    mesh_path = (path.parent / file).resolve()
+    if not mesh_path.is_file():
+        raise FileFormatError(path, f"{where}: mesh file {mesh_path} not found (paths are relative to the scene file)")
+    try:
+        loaded = trimesh.load(str(mesh_path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds for unreadable files
+        raise FileFormatError(mesh_path, f"{where}: trimesh cannot read this mesh: {exc}") from exc
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise MeshError(mesh_path, f"{where}: no triangles in the mesh", defect="empty")
+    mesh = loaded.copy()
+    label = f"{where} ({mesh_path.name})"
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshError(mesh_path, f"{where}: non-finite vertex coordinates", defect="non-finite vertices")
+    n_vertices = len(mesh.vertices)
+    mesh.merge_vertices()
+    if len(mesh.vertices) < n_vertices:
+        notes.append(f"{label}: merged {n_vertices - len(mesh.vertices)} duplicate vertices")
+    keep = mesh.nondegenerate_faces(height=1e-9 * max(mesh.scale, 1e-300)) & mesh.unique_faces()
+    if not keep.all():
+        mesh.update_faces(keep)
+        mesh.remove_unreferenced_vertices()
+        notes.append(f"{label}: removed {int((~keep).sum())} degenerate or duplicate faces")
+    if not mesh.is_winding_consistent:
+        trimesh.repair.fix_winding(mesh)
+        if not mesh.is_winding_consistent:
+            raise MeshError(mesh_path, f"{where}: faces are inconsistently wound and cannot be made consistent "
+                            "(non-manifold edges?); its inside is undefined", defect="inconsistent winding")
+        notes.append(f"{label}: made the winding of its faces consistent")
+    if not mesh.is_watertight:
+        trimesh.repair.fill_holes(mesh)
+        if not mesh.is_watertight:
+            open_edges = int(np.sum(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1).shape[0]))
+            raise MeshError(
+                mesh_path, f"{where}: the mesh is not watertight ({open_edges} open edges); its inside is "
+                "undefined: close it (e.g. in Blender, 3D-Print toolbox) or use box/capsule obstacles",
+                defect="not watertight",
+            )
+        notes.append(f"{label}: filled holes to make it watertight")
+    if mesh.volume < 0:
+        mesh.invert()
+        notes.append(f"{label}: faces were wound inward (normals flipped): inverted")
+    if not mesh.volume > 0:
+        raise MeshError(mesh_path, f"{where}: the mesh encloses no volume", defect="zero volume")
+    mesh.apply_scale(scale)
+    return mesh
+
+
+def _obstacle(path: Path, table: dict[str, Any], index: int, scale: float, notes: list[str]) -> Obstacle:
     name = str(table.get("name", f"obstacle{index}"))
     where = f"obstacle '{name}'"
-    kinds = [k for k in ("plane", "sphere", *_NOT_YET) if k in table]
+    kinds = [k for k in _KINDS if k in table]
     if len(kinds) != 1:
-        raise FileFormatError(path, f"{where}: give exactly one of plane, sphere, box, capsule, mesh (got {kinds or 'none'})")
+        raise FileFormatError(path, f"{where}: give exactly one of {', '.join(_KINDS)} (got {kinds or 'none'})")
     kind = kinds[0]
-    if kind in _NOT_YET:
-        raise UnsupportedElementError(
-            f"{path}: {where}: {kind} obstacles are not supported yet (their exact signed distances are "
-            "not implemented); use planes and spheres"
-        )
+    rot, shift = _placement(path, table, where, scale)
     spec = table[kind]
+    if kind == "mesh":
+        if not isinstance(spec, str):
+            raise FileFormatError(path, f"{where}: mesh must be a file name, got {spec!r}")
+        mesh = _load_mesh(path, spec, where, scale, notes)
+        transform = np.eye(4)
+        transform[:3, :3], transform[:3, 3] = rot, shift
+        mesh.apply_transform(transform)
+        return MeshObstacle(name, mesh, str((path.parent / spec).resolve()))
     if not isinstance(spec, dict):
         raise FileFormatError(path, f"{where}: {kind} must be a table, got {spec!r}")
     if kind == "plane":
@@ -126,11 +467,21 @@ def _obstacle(path: Path, table: dict[str, Any], index: int, scale: float) -> Ob
         length = float(np.linalg.norm(normal))
         if length < 1e-12:
             raise FileFormatError(path, f"{where}: the plane normal is zero")
-        return HalfSpace(name, _vector(path, f"{where} point", spec.get("point", [0, 0, 0]), scale), normal / length)
-    radius = spec.get("radius")
-    if not isinstance(radius, (int, float)) or not radius > 0:
-        raise FileFormatError(path, f"{where}: sphere radius must be a number > 0, got {radius!r}")
-    return Sphere(name, _vector(path, f"{where} center", spec.get("center"), scale), float(radius) * scale)
+        point = _vector(path, f"{where} point", spec.get("point", [0, 0, 0]), scale)
+        return HalfSpace(name, rot @ point + shift, rot @ normal / length)
+    if kind == "sphere":
+        radius = _positive(path, f"{where}: sphere radius", spec.get("radius"), scale)
+        return Sphere(name, rot @ _vector(path, f"{where} center", spec.get("center"), scale) + shift, radius)
+    if kind == "capsule":
+        radius = _positive(path, f"{where}: capsule radius", spec.get("radius"), scale)
+        a = rot @ _vector(path, f"{where} a", spec.get("a"), scale) + shift
+        b = rot @ _vector(path, f"{where} b", spec.get("b"), scale) + shift
+        return CapsuleObstacle(name, a, b, radius)
+    size = _vector(path, f"{where} size", spec.get("size"), scale)
+    if not np.all(size > 0):
+        raise FileFormatError(path, f"{where}: box size must be three numbers > 0, got {spec.get('size')!r}")
+    center = rot @ _vector(path, f"{where} center", spec.get("center", [0, 0, 0]), scale) + shift
+    return Box(name, center, size, rot)
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -138,7 +489,7 @@ def load_scene(path: str | Path) -> Scene:
 
     Raises:
         FileFormatError: not TOML, unknown units, malformed obstacle (names the file and obstacle).
-        UnsupportedElementError: an obstacle kind whose exact distance is not implemented yet.
+        MeshError: a mesh whose inside cannot be trusted (names the mesh file and the defect).
     """
     path = Path(path)
     try:
@@ -150,13 +501,16 @@ def load_scene(path: str | Path) -> Scene:
         raise FileFormatError(path, f"units must be one of {sorted(_UNITS)} (explicit, never guessed), got {units!r}")
     scale = _UNITS[units]
     margin = doc.get("margin", 0.0)
-    if not isinstance(margin, (int, float)) or not np.isfinite(margin) or margin < 0:
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not np.isfinite(margin) or margin < 0:
         raise FileFormatError(path, f"margin must be a number >= 0, got {margin!r}")
     tables = doc.get("obstacle", [])
     if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
         raise FileFormatError(path, "obstacles must be [[obstacle]] tables")
-    obstacles = tuple(_obstacle(path, t, i, scale) for i, t in enumerate(tables, start=1))
+    if not tables:
+        raise FileFormatError(path, "the scene has no [[obstacle]]: nothing to keep the body out of")
+    notes: list[str] = []
+    obstacles = tuple(_obstacle(path, t, i, scale, notes) for i, t in enumerate(tables, start=1))
     names = [o.name for o in obstacles]
     if len(set(names)) != len(names):
         raise FileFormatError(path, f"obstacle names must be unique: {names}")
-    return Scene(obstacles, float(margin) * scale, str(path))
+    return Scene(obstacles, float(margin) * scale, str(path), tuple(notes))

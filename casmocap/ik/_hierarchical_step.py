@@ -88,7 +88,7 @@ def _newton_system(
     system = gn
     if c_d is not None and level.coupling is not None:
         full = c_d if s_d is None else c_d + s_d
-        if _cholesky(0.5 * gn + full) is not None or (s_d is None and _cholesky(gn + full - damping * eye) is not None):
+        if _cholesky(0.5 * gn + full) is not None or _cholesky(gn + full - damping * eye) is not None:
             terms = [level.coupling] if level.curvature is None else [level.coupling, level.curvature]
             system = gn + full
     if not terms and s_d is not None and level.curvature is not None and _cholesky(0.5 * gn + s_d) is not None:

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.function_cache import load_or_build, structure_key
-from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
+from casmocap.hierarchy import Hierarchy, constraint_parameters, symbolic_levels, task_parameters
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
 from casmocap.ik._gn_state import BufferedFunction, Point, judge
 from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step, structural_null_space
@@ -54,6 +54,9 @@ from casmocap.threads import single_threaded
 #: A level-0 inequality within this of its boundary [m or rad] is held on it when a step would
 #: cross it; one farther away blocks the step where it is reached (a ratio test).
 BOUNDARY_M = 1e-6
+#: an inequality held on its boundary within this of it [m or rad] is held where it is, not
+#: driven to exactly zero (see ``_step``)
+HOLD_M = 1e-9
 
 
 @dataclass(frozen=True)
@@ -130,9 +133,12 @@ class HierarchicalGaussNewton:
         compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
         self._levels_fn = BufferedFunction(compile_(named["levels"]))
         self._curv_fn = BufferedFunction(compile_(named["curvature"])) if "curvature" in named else None
-        self._cons_curv_fn = (
-            BufferedFunction(named["constraint_curvature"]) if "constraint_curvature" in named else None
-        )
+        # per level-0 row (equalities, then inequalities) its Hessian, or None where it is linear:
+        # only the few rows held on their boundary are evaluated
+        self._row_hessians: list[BufferedFunction | None] = [
+            BufferedFunction(named[f"row_hessian_{i}"]) if f"row_hessian_{i}" in named else None
+            for i in range(int(meta.get("n_rows", 0)))
+        ]
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._lb, self._ub = solver_bounds(model, hierarchy)
         self._fixed = self._lb >= self._ub
@@ -146,7 +152,9 @@ class HierarchicalGaussNewton:
 
         ``levels``: (q, p) -> per level weighted residual and Jacobian, then the level-0
         equalities, inequalities and their Jacobians; ``curvature``: (q, p, u) -> per curved
-        level ``sum_i u_i hess(r_i)``; ``constraint_curvature``: (q, v) -> ``sum_i v_i hess(c_i)``;
+        level ``sum_i u_i hess(r_i)``; ``row_hessian_<i>``: (q, p) -> the Hessian of level-0 row i
+        (equalities, then inequalities) where it is not linear;
+        p: the tasks' parameters, then those of the parameterised inequalities;
         ``task_objectives``: (q, p) -> each task's objective (reach flags).
         """
         model, hierarchy = self.model, self.hierarchy
@@ -162,10 +170,11 @@ class HierarchicalGaussNewton:
             outputs += [ca.densify(r_weighted), ca.densify(ca.jacobian(r_weighted, q))]
         cons = hierarchy.constraints
         h = self.kin.point_constraint_residuals(q) if cons.point_constraints and model.point_constraints else ca.SX(0, 1)
-        ineq = [ca.vec(c.function(self.kin, q)) - c.lower for c in cons.inequalities]
-        c_all = ca.vertcat(*ineq) if ineq else ca.SX(0, 1)
+        c_all = sym.inequalities
+        # p: the tasks' parameters, then the parameterised inequalities'
+        p = ca.vertcat(sym.p, sym.p_constraints)
         outputs += [ca.densify(h), ca.densify(ca.jacobian(h, q)), ca.densify(c_all), ca.densify(ca.jacobian(c_all, q))]
-        functions = {"levels": ca.Function("casmocap_gn_levels", [q, sym.p], outputs)}
+        functions = {"levels": ca.Function("casmocap_gn_levels", [q, p], outputs)}
         # residual curvature sum_i u_i hess(r_i) of the levels whose residuals are nonlinear in q
         curved, curvatures, u_parts = [], [], []
         for k, rw in enumerate(weighted):
@@ -176,17 +185,14 @@ class HierarchicalGaussNewton:
                 curvatures.append(ca.densify(s_k))
                 u_parts.append(u)
         if curved:
-            functions["curvature"] = ca.Function("casmocap_gn_curvature", [q, sym.p, ca.vertcat(*u_parts)], curvatures)
+            functions["curvature"] = ca.Function("casmocap_gn_curvature", [q, p, ca.vertcat(*u_parts)], curvatures)
         g_all = ca.vertcat(h, c_all)
-        if g_all.numel():
-            v = ca.SX.sym("v", g_all.shape[0])
-            c_curv = ca.hessian(ca.dot(v, g_all), q)[0]
-            if c_curv.nnz():
-                functions["constraint_curvature"] = ca.Function(
-                    "casmocap_gn_constraint_curvature", [q, v], [ca.densify(c_curv)]
-                )
+        for i in range(g_all.shape[0]):
+            h_i = ca.hessian(g_all[i], q)[0]
+            if h_i.nnz():
+                functions[f"row_hessian_{i}"] = ca.Function(f"casmocap_gn_row_hessian_{i}", [q, p], [ca.densify(h_i)])
         functions["task_objectives"] = task_objectives_function(sym)
-        meta = {"names": list(functions), "n_levels": len(sym.terms), "curved": curved}
+        meta = {"names": list(functions), "n_levels": len(sym.terms), "curved": curved, "n_rows": g_all.shape[0]}
         return list(functions.values()), meta
 
     # -- helpers ----------------------------------------------------------------------------------
@@ -253,12 +259,24 @@ class HierarchicalGaussNewton:
         for _ in range(self.settings.active_set_passes):
             used = active.copy()
             eq_rows = np.vstack([point.eq_jac, point.ineq_jac[active]]) if point.eq.size or active.any() else None
-            eq_rhs = np.concatenate([-point.eq, -point.ineq[active]]) if eq_rows is not None else None
+            # an inequality held on its boundary: a violated one is brought back to it; one still
+            # (barely) clear of it is held where it is: driving a row at +1e-10 m to exactly zero
+            # through a nearly singular row Jacobian (two contact points of one foot) turns each
+            # step into a tiny correction of that value
+            held = point.ineq[active]
+            eq_rhs = (np.concatenate([-point.eq, -np.where(held > HOLD_M, held, np.minimum(held, 0.0))])
+                      if eq_rows is not None else None)
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
             q_new = q + dq
             below = free & (q_new < self._lb)
             above = free & (q_new > self._ub)
             crossing = (point.ineq + point.ineq_jac @ dq < -self.settings.feasibility_tol) & ~active
+            if crossing.any():
+                # to second order along the step: a row whose linearisation crosses but whose
+                # quadratic model stays clear (a contact point moving through the bottom of its
+                # arc, tangent to the boundary) does not block; pinning it on its linearisation
+                # would halve the step at every iteration
+                crossing &= self._lowest_along(point, dq) < -self.settings.feasibility_tol
             # only constraints at their boundary (or violated) are held on it; one still clear
             # of it blocks the step instead (below): pinning it to its boundary at once could
             # force a step that is worse than not moving
@@ -269,7 +287,7 @@ class HierarchicalGaussNewton:
             dq0[above] = self._ub[above] - q[above]
             free = free & ~below & ~above
             active |= crossing
-        if eq_rows is not None and self._cons_curv_fn is not None and levels and levels[0].residual.size:
+        if eq_rows is not None and any(f is not None for f in self._row_hessians) and levels and levels[0].residual.size:
             # Newton on a curved constraint needs the constraint's curvature: the Hessian of the
             # top level's Lagrangian adds -sum mu_i hess(c_i), with the multipliers mu of the
             # level-0 rows at this step (the top level's model gradient = rows' mu)
@@ -281,7 +299,7 @@ class HierarchicalGaussNewton:
             weights = np.zeros(point.eq.size + point.ineq.size)
             weights[: point.eq.size] = mu[: point.eq.size]
             weights[point.eq.size + np.flatnonzero(used)] = mu[point.eq.size:]
-            (c_curv,) = self._cons_curv_fn(q, weights)
+            c_curv = self._weighted_row_hessians(q, point.p, weights)
             lagrangian = LinearisedLevel(top.residual, top.jacobian, top.curvature, -c_curv)
             levels = [lagrangian, *levels[1:]]
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
@@ -294,8 +312,34 @@ class HierarchicalGaussNewton:
             lin = point.ineq_jac @ dq
             blocking = ~used & (point.ineq > BOUNDARY_M) & (point.ineq + lin < 0.0)
             if blocking.any():
+                blocking &= self._lowest_along(point, dq) < 0.0
+            if blocking.any():
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
+
+    def _weighted_row_hessians(self, q: NDArray, p: NDArray, weights: NDArray) -> NDArray:
+        """``sum_i w_i hess(g_i)`` over the level-0 rows with a non-zero weight."""
+        out = np.zeros((self.model.n_q, self.model.n_q))
+        for i in np.flatnonzero(weights):
+            f = self._row_hessians[i]
+            if f is not None:
+                out += weights[i] * f(q, p)[0]
+        return out
+
+    def _lowest_along(self, point: Point, dq: NDArray) -> NDArray:
+        """Per level-0 inequality, the smallest value over the step ``t dq``, t in [0, 1], of its
+        quadratic model ``c + t J dq + t^2 dq' H dq / 2`` (linear where no curvature function)."""
+        c, g = point.ineq, point.ineq_jac @ dq
+        h = np.zeros_like(c)
+        first = point.eq.size
+        for i in np.flatnonzero(c + g < 0):  # only where the linearisation crosses
+            f = self._row_hessians[first + i]
+            if f is not None:
+                h[i] = dq @ f(point.q, point.p)[0] @ dq
+        end = c + g + 0.5 * h
+        t = np.where(h > 0, -g / np.where(h > 0, h, 1.0), 2.0)
+        inner = np.where((t > 0) & (t < 1), c + 0.5 * g * t, np.inf)  # c - g^2 / (2 h)
+        return np.minimum(np.minimum(c, end), inner)
 
     def _coupled_levels(
         self, point: Point, levels: list[LinearisedLevel], free: NDArray[np.bool_], dq: NDArray
@@ -362,7 +406,8 @@ class HierarchicalGaussNewton:
         t0 = time.perf_counter()
         deadline = np.inf if budget_ms is None else t0 + budget_ms * 1e-3
         st = self.settings
-        p = task_parameters(self.model, self.hierarchy, frame)
+        p_tasks = task_parameters(self.model, self.hierarchy, frame)
+        p = np.concatenate([p_tasks, constraint_parameters(self.hierarchy, frame, q_initial)])
         point = self._evaluate(np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub), p)
         merit = point.merit()
         best = merit.copy()
@@ -472,7 +517,7 @@ class HierarchicalGaussNewton:
             flags.append("time_budget")
         elif not converged:
             flags.append("failed")
-        flags.extend(self._reach.flags(q, p))
+        flags.extend(self._reach.flags(q, p_tasks))
         if self.active_limits(q):
             flags.append("limit_active")
         wall = (time.perf_counter() - t0) * 1e3
@@ -480,4 +525,6 @@ class HierarchicalGaussNewton:
 
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """F_1..F_K at posture q for this frame."""
-        return self._evaluate(np.asarray(q, dtype=float), task_parameters(self.model, self.hierarchy, frame)).objectives
+        q = np.asarray(q, dtype=float)
+        p = np.concatenate([task_parameters(self.model, self.hierarchy, frame), constraint_parameters(self.hierarchy, frame, q)])
+        return self._evaluate(q, p).objectives

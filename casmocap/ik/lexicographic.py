@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from casmocap.hierarchy import Hierarchy, symbolic_levels, task_parameters
+from casmocap.hierarchy import Hierarchy, constraint_parameters, symbolic_levels, task_parameters
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_nlp
@@ -118,6 +118,8 @@ class _LevelProblem:
         q: ca.SX,
         p_tasks: ca.SX,
         settings: IpoptSettings,
+        p_constraints: ca.SX,
+        c_all: ca.SX,
     ):
         model = kin.model
         n_q = model.n_q
@@ -127,7 +129,7 @@ class _LevelProblem:
         delta = ca.SX.sym("delta", k)
         q_prev = ca.SX.sym("q_prev", n_q)
         rho = ca.SX.sym("rho")
-        p = ca.vertcat(p_tasks, f_star, delta, q_prev, rho)
+        p = ca.vertcat(p_tasks, p_constraints, f_star, delta, q_prev, rho)
         self.n_p = p.shape[0]
         f_k = objective_of(terms[k])
         f = s * (f_k + rho * ca.sumsqr(q - q_prev))
@@ -136,8 +138,6 @@ class _LevelProblem:
         cons = hierarchy.constraints
         h = kin.point_constraint_residuals(q) if cons.point_constraints else ca.SX(0, 1)
         n_eq = h.shape[0]
-        ineq = [ca.vec(c.function(kin, q)) - c.lower for c in cons.inequalities]
-        c_all = ca.vertcat(*ineq) if ineq else ca.SX(0, 1)
         g = ca.vertcat(*g_parts, h, c_all) if (g_parts or n_eq or c_all.shape[0]) else ca.SX(0, 1)
         self.lbg = np.concatenate([np.full(n_bound, -np.inf), np.zeros(n_eq), np.zeros(c_all.shape[0])])
         self.ubg = np.concatenate([np.zeros(n_bound), np.zeros(n_eq), np.full(c_all.shape[0], np.inf)])
@@ -247,7 +247,10 @@ class LexicographicSolver:
         )
         self._reach = ReachCheck(hierarchy, task_objectives_function(sym))
         self._levels = [
-            _LevelProblem(self.kin, hierarchy, k, terms, q, p_all[: int(self._level_param_end[k])], self.settings)
+            _LevelProblem(
+                self.kin, hierarchy, k, terms, q, p_all[: int(self._level_param_end[k])], self.settings,
+                sym.p_constraints, sym.inequalities,
+            )
             for k in range(len(hierarchy.levels))
         ]
         self._lb, self._ub = solver_bounds(model, hierarchy)
@@ -275,6 +278,7 @@ class LexicographicSolver:
     def _solve(self, frame: FrameData, q_initial: NDArray[np.float64]) -> IKResult:
         t0 = time.perf_counter()
         p_tasks = self.task_parameters(frame)
+        p_cons = constraint_parameters(self.hierarchy, frame, q_initial)
         q_prev = np.asarray(frame.q_previous if frame.q_previous is not None else q_initial, dtype=float)
         q = np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub)
         f_star = np.zeros(self.n_levels)
@@ -285,7 +289,7 @@ class LexicographicSolver:
         for k, lp in enumerate(self._levels):
             level = self.hierarchy.levels[k]
             p = np.concatenate([
-                p_tasks[: int(self._level_param_end[k])], f_star[:k], delta[:k], q_prev,
+                p_tasks[: int(self._level_param_end[k])], p_cons, f_star[:k], delta[:k], q_prev,
                 [self.hierarchy.regularization],
             ])
             q_before = q

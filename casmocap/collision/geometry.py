@@ -1,0 +1,141 @@
+"""Exact closest points between segments, triangles and convex solids (NumPy, vectorised).
+
+Written here because neither trimesh nor SciPy offers segment-segment or segment-triangle
+closest points: the segment-segment routine follows the clamped construction of C. Ericson,
+*Real-Time Collision Detection* (2005), section 5.1.9; the segment-triangle intersection the
+Moller-Trumbore test (1997); the inside test the generalised winding number (Jacobson et al.,
+SIGGRAPH 2013) with the solid angle of a triangle of Van Oosterom and Strackee (1983). Point-
+triangle closest points are trimesh's (:func:`trimesh.triangles.closest_point`).
+
+Every function takes arrays of pairs: ``(n, 3)`` points, ``(n, 3, 3)`` triangles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+
+_EPS = 1e-18
+
+
+def _dot(u: NDArray, v: NDArray) -> NDArray:
+    return np.einsum("ij,ij->i", u, v)
+
+
+def closest_segment_segment(
+    p1: NDArray, q1: NDArray, p2: NDArray, q2: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Closest points of segments ``p1-q1`` and ``p2-q2`` (each (n, 3)).
+
+    Returns:
+        s, t: (n,) parameters in [0, 1] on the first and second segment.
+        c1, c2: (n, 3) the closest points.
+    """
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    c, b = _dot(d1, r), _dot(d1, d2)
+    a_ok, e_ok = a > _EPS, e > _EPS
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > _EPS * np.maximum(a * e, 1.0), np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+        t = np.where(e_ok, (b * s + f) / np.where(e_ok, e, 1.0), 0.0)
+        safe_a = np.where(a_ok, a, 1.0)
+        s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s))
+        t = np.clip(t, 0.0, 1.0)
+        # degenerate segments (points)
+        s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / safe_a, 0.0, 1.0), s))
+        t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / np.where(e_ok, e, 1.0), 0.0, 1.0), t))
+    return s, t, p1 + s[:, None] * d1, p2 + t[:, None] * d2
+
+
+def segment_triangle_intersection(a: NDArray, b: NDArray, tri: NDArray) -> tuple[NDArray, NDArray]:
+    """Moller-Trumbore: does segment ``a-b`` cross triangle ``tri``? (hit (n,), point (n, 3))."""
+    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    d = b - a
+    h = np.cross(d, e2)
+    det = _dot(e1, h)
+    ok = np.abs(det) > 1e-15
+    inv = 1.0 / np.where(ok, det, 1.0)
+    s = a - v0
+    u = inv * _dot(s, h)
+    qv = np.cross(s, e1)
+    v = inv * _dot(d, qv)
+    t = inv * _dot(e2, qv)
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= 1)
+    return hit, a + np.clip(t, 0.0, 1.0)[:, None] * d
+
+
+def closest_segment_triangle(a: NDArray, b: NDArray, tri: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Closest points of segments ``a-b`` (n, 3) and triangles (n, 3, 3).
+
+    The closest pair is an end of the segment with a point of the triangle, a point of the
+    segment with a point of an edge, or a crossing (distance 0): every candidate is computed.
+
+    Returns:
+        distance (n,), point on the segment (n, 3), point on the triangle (n, 3).
+    """
+    n = a.shape[0]
+    cands_p = [a, b]
+    cands_y = [trimesh.triangles.closest_point(tri, a), trimesh.triangles.closest_point(tri, b)]
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        _, _, c1, c2 = closest_segment_segment(a, b, tri[:, i], tri[:, j])
+        cands_p.append(c1)
+        cands_y.append(c2)
+    hit, point = segment_triangle_intersection(a, b, tri)
+    cands_p.append(point)
+    cands_y.append(point)
+    ps, ys = np.stack(cands_p), np.stack(cands_y)  # (k, n, 3)
+    dist = np.linalg.norm(ps - ys, axis=2)
+    dist[-1] = np.where(hit, 0.0, np.inf)
+    best = np.argmin(dist, axis=0)
+    idx = np.arange(n)
+    return dist[best, idx], ps[best, idx], ys[best, idx]
+
+
+def winding_number(points: NDArray, triangles: NDArray) -> NDArray:
+    """Generalised winding number of (m, 3) points w.r.t. a closed mesh (k, 3, 3): about 1
+    inside, 0 outside, for outward-wound faces."""
+    out = np.zeros(len(points))
+    for i, x in enumerate(points):
+        r = triangles - x  # (k, 3, 3)
+        ln = np.linalg.norm(r, axis=2)
+        r0, r1, r2 = r[:, 0], r[:, 1], r[:, 2]
+        num = _dot(r0, np.cross(r1, r2))
+        den = (ln[:, 0] * ln[:, 1] * ln[:, 2] + _dot(r0, r1) * ln[:, 2] + _dot(r1, r2) * ln[:, 0]
+               + _dot(r2, r0) * ln[:, 1])
+        out[i] = np.sum(np.arctan2(num, den)) * 2.0 / (4.0 * np.pi)
+    return out
+
+
+def minimise_on_segments(
+    sdf: Callable[[NDArray], NDArray], a: NDArray, b: NDArray, iterations: int = 48
+) -> tuple[NDArray, NDArray]:
+    """min over t in [0, 1] of ``sdf(a + t (b - a))`` for each segment, by golden-section search:
+    exact (to 0.618^iterations of the segment) where ``sdf`` is convex along the segment, as the
+    signed distance of a convex solid is. Returns (value (n,), parameter t (n,))."""
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    lo, hi = np.zeros(len(a)), np.ones(len(a))
+    d = b - a
+
+    def f(t: NDArray) -> NDArray:
+        return sdf(a + t[:, None] * d)
+
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = f(x1), f(x2)
+    for _ in range(iterations):
+        left = f1 <= f2  # the minimum is in [lo, x2]
+        hi = np.where(left, x2, hi)
+        lo = np.where(left, lo, x1)
+        x2n = np.where(left, x1, lo + g * (hi - lo))
+        x1n = np.where(left, hi - g * (hi - lo), x2)
+        fx = f(np.where(left, x1n, x2n))
+        f1, f2 = np.where(left, fx, f2), np.where(left, f1, fx)
+        x1, x2 = x1n, x2n
+    candidates = np.stack([np.zeros(len(a)), np.ones(len(a)), (lo + hi) / 2])
+    values = np.stack([f(c) for c in candidates])
+    best = np.argmin(values, axis=0)
+    idx = np.arange(len(a))
+    return values[best, idx], candidates[best, idx]

@@ -39,6 +39,8 @@ class CasmocapEntrant:
     structure: Structure = "levels"
     method: Method = "ipopt"
     codegen: bool = False
+    #: non-penetration is a level-0 constraint of every level (casmocap.collision)
+    handles_environment = True
 
     def supports(self, problem: ProblemData) -> bool | str:
         return True  # any model and hierarchy casmocap can build

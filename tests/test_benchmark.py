@@ -236,3 +236,33 @@ def test_data_problem_recovers_the_arnold_ground_truth(registry, data_dir):
     assert row["joint_rms_deg"] < 0.1  # PROVENANCE: OpenSim at 1e-6 lands 0.03-0.09 deg away
     data = subject[0].load(3)
     assert data.files is not None and data.files.time_range == (data.times[0], data.times[-1])
+
+
+def test_contact_scenarios_rank_the_methods_by_penetration(registry, tmp_path):
+    """On problems with obstacles the table has the penetration and discrepancy of every method
+    that keeps the body out, and a row with the reason for every one that cannot."""
+    problems, entrants = registry
+    ours = ["casmocap-gn-levels", "casmocap-ipopt-levels"]
+    floor = compare(select(problems, ["contact-floor-mesh"]),
+                    select(entrants, [*ours, "god-object", "dls-repulsion", "fabrik"]), max_frames=6)
+    # the hand reaches the wall after about 15 frames
+    wall = compare(select(problems, ["contact-wall-push"]), select(entrants, [*ours, "fabrik"]), max_frames=24)
+    write_results(floor, tmp_path / "floor")
+    write_results(wall, tmp_path / "wall")
+    rows = _read_csv(tmp_path / "floor" / "summary.csv") + _read_csv(tmp_path / "wall" / "summary.csv")
+    for problem in ("contact-wall-push", "contact-floor-mesh"):
+        for solver in ours:
+            row = _row(rows, problem, solver)
+            assert row["supported"] == "yes" and float(row["success_rate"]) == 1.0
+            assert float(row["max_penetration_mm"]) <= 0.1  # the issue's bar
+            assert int(row["frames_in_contact"]) >= 1 and float(row["discrepancy_mm"]) > 0
+        row = _row(rows, problem, "fabrik")
+        assert row["supported"] == "no" and "obstacles" in row["note"]
+    for solver in ("god-object", "dls-repulsion"):
+        row = _row(rows, "contact-floor-mesh", solver)
+        assert row["supported"] == "yes" and row["max_penetration_mm"] != ""
+    # the god-object keeps the markers on the surface, not the body's volume
+    floor = _row(rows, "contact-floor-mesh", "god-object")
+    assert float(floor["max_penetration_mm"]) > float(_row(rows, "contact-floor-mesh", "casmocap-gn-levels")["max_penetration_mm"])
+    frames = _read_csv(tmp_path / "floor" / "frames.csv")
+    assert frames and all(f["penetration_mm"] != "" for f in frames)

@@ -29,7 +29,7 @@ from casmocap.ik.lexicographic import IpoptSettings
 SUMMARY_COLUMNS = (
     "problem", "solver", "supported", "frames", "success_rate", "rms_error_mm", "max_error_mm",
     "joint_rms_deg", "priority_violation", "limit_violation", "time_median_ms", "time_p90_ms",
-    "iterations_median", "setup_s", "note",
+    "iterations_median", "setup_s", "max_penetration_mm", "discrepancy_mm", "frames_in_contact", "note",
 )  # fmt: skip
 
 
@@ -71,12 +71,16 @@ class Outcome:
             time_median_ms=_nanpercentile(r.times_ms, 50), time_p90_ms=_nanpercentile(r.times_ms, 90),
             iterations_median=_nanpercentile(r.iterations, 50),
             setup_s=None if not math.isfinite(r.setup_s) else r.setup_s,
+            max_penetration_mm=_nanmax(m.penetration_mm), discrepancy_mm=_nanmax(m.discrepancy_mm),
+            frames_in_contact=(int(np.sum(np.isfinite(m.discrepancy_mm)))
+                               if m.penetration_mm is not None and m.discrepancy_mm is not None
+                               and np.isfinite(m.penetration_mm).any() else None),
         )  # fmt: skip
         return row
 
 
-def _nanmax(a: NDArray) -> float | None:
-    return float(np.nanmax(a)) if np.isfinite(a).any() else None
+def _nanmax(a: NDArray | None) -> float | None:
+    return float(np.nanmax(a)) if a is not None and np.isfinite(a).any() else None
 
 
 def _nanpercentile(a: NDArray, p: float) -> float | None:
@@ -97,7 +101,11 @@ class Comparison:
 
 def _supported(entrant: Entrant, problem: ProblemData) -> tuple[str, str] | None:
     """None when supported, else (status, reason): ``unsupported``, or ``error`` when the check
-    itself raised something else than ImportError / UnsupportedProblem."""
+    itself raised something else than ImportError / UnsupportedProblem. A problem with an
+    environment (obstacles) needs an entrant that says it keeps the body out of them
+    (``handles_environment``)."""
+    if problem.environment is not None and not getattr(entrant, "handles_environment", False):
+        return "unsupported", "cannot keep the body out of the scene's obstacles (no non-penetration constraint)"
     try:
         answer = entrant.supports(problem)
     except (ImportError, UnsupportedProblem) as exc:

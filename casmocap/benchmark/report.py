@@ -10,6 +10,8 @@ import platform
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from casmocap.benchmark.comparison import SUMMARY_COLUMNS, Comparison
 from casmocap.io.atomic import write_text_atomic
 from casmocap.io.records import write_rows_csv
@@ -66,6 +68,9 @@ def frame_rows(comparison: Comparison) -> list[dict[str, object]]:
                 "priority_excess": _cell(float(m.priority_excess[i])),
                 "limit_violation": _cell(float(m.limit_violation[i])),
             }  # fmt: skip
+            if m.penetration_mm is not None and m.discrepancy_mm is not None and np.isfinite(m.penetration_mm[i]):
+                row["penetration_mm"] = _cell(float(m.penetration_mm[i]))
+                row["discrepancy_mm"] = _cell(float(m.discrepancy_mm[i]))
             for k, f in enumerate(m.level_objectives[i], start=1):
                 row[f"objective_L{k}"] = f"{f:.10g}"
             out.append({k: ("" if v == "nan" else v) for k, v in row.items()})

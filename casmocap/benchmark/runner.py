@@ -129,7 +129,7 @@ def run_casmocap(
     """casmocap on a problem: the trial driver for marker trials (root fit on the first frame),
     :func:`solve_frames` with the same solver otherwise."""
     settings = settings or IpoptSettings()
-    driver = TrialReconstructor(problem.model, hierarchy, settings, method=method)
+    driver = TrialReconstructor(problem.model, hierarchy, settings, method=method, environment=problem.environment)
     if problem.trajectories is None or not problem.sequence:
         return solve_frames(driver.solver, problem, driver.setup_seconds)
     rec = driver.run(problem.trajectories, q_initial=problem.q_initial)

@@ -39,6 +39,10 @@ class FrameMetrics:
     level_objectives: NDArray[np.float64]  # (n_frames, n_levels), from FK of q
     priority_excess: NDArray[np.float64]
     limit_violation: NDArray[np.float64]
+    #: with an environment: max(0, -smallest clearance) [mm], and on the frames in contact the
+    #: largest marker/target distance [mm] (NaN elsewhere); NaN without one
+    penetration_mm: NDArray[np.float64] | None = None
+    discrepancy_mm: NDArray[np.float64] | None = None
 
 
 class Scorer:
@@ -68,6 +72,11 @@ class Scorer:
                 self.lb[i], self.ub[i] = -np.inf, np.inf
         self._rotational = np.array([model.coordinate(n).is_rotational for n in model.q_names])
         self.top_optimum: NDArray[np.float64] | None = None
+        self.contacts = None
+        if problem.environment is not None:
+            from casmocap.collision.constraints import Contacts
+
+            self.contacts = Contacts(model, problem.environment, self.kin)
 
     def _frame_targets(self, frame: FrameData) -> list:
         out = [frame.marker(m) for m in self.markers]
@@ -117,4 +126,11 @@ class Scorer:
                   else np.maximum(f[:, 0] - self.top_optimum, 0.0))  # fmt: skip
         over = np.maximum(np.nan_to_num(self.lb - q, nan=0.0, neginf=0.0),
                           np.nan_to_num(q - self.ub, nan=0.0, neginf=0.0))  # fmt: skip
-        return FrameMetrics(rms, mx, joint, f, excess, np.maximum(over.max(axis=1), 0.0))
+        penetration = discrepancy = np.full(len(q), np.nan)
+        if self.contacts is not None:
+            from casmocap.collision.constraints import CONTACT_M
+
+            clear = np.array([self.contacts.clearances(qi).min() for qi in q])
+            penetration = np.maximum(0.0, self.contacts.margin - clear) * 1e3
+            discrepancy = np.where(clear <= self.contacts.margin + CONTACT_M, mx, np.nan)
+        return FrameMetrics(rms, mx, joint, f, excess, np.maximum(over.max(axis=1), 0.0), penetration, discrepancy)

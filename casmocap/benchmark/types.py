@@ -18,6 +18,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.collision.constraints import Environment
 from casmocap.errors import CasmocapError, SolverError
 from casmocap.hierarchy import Hierarchy, Level
 from casmocap.model.model import Model
@@ -66,6 +67,7 @@ class ProblemData:
         files: the source files, for file-based peers.
         reachable: (n_frames,) whether each target is reachable, when the problem knows.
         description: one line for the report.
+        environment: obstacles the body must stay out of (:mod:`casmocap.collision`), or None.
     """
 
     name: str
@@ -81,6 +83,7 @@ class ProblemData:
     files: OpenSimFiles | None = None
     reachable: NDArray[np.bool_] | None = None
     description: str = ""
+    environment: Environment | None = None
 
     @property
     def n_frames(self) -> int:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
+import trimesh
 from numpy.typing import NDArray
 
 from casmocap.collision.proxies import Proxy, proxies_for
@@ -244,6 +245,83 @@ class Contacts:
         for k, (i, _) in enumerate(self._lin_pairs):
             n, d = params[4 * k: 4 * k + 3], params[4 * k + 3]
             out[k] = min(n @ a[i], n @ b[i]) - d - self.radii[i]
+        return out
+
+    def closest_features(self, q: NDArray, band: float) -> list[tuple[int, float, float, NDArray]]:
+        """The pairs whose clearance at posture q is below ``margin + band`` [m], each as
+        (proxy index, clearance [m], parameter t of the proxy core's closest point, outward unit
+        normal of the obstacle there): what a Jacobian method needs to push a proxy out."""
+        a, b = self.proxy_ends(q)
+        out: list[tuple[int, float, float, NDArray]] = []
+        limit = self.margin + band
+        for o in self.scene.obstacles:
+            if isinstance(o, HalfSpace):
+                da, db = o.signed_distance(a), o.signed_distance(b)
+                for i in range(len(a)):
+                    t = 0.0 if da[i] <= db[i] else 1.0
+                    clear = float(min(da[i], db[i])) - self.radii[i]
+                    if clear < limit:
+                        out.append((i, clear, t, o.normal.copy()))
+                continue
+            if isinstance(o, Sphere):
+                centre = np.broadcast_to(o.center, a.shape)
+                from casmocap.collision.geometry import closest_segment_segment
+
+                t_all, _, p_all, _ = closest_segment_segment(a, b, centre, centre)
+                sd_all = o.signed_distance(p_all)
+                for i in range(len(a)):
+                    clear = float(sd_all[i]) - self.radii[i]
+                    if clear < limit:
+                        v = p_all[i] - o.center
+                        n = v / max(float(np.linalg.norm(v)), 1e-300)
+                        out.append((i, clear, float(t_all[i]), n))
+                continue
+            near, sd, point, normal = self._closest(a, b, o)
+            for k in np.flatnonzero(near):
+                i = int(k)
+                clear = float(sd[i]) - self.radii[i]
+                if clear < limit:
+                    ab = b[i] - a[i]
+                    t = float(np.clip((point[i] - a[i]) @ ab / max(float(ab @ ab), 1e-300), 0.0, 1.0))
+                    out.append((i, clear, t, normal[i].copy()))
+        return out
+
+    def proxy_end_jacobians(self, q: NDArray) -> tuple[NDArray, NDArray]:
+        """Jacobians d a / d q and d b / d q (n_proxies, 3, n_q) of every proxy's ends at q."""
+        if not hasattr(self, "_ends_jac_fn"):
+            qs = ca.SX.sym("q", self.kin.n_q)
+            ends = ca.vertcat(*[self.kin.point_function(p.body, x)(qs) for p in self.proxies for x in (p.a, p.b)])
+            self._ends_jac_fn = ca.Function("proxy_end_jacobians", [qs], [ca.densify(ca.jacobian(ends, qs))])
+        jac = np.asarray(self._ends_jac_fn(np.asarray(q, dtype=float))).reshape(len(self.proxies), 2, 3, self.kin.n_q)
+        return jac[:, 0], jac[:, 1]
+
+    def project_outside(self, points: NDArray) -> NDArray:
+        """``points`` (n, 3) with those inside an obstacle moved to its nearest surface point
+        (NaN rows kept): the god-object's proxy of a target that went through a surface."""
+        out = np.array(points, dtype=float)
+        ok = np.all(np.isfinite(out), axis=1)
+        for _ in range(3):  # a point pushed out of one obstacle may sit in another
+            moved = False
+            for o in self.scene.obstacles:
+                idx = np.flatnonzero(ok)
+                if not idx.size:
+                    break
+                sd = o.signed_distance(out[idx])
+                inside = idx[sd < 0]
+                if not inside.size:
+                    continue
+                moved = True
+                if isinstance(o, HalfSpace):
+                    out[inside] -= np.outer(o.signed_distance(out[inside]), o.normal)
+                elif isinstance(o, Sphere):
+                    v = out[inside] - o.center
+                    out[inside] = o.center + o.radius * v / np.maximum(np.linalg.norm(v, axis=1), 1e-300)[:, None]
+                elif isinstance(o, MeshObstacle):
+                    out[inside] = trimesh.proximity.closest_point(o.mesh, out[inside])[0]
+                else:
+                    out[inside] = o._closest_surface(out[inside])[0]  # type: ignore[union-attr]
+            if not moved:
+                break
         return out
 
     def clearances(self, q: NDArray) -> NDArray[np.float64]:

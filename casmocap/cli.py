@@ -169,7 +169,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
         start=args.start, end=args.end, output=args.output, single_level=args.single_level,
         pelvis_feet=args.pelvis_feet,
         codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs, environment=args.environment,
-        proxies=args.proxies,
+        proxies=args.proxies, self_collision=args.self_collision,
     )
     summary = run_ik(run, progress=not args.quiet)
     if not args.quiet:
@@ -252,6 +252,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--proxies", metavar="PROXIES.toml",
         help="proxies added to the model's (its own, or defaults from its joints and markers; see "
         "'casmocap proxies')",
+    )
+    p.add_argument(
+        "--self-collision", action="store_true",
+        help="keep the proxies out of one another too (bodies not joined by a joint and apart at the "
+        "default posture)",
     )
     p.add_argument(
         "--jobs", type=int, default=1,

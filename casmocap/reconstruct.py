@@ -509,7 +509,7 @@ class TrialReconstructor:
             flags.append("underdetermined")
         contact = None
         if self.contacts is not None:
-            params = frame.constraint_parameters.get("non_penetration_linearised") if frame is not None else None
+            params = frame.constraint_parameters if frame is not None else None
             contact = self.contacts.report(result.q, measured, self.model.marker_names, params)
             if contact.contacts:
                 flags.append("contact")

@@ -56,6 +56,7 @@ class IKRun:
     jobs: int = 1
     environment: str | Path | None = None
     proxies: str | Path | None = None
+    self_collision: bool = False
 
 
 @dataclass(frozen=True)
@@ -149,9 +150,15 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         from casmocap.collision import Environment, load_proxies, load_scene
 
         extra = load_proxies(run.proxies, model) if run.proxies is not None else ()
-        environment = Environment(load_scene(run.environment), extra)
+        environment = Environment(load_scene(run.environment), extra, self_collision=run.self_collision)
+    elif run.self_collision:
+        from casmocap.collision import Environment, Scene, load_proxies
+
+        extra = load_proxies(run.proxies, model) if run.proxies is not None else ()
+        environment = Environment(Scene(()), extra, self_collision=True)
     elif run.proxies is not None:
-        raise CasmocapError("--proxies without --environment: the proxies keep the body out of a scene; give one")
+        raise CasmocapError("--proxies without --environment or --self-collision: the proxies keep the body "
+                            "out of a scene or of itself; give one")
     start, end = run.start, run.end
     if setup is not None:
         lo, hi = setup.time_range

@@ -418,3 +418,42 @@ def test_casmocap_ik_environment_and_proxies(tmp_path, sunk):
     assert main(["ik", str(tmp_path / "walk.trc"), "--model", "human", "-o", str(bad_out), "--quiet",
                  "--environment", str(tmp_path / "bad.toml")]) == 2
     assert not bad_out.exists()
+
+
+def test_self_collision_keeps_a_hand_out_of_the_thigh(tmp_path):
+    """The right hand's markers pulled into the thigh: with self-collision the hand's proxy stays
+    out of the femur's; the pairs that overlap by construction (the wrist) are not kept apart."""
+    model = human()
+    kin = Kinematics(model)
+    motion = walking(model, 12, 100.0, 1.3, np.random.default_rng(1))
+    markers = markers_from_motion(model, motion)
+    free0 = TrialReconstructor(model).run(markers)
+    pos = markers.positions.copy()
+    hand = [i for i, n in enumerate(markers.names) if model.markers[model.marker_names.index(n)].body == "hand_r"]
+    for k in range(len(pos)):
+        thigh = np.asarray(kin.point_function("femur_r", [0, -0.2, 0])(free0.q[k])).ravel()
+        pos[k, hand] += 0.8 * (thigh - pos[k, hand])
+    pulled = MarkerTrajectories(markers.names, markers.times, pos, None, markers.rate)
+    env = Environment(Scene(()), self_collision=True)
+    contacts = Contacts(model, env)
+    names = set(contacts.self_pair_names)
+    assert "hand_r#0@femur_r#0" in names
+    assert "ulna_r#0@hand_r#0" not in names and "radius_r#0@hand_r#0" not in names  # overlap / joined
+    free = TrialReconstructor(model).run(pulled)
+    assert min(contacts._self_closest(q)[0].min() for q in free.q) < -1e-3  # it would go through
+    held = TrialReconstructor(model, environment=env).run(pulled)
+    assert min(contacts._self_closest(q)[0].min() for q in held.q) >= -1e-6
+    touching = [r for r in held.records if "hand_r#0@femur_r#0" in r.contact.contacts]
+    assert touching and all(r.contact.clearance_error_mm <= 0.01 for r in held.records)
+    # named pairs; an unknown proxy is refused with its name
+    only = Contacts(model, Environment(Scene(()), self_collision=(("hand_r#0", "femur_r#0"),)))
+    assert only.self_pair_names == ("hand_r#0@femur_r#0",)
+    with pytest.raises(ModelError, match="hand_x"):
+        Contacts(model, Environment(Scene(()), self_collision=(("hand_x", "femur_r#0"),)))
+    # the command line
+    from casmocap.cli import main
+    from casmocap.io import write_markers
+
+    write_markers(tmp_path / "pulled.trc", pulled)
+    assert main(["ik", str(tmp_path / "pulled.trc"), "--model", "human", "-o", str(tmp_path / "p.mot"),
+                 "--quiet", "--self-collision"]) == 0

@@ -21,6 +21,7 @@ by a kilometre), so a far-away scene costs no distance queries and leaves every 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import casadi as ca
@@ -59,11 +60,16 @@ class Environment:
         proxies: proxies added to the model's own (the model's defaults where it has none; see
             :func:`casmocap.collision.proxies.proxies_for`).
         margin: clearance required [m]; None: the scene's.
+        self_collision: see the attribute (off by default).
     """
 
     scene: Scene
     proxies: tuple[Proxy, ...] = ()
     margin: float | None = None
+    #: keep proxies out of one another too: True for every pair of proxies on bodies that are
+    #: neither the same nor joined by a joint and that are apart at the model's default posture,
+    #: or the pairs of proxy names to keep apart
+    self_collision: bool | tuple[tuple[str, str], ...] = False
 
 
 @dataclass(frozen=True)
@@ -136,6 +142,8 @@ class Contacts:
         self.pair_names = tuple(f"{p.name}@{o.name}" for p in self.proxies for o in self.scene.obstacles)
         # (proxy, obstacle) of each linearised pair, and the rows of each
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
+        self.self_pairs = self._self_pairs(environment.self_collision)
+        self.self_pair_names = tuple(f"{self.proxies[i].name}@{self.proxies[j].name}" for i, j in self.self_pairs)
 
     # -- set-up -----------------------------------------------------------------------------------
     def _check_sizes(self) -> None:
@@ -153,6 +161,32 @@ class Contacts:
                     f"'{self.model.name}' ({size:.3g} m): {hint}",
                 )
 
+    def _self_pairs(self, spec: bool | tuple[tuple[str, str], ...]) -> list[tuple[int, int]]:
+        if spec is False:
+            return []
+        index = {p.name: i for i, p in enumerate(self.proxies)}
+        if spec is True:
+            # as robot collision matrices do (e.g. MoveIt's "adjacent" and "default" pairs): not
+            # the same body, not joined by a joint, and apart at the default posture (proxies
+            # that overlap there overlap by construction, e.g. at a wrist of two forearm bones)
+            joined = {frozenset((j.parent, j.child)) for j in self.model.joints}
+            candidates = [(i, k) for i in range(len(self.proxies)) for k in range(i + 1, len(self.proxies))
+                          if self.proxies[i].body != self.proxies[k].body
+                          and frozenset((self.proxies[i].body, self.proxies[k].body)) not in joined]
+            if not candidates:
+                return []
+            self.self_pairs = candidates
+            apart = self._self_closest(self.model.default_q())[0] > self.margin
+            return [pair for pair, ok in zip(candidates, apart) if ok]
+        pairs = []
+        for a, b in spec:
+            for name in (a, b):
+                if name not in index:
+                    raise ModelError(f"self-collision pair ({a}, {b}): no proxy '{name}' (proxies: "
+                                     f"{', '.join(index)})", element=name)
+            pairs.append((index[a], index[b]))
+        return pairs
+
     def inequalities(self) -> tuple[Inequality, ...]:
         """The level-0 rows (``>= margin``): the analytic ones, then the linearised ones."""
         out = []
@@ -163,7 +197,61 @@ class Contacts:
                 "non_penetration_linearised", self._linearised_rows, self.margin,
                 n_params=4 * len(self._lin_pairs), relinearise=self.relinearise,
             ))
+        if self.self_pairs:
+            out.append(Inequality(
+                "self_collision", self._self_rows, self.margin,
+                n_params=6 * len(self.self_pairs), relinearise=self.relinearise_self,
+            ))
         return tuple(out)
+
+    def _self_rows(self, kin: Kinematics, q: ca.SX, params: ca.SX) -> ca.SX:
+        """Per pair: the distance along the closest points' direction ``n`` between the points at
+        parameters s, t of the two cores, less both radii (exact where it was taken); parameters
+        per pair ``[s, t, n (3), park]`` (``park``: 0, or a kilometre for a pair far apart)."""
+        points = self._proxy_points(kin, q)
+        rows = []
+        for k, (i, j) in enumerate(self.self_pairs):
+            s_, t_, n, park = params[6 * k], params[6 * k + 1], params[6 * k + 2: 6 * k + 5], params[6 * k + 5]
+            (a1, b1), (a2, b2) = points[i], points[j]
+            p1, p2 = a1 + s_ * (b1 - a1), a2 + t_ * (b2 - a2)
+            rows.append(ca.dot(n, p1 - p2) - self.radii[i] - self.radii[j] + park)
+        return ca.vertcat(*rows)
+
+    def _self_closest(self, q: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(clearance, s, t, unit direction from the second core to the first) of every pair."""
+        from casmocap.collision.geometry import closest_segment_segment
+
+        a, b = self.proxy_ends(q)
+        i, j = np.array(self.self_pairs).T
+        s_, t_, c1, c2 = closest_segment_segment(a[i], b[i], a[j], b[j])
+        v = c1 - c2
+        d = np.linalg.norm(v, axis=1)
+        n = np.where(d[:, None] > 1e-12, v / np.maximum(d, 1e-300)[:, None], [0.0, 1.0, 0.0])
+        return d - self.radii[i] - self.radii[j], s_, t_, n
+
+    def relinearise_self(self, q: NDArray, p_old: NDArray | None) -> tuple[NDArray, bool]:
+        """The closest points of the self-collision pairs at q, and whether ``p_old`` agreed."""
+        exact, s_, t_, n = self._self_closest(q)
+        far = exact > self.margin + SEARCH_M
+        table = np.column_stack([s_, t_, n, np.zeros(len(n))])
+        table[far, 2:5] = 0.0
+        table[far, 5] = _PARK
+        params = table.ravel()
+        if p_old is None:
+            return params, False
+        seen = self._self_seen(q, p_old)
+        band = (np.minimum(seen, exact) <= self.margin + BAND_M) & ~far
+        settled = bool(np.all(exact >= self.margin - SETTLE_TOL_M) and np.all(np.abs(seen - exact)[band] <= SETTLE_TOL_M))
+        return params, settled
+
+    def _self_seen(self, q: NDArray, params: NDArray) -> NDArray:
+        a, b = self.proxy_ends(q)
+        out = np.empty(len(self.self_pairs))
+        for k, (i, j) in enumerate(self.self_pairs):
+            s_, t_, n, park = params[6 * k], params[6 * k + 1], params[6 * k + 2: 6 * k + 5], params[6 * k + 5]
+            p1, p2 = a[i] + s_ * (b[i] - a[i]), a[j] + t_ * (b[j] - a[j])
+            out[k] = n @ (p1 - p2) - self.radii[i] - self.radii[j] + park
+        return out
 
     def _proxy_points(self, kin: Kinematics, q: ca.SX) -> list[tuple[ca.SX, ca.SX]]:
         return [(kin.point_function(p.body, p.a)(q), kin.point_function(p.body, p.b)(q)) for p in self.proxies]
@@ -340,27 +428,38 @@ class Contacts:
         return out
 
     def report(self, q: NDArray, markers: NDArray, marker_names: tuple[str, ...],
-               params: NDArray | None = None) -> ContactReport:
-        """The contact diagnostics of posture q, with the measured ``markers`` (n, 3) [m]."""
+               params: Mapping[str, NDArray] | None = None) -> ContactReport:
+        """The contact diagnostics of posture q, with the measured ``markers`` (n, 3) [m] and the
+        parameters the solver last saw (by inequality name), for the clearance error."""
         clear = self.clearances(q)
-        contacts = tuple(n for n, c in zip(self.pair_names, clear) if c <= self.margin + CONTACT_M)
-        infeasible = tuple(n for n, c in zip(self.pair_names, clear) if c < self.margin - INFEASIBLE_M)
-        visible = np.all(np.isfinite(markers), axis=1)
-        inside: tuple[str, ...] = ()
-        if visible.any():
-            sd = self.scene.signed_distance(markers[visible])
-            inside = tuple(np.asarray(marker_names)[visible][sd < 0])
-        error = 0.0
-        if params is not None and self.linearised:
+        names = self.pair_names
+        errors = [0.0]
+        params = params or {}
+        if "non_penetration_linearised" in params:
             a, b = self.proxy_ends(q)
-            seen = self._seen(a, b, params)
+            seen = self._seen(a, b, params["non_penetration_linearised"])
             n_o = len(self.scene.obstacles)
             lin_cols = [j for j, o in enumerate(self.scene.obstacles) if not isinstance(o, (HalfSpace, Sphere))]
             exact = np.array([clear[i * n_o + lin_cols[j]] for i, j in self._lin_pairs])
             close = exact <= self.margin + BAND_M
-            if close.any():
-                error = float(np.max(np.abs(seen - exact)[close]))
-        return ContactReport(float(clear.min()) * 1e3 if clear.size else float("inf"), contacts, inside, error * 1e3, infeasible)
+            errors += list(np.abs(seen - exact)[close])
+        if self.self_pairs:
+            exact_self = self._self_closest(q)[0]
+            if "self_collision" in params:
+                seen_self = self._self_seen(q, params["self_collision"])
+                close = exact_self <= self.margin + BAND_M
+                errors += list(np.abs(seen_self - exact_self)[close])
+            clear = np.concatenate([clear, exact_self])
+            names = names + self.self_pair_names
+        contacts = tuple(n for n, c in zip(names, clear) if c <= self.margin + CONTACT_M)
+        infeasible = tuple(n for n, c in zip(names, clear) if c < self.margin - INFEASIBLE_M)
+        visible = np.all(np.isfinite(markers), axis=1)
+        inside: tuple[str, ...] = ()
+        if visible.any() and self.scene.obstacles:
+            sd = self.scene.signed_distance(markers[visible])
+            inside = tuple(np.asarray(marker_names)[visible][sd < 0])
+        return ContactReport(float(clear.min()) * 1e3 if clear.size else float("inf"), contacts, inside,
+                             float(max(errors)) * 1e3, infeasible)
 
 
 def with_environment(

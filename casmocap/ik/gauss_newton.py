@@ -133,12 +133,10 @@ class HierarchicalGaussNewton:
         compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
         self._levels_fn = BufferedFunction(compile_(named["levels"]))
         self._curv_fn = BufferedFunction(compile_(named["curvature"])) if "curvature" in named else None
-        # per level-0 row (equalities, then inequalities) its Hessian, or None where it is linear:
-        # only the few rows held on their boundary are evaluated
-        self._row_hessians: list[BufferedFunction | None] = [
-            BufferedFunction(named[f"row_hessian_{i}"]) if f"row_hessian_{i}" in named else None
-            for i in range(int(meta.get("n_rows", 0)))
-        ]
+        # per level-0 row (equalities, then inequalities) its Hessian, built when the row is first
+        # held on its boundary (most rows never are); False where the row is linear
+        self._constraints_fn: ca.Function | None = named.get("constraints")
+        self._row_hessians: list[BufferedFunction | bool | None] = [None] * int(meta.get("n_rows", 0))
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._lb, self._ub = solver_bounds(model, hierarchy)
         self._fixed = self._lb >= self._ub
@@ -152,8 +150,8 @@ class HierarchicalGaussNewton:
 
         ``levels``: (q, p) -> per level weighted residual and Jacobian, then the level-0
         equalities, inequalities and their Jacobians; ``curvature``: (q, p, u) -> per curved
-        level ``sum_i u_i hess(r_i)``; ``row_hessian_<i>``: (q, p) -> the Hessian of level-0 row i
-        (equalities, then inequalities) where it is not linear;
+        level ``sum_i u_i hess(r_i)``; ``constraints``: (q, p) -> the level-0 rows (equalities,
+        then inequalities), whose Hessians are built row by row when needed;
         p: the tasks' parameters, then those of the parameterised inequalities;
         ``task_objectives``: (q, p) -> each task's objective (reach flags).
         """
@@ -187,10 +185,8 @@ class HierarchicalGaussNewton:
         if curved:
             functions["curvature"] = ca.Function("casmocap_gn_curvature", [q, p, ca.vertcat(*u_parts)], curvatures)
         g_all = ca.vertcat(h, c_all)
-        for i in range(g_all.shape[0]):
-            h_i = ca.hessian(g_all[i], q)[0]
-            if h_i.nnz():
-                functions[f"row_hessian_{i}"] = ca.Function(f"casmocap_gn_row_hessian_{i}", [q, p], [ca.densify(h_i)])
+        if g_all.numel():
+            functions["constraints"] = ca.Function("casmocap_gn_constraints", [q, p], [g_all])
         functions["task_objectives"] = task_objectives_function(sym)
         meta = {"names": list(functions), "n_levels": len(sym.terms), "curved": curved, "n_rows": g_all.shape[0]}
         return list(functions.values()), meta
@@ -287,7 +283,7 @@ class HierarchicalGaussNewton:
             dq0[above] = self._ub[above] - q[above]
             free = free & ~below & ~above
             active |= crossing
-        if eq_rows is not None and any(f is not None for f in self._row_hessians) and levels and levels[0].residual.size:
+        if eq_rows is not None and self._constraints_fn is not None and levels and levels[0].residual.size:
             # Newton on a curved constraint needs the constraint's curvature: the Hessian of the
             # top level's Lagrangian adds -sum mu_i hess(c_i), with the multipliers mu of the
             # level-0 rows at this step (the top level's model gradient = rows' mu)
@@ -317,11 +313,24 @@ class HierarchicalGaussNewton:
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
 
+    def _row_hessian(self, i: int) -> BufferedFunction | None:
+        """The Hessian (q, p) -> (n_q, n_q) of level-0 row i, or None where the row is linear."""
+        f = self._row_hessians[i]
+        if f is None:
+            assert self._constraints_fn is not None
+            q = ca.SX.sym("q", self.model.n_q)
+            p = ca.SX.sym("p", self._constraints_fn.size1_in(1))
+            row = self._constraints_fn(q, p)[i]
+            h_i = ca.hessian(row, q)[0]
+            f = BufferedFunction(ca.Function(f"casmocap_gn_row_hessian_{i}", [q, p], [ca.densify(h_i)])) if h_i.nnz() else False
+            self._row_hessians[i] = f
+        return f if isinstance(f, BufferedFunction) else None
+
     def _weighted_row_hessians(self, q: NDArray, p: NDArray, weights: NDArray) -> NDArray:
         """``sum_i w_i hess(g_i)`` over the level-0 rows with a non-zero weight."""
         out = np.zeros((self.model.n_q, self.model.n_q))
         for i in np.flatnonzero(weights):
-            f = self._row_hessians[i]
+            f = self._row_hessian(int(i))
             if f is not None:
                 out += weights[i] * f(q, p)[0]
         return out
@@ -333,7 +342,7 @@ class HierarchicalGaussNewton:
         h = np.zeros_like(c)
         first = point.eq.size
         for i in np.flatnonzero(c + g < 0):  # only where the linearisation crosses
-            f = self._row_hessians[first + i]
+            f = self._row_hessian(first + int(i))
             if f is not None:
                 h[i] = dq @ f(point.q, point.p)[0] @ dq
         end = c + g + 0.5 * h

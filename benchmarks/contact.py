@@ -126,11 +126,12 @@ def main() -> int:
         rec = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment).run(problem.trajectories)
         check = independent_penetration(problem, rec.q)
         reported = np.array([r.contact.min_clearance_mm for r in rec.records])
+        near = check < 0.04  # the records give a lower bound for pairs beyond the broad phase's reach
         results[problem.name] = {
             "frames": problem.n_frames,
             "rows": rows,
             "independent_max_penetration_mm": float(max(0.0, -check.min()) * 1e3),
-            "record_vs_independent_max_diff_mm": float(np.max(np.abs(reported - check * 1e3))),
+            "record_vs_independent_max_diff_mm": float(np.max(np.abs(reported - check * 1e3)[near])) if near.any() else None,
             "clearance_error_max_mm": float(max(r.contact.clearance_error_mm for r in rec.records)),
             "frames_flagged": {flag: sum(any(f.startswith(flag) for f in r.flags) for r in rec.records)
                                for flag in ("contact", "infeasible_contact", "contact_unsettled", "fallback")},
@@ -147,8 +148,8 @@ def main() -> int:
             else:
                 print(f"| {name} | - | - | - | - | {r['note']} |")
         print(f"independent check (trimesh / analytic, 801 points per core): max penetration "
-              f"{res['independent_max_penetration_mm']:.2e} mm; record vs check max "
-              f"{res['record_vs_independent_max_diff_mm']:.2e} mm; solver-vs-exact clearance "
+              f"{res['independent_max_penetration_mm']:.2e} mm; record vs check max (frames within 4 cm) "
+              f"{res['record_vs_independent_max_diff_mm'] or 0:.2e} mm; solver-vs-exact clearance "
               f"{res['clearance_error_max_mm']:.2e} mm; flags {res['frames_flagged']}")
         for label, t in res["timing"].items():
             print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "

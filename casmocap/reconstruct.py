@@ -428,6 +428,11 @@ class TrialReconstructor:
             if state.still is not None:
                 velocity[state.still] = 0.0
             q_start = state.q_good + velocity
+            if self.contacts is not None and self.contacts.penetrates(q_start):
+                # the extrapolation would start inside an obstacle: start from the last good
+                # posture, which is outside (pushing a start back out costs more than the
+                # extrapolation saves)
+                q_start = state.q_good
         else:
             q_start = state.q_good
         deadline = None if budget_ms is None else t0 + budget_ms * 1e-3

@@ -96,7 +96,9 @@ def build_squat_chair() -> ProblemData:
                     lowest, at = float(end[1] - contacts.radii[i]), end
     seat_top = lowest + DEPTH_M
     size = np.array([0.4, seat_top, 0.45])
-    seat = Box("chair", np.array([at[0] - 0.1, seat_top / 2, 0.0]), size, np.eye(3))
+    # the seat reaches 5 cm in front of where the pelvis comes down and extends behind it (the
+    # subject faces +x): clear of the legs while standing
+    seat = Box("chair", np.array([at[0] + 0.05 - size[0] / 2, seat_top / 2, 0.0]), size, np.eye(3))
     return _with_scene(base, "contact-squat-chair", Scene((seat,)),
                        f"built-in human, 2 squats onto a chair seat (box) {DEPTH_M * 100:.0f} cm above the "
                        f"pelvis proxy's lowest point, {N_FRAMES} frames")  # fmt: skip

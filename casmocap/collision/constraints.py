@@ -412,6 +412,12 @@ class Contacts:
                 break
         return out
 
+    def penetrates(self, q: NDArray) -> bool:
+        """Whether a proxy is deeper than the margin allows at posture q (self pairs included)."""
+        if self.scene.obstacles and self.clearances(q).min() < self.margin - SETTLE_TOL_M:
+            return True
+        return bool(self.self_pairs) and bool(self._self_closest(q)[0].min() < self.margin - SETTLE_TOL_M)
+
     def clearances(self, q: NDArray) -> NDArray[np.float64]:
         """Exact clearance of every pair (:attr:`pair_names` order) at posture q [m]; a pair farther
         than the broad phase looks gets a lower bound (>= :data:`SEARCH_M`)."""

@@ -12,16 +12,18 @@ from numpy.typing import NDArray
 from casmocap.ik._hierarchical_step import LinearisedLevel
 
 
-def judge(new: NDArray, old: NDArray, allowed: NDArray) -> int:
+def judge(new: NDArray, old: NDArray, allowed: NDArray, floor: NDArray | float = 1e-16) -> int:
     """Lexicographic comparison with the tolerance rule: +1 take the step, 0 stationary, -1 reject.
 
     Levels are compared from the highest: a level that rises above ``allowed`` (its best value so
     far plus its tolerance delta_j, the rule of the IPOPT path) rejects the step; a level that
     improves accepts it; a level within its window defers to the levels below it. Changes
-    within ``1e-13`` relative (a few hundred round-offs of a sum of squares) count as none: a
-    wider window would let a lower level block a higher one's last digits.
+    within ``1e-13`` relative (a few hundred round-offs of a sum of squares) or ``floor``
+    absolute count as none: a wider window would let a lower level block a higher one's last
+    digits. (Level 0's merit, the squared constraint violation, needs a floor far below the
+    others': a violation of 3e-9 m is 1e-17 m^2, and its repair must count as progress.)
     """
-    eps = 1e-16 + 1e-13 * np.abs(old)
+    eps = floor + 1e-13 * np.abs(old)
     for j in range(len(new)):
         if new[j] > old[j] + eps[j] and new[j] > allowed[j]:
             return -1

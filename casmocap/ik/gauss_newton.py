@@ -420,6 +420,10 @@ class HierarchicalGaussNewton:
         point = self._evaluate(np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub), p)
         merit = point.merit()
         best = merit.copy()
+        # changes below these count as none in the judge (level 0: 1 % of the feasibility
+        # tolerance, squared; the levels: a few round-offs)
+        floor = np.full(merit.size, 1e-16)
+        floor[0] = (0.01 * st.feasibility_tol) ** 2
         levels = self.hierarchy.levels
         lam = st.damping
         converged = False
@@ -483,7 +487,7 @@ class HierarchicalGaussNewton:
             allowed = best + np.concatenate(
                 [[st.feasibility_tol**2], [lv.delta(float(v)) for lv, v in zip(levels, best[1:])]]
             )
-            verdict = judge(new_merit, merit, allowed)
+            verdict = judge(new_merit, merit, allowed, floor)
             if verdict < 0:
                 # second-order correction: a lower level's step, taken in the null space of the
                 # linearised higher levels, raises them at second order; a step on the levels it
@@ -499,7 +503,7 @@ class HierarchicalGaussNewton:
                     if size > biggest:  # a correction is second order: larger than the step, it is no correction
                         break
                     corr = self._evaluate(np.clip(corr.q + dq_corr, self._lb, self._ub), p)
-                    if judge(corr.merit(), merit, allowed) > 0:
+                    if judge(corr.merit(), merit, allowed, floor) > 0:
                         new, new_merit, verdict = corr, corr.merit(), 1
                         break
             if verdict >= 0:

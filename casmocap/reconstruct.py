@@ -200,23 +200,20 @@ class TrialReconstructor:
         self.kin = Kinematics(model)
         t0 = time.perf_counter()
         self.hierarchy = hierarchy or default_marker_hierarchy(model)
+        self.settings = settings or IpoptSettings()
         self.contacts: Contacts | None = None
+        # without the environment: for the frames that start far from every obstacle
+        self._free_solver: LexicographicSolver | HierarchicalGaussNewton | None = None
         if environment is not None:  # non-penetration of the body's proxies, in level 0
             from casmocap.collision.constraints import Contacts
 
             self.contacts = Contacts(model, environment, self.kin)
+            self._free_solver = self._make_solver(method, self.hierarchy, gauss_newton)
             cons = self.hierarchy.constraints
             self.hierarchy = replace(self.hierarchy, constraints=replace(
                 cons, inequalities=(*cons.inequalities, *self.contacts.inequalities())))
         self._relinearised = parameterised(self.hierarchy)
-        self.settings = settings or IpoptSettings()
-        self.solver: LexicographicSolver | HierarchicalGaussNewton
-        if method == "ipopt":
-            self.solver = LexicographicSolver(model, self.hierarchy, self.settings, self.kin)
-        elif method == "gauss-newton":
-            self.solver = HierarchicalGaussNewton(model, self.hierarchy, gauss_newton, self.settings, self.kin)
-        else:
-            raise ValueError(f"unknown method {method!r}: use 'ipopt' or 'gauss-newton'")
+        self.solver = self._make_solver(method, self.hierarchy, gauss_newton)
         self.method = method
         self._root_solver: HierarchicalGaussNewton | None = None
         self.setup_seconds = time.perf_counter() - t0
@@ -233,6 +230,15 @@ class TrialReconstructor:
         self._unobserved_cache: tuple[bytes, tuple[str, ...], NDArray[np.bool_] | None] | None = None
         lb, ub = model.q_bounds()
         self._free = lb < ub
+
+    def _make_solver(
+        self, method: Method, hierarchy: Hierarchy, gauss_newton: GaussNewtonSettings | None
+    ) -> LexicographicSolver | HierarchicalGaussNewton:
+        if method == "ipopt":
+            return LexicographicSolver(self.model, hierarchy, self.settings, self.kin)
+        if method == "gauss-newton":
+            return HierarchicalGaussNewton(self.model, hierarchy, gauss_newton, self.settings, self.kin)
+        raise ValueError(f"unknown method {method!r}: use 'ipopt' or 'gauss-newton'")
 
     # -- initialisation ---------------------------------------------------------------------------
     def _root_fit(self, frame: FrameData, q: NDArray) -> NDArray:
@@ -341,6 +347,8 @@ class TrialReconstructor:
     def reset(self) -> None:
         """Forget the warm data of the last frames (solver warm starts, diagnostics caches)."""
         self.solver.reset_warm_start()
+        if self._free_solver is not None:
+            self._free_solver.reset_warm_start()
         self._unobserved_cache = None
 
     def _solve_chunks(
@@ -436,9 +444,17 @@ class TrialReconstructor:
         else:
             q_start = state.q_good
         deadline = None if budget_ms is None else t0 + budget_ms * 1e-3
-        if self._relinearised:
+        result = None
+        if self._free_solver is not None and self.contacts is not None and self.contacts.far(q_start):
+            # every proxy starts farther than the broad phase looks: the frame is solved without the
+            # environment (the same path as without a scene), and kept when its solution is still
+            # clear (the constraints are then inactive: it is the constrained solution too)
+            free = self._solve(frame, q_start, deadline, self._free_solver)
+            if not self.contacts.penetrates(free.q, tol=0.0):
+                result = free
+        if result is None and self._relinearised:
             result, frame = self._solve_settled(frame, q_start, deadline)
-        else:
+        elif result is None:
             result = self._solve(frame, q_start, deadline)
         wall = (time.perf_counter() - t0) * 1e3
         if result.success or "time_budget" in result.flags:
@@ -450,10 +466,14 @@ class TrialReconstructor:
         state.still = self._unobserved_cache[2] if self._unobserved_cache is not None else None
         return result, record
 
-    def _solve(self, frame: FrameData, q_start: NDArray, deadline: float | None) -> IKResult:
-        if deadline is not None and isinstance(self.solver, HierarchicalGaussNewton):
-            return self.solver.solve(frame, q_start, budget_ms=(deadline - time.perf_counter()) * 1e3)
-        return self.solver.solve(frame, q_start)
+    def _solve(
+        self, frame: FrameData, q_start: NDArray, deadline: float | None,
+        solver: LexicographicSolver | HierarchicalGaussNewton | None = None,
+    ) -> IKResult:
+        solver = solver or self.solver
+        if deadline is not None and isinstance(solver, HierarchicalGaussNewton):
+            return solver.solve(frame, q_start, budget_ms=(deadline - time.perf_counter()) * 1e3)
+        return solver.solve(frame, q_start)
 
     def _solve_settled(
         self, frame: FrameData, q_start: NDArray, deadline: float | None

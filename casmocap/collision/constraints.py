@@ -412,15 +412,33 @@ class Contacts:
                 break
         return out
 
-    def penetrates(self, q: NDArray) -> bool:
-        """Whether a proxy is deeper than the margin allows at posture q (self pairs included)."""
-        if self.scene.obstacles and self.clearances(q).min() < self.margin - SETTLE_TOL_M:
-            return True
-        return bool(self.self_pairs) and bool(self._self_closest(q)[0].min() < self.margin - SETTLE_TOL_M)
+    def _min_clearance(self, q: NDArray) -> float:
+        values = [float(self.clearances(q).min())] if self.scene.obstacles else []
+        if self.self_pairs:
+            values.append(float(self._self_closest(q)[0].min()))
+        return min(values, default=np.inf)
+
+    def penetrates(self, q: NDArray, tol: float = SETTLE_TOL_M) -> bool:
+        """Whether a pair (self pairs included) is closer than the margin less ``tol`` at q."""
+        return self._min_clearance(q) < self.margin - tol
+
+    def far(self, q: NDArray) -> bool:
+        """Whether every pair at q is beyond the broad phase's reach (margin + :data:`SEARCH_M`)."""
+        return self._min_clearance(q) >= self.margin + SEARCH_M - 1e-9  # (the bound of pairs out of reach)
 
     def clearances(self, q: NDArray) -> NDArray[np.float64]:
         """Exact clearance of every pair (:attr:`pair_names` order) at posture q [m]; a pair farther
         than the broad phase looks gets a lower bound (>= :data:`SEARCH_M`)."""
+        q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        cached = getattr(self, "_last_clearances", None)
+        if cached is not None and cached[0] == key:  # the driver asks twice per posture
+            return cached[1].copy()
+        out = self._clearances(q)
+        self._last_clearances = (key, out)
+        return out.copy()
+
+    def _clearances(self, q: NDArray) -> NDArray[np.float64]:
         a, b = self.proxy_ends(q)
         n_o = len(self.scene.obstacles)
         out = np.empty(len(self.proxies) * n_o)
@@ -462,8 +480,7 @@ class Contacts:
         visible = np.all(np.isfinite(markers), axis=1)
         inside: tuple[str, ...] = ()
         if visible.any() and self.scene.obstacles:
-            sd = self.scene.signed_distance(markers[visible])
-            inside = tuple(np.asarray(marker_names)[visible][sd < 0])
+            inside = tuple(np.asarray(marker_names)[visible][self.scene.contains(markers[visible])])
         return ContactReport(float(clear.min()) * 1e3 if clear.size else float("inf"), contacts, inside,
                              float(max(errors)) * 1e3, infeasible)
 

@@ -349,6 +349,15 @@ class Scene:
                 return o
         raise KeyError(f"no obstacle '{name}' in the scene ({', '.join(o.name for o in self.obstacles)})")
 
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
+        """(n,) whether each of (n, 3) points lies inside an obstacle (meshes: only points within
+        their bounding box are tested, by winding number)."""
+        x = np.atleast_2d(np.asarray(points, dtype=float))
+        out = np.zeros(len(x), dtype=bool)
+        for o in self.obstacles:
+            out |= o.inside(x) if isinstance(o, MeshObstacle) else o.signed_distance(x) < 0
+        return out
+
     def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
         """(n,) smallest signed distance of (n, 3) points to any obstacle [m] (+inf: none)."""
         x = np.atleast_2d(np.asarray(points, dtype=float))

@@ -298,22 +298,37 @@ class MeshObstacle(_Linearised):
         lo_t, hi_t = self._triangle_bounds
         tri = self._triangles
         deep: list[int] = []
+        # candidate triangles of every segment (boxes within ``search``), then one batch of exact
+        # segment-triangle closest points for all of them
+        seg_idx, tri_idx = [], []
+        lo = np.minimum(a, b) - search[:, None]
+        hi = np.maximum(a, b) + search[:, None]
         for i in range(n):
-            lo = np.minimum(a[i], b[i]) - search[i]
-            hi = np.maximum(a[i], b[i]) + search[i]
-            cand = np.flatnonzero(np.all((hi_t >= lo) & (lo_t <= hi), axis=1))
-            if cand.size == 0:
-                if self.inside(a[i:i + 1])[0]:
-                    deep.append(i)
-                continue
-            m = cand.size
-            dist, ps, ys = closest_segment_triangle(np.repeat(a[i:i + 1], m, 0), np.repeat(b[i:i + 1], m, 0), tri[cand])
-            k = int(np.argmin(dist))
-            if dist[k] <= 1e-12 or self.inside(ps[k:k + 1])[0]:
-                deep.append(i)
-                continue
-            sd[i], p[i] = dist[k], ps[k]
-            normal[i] = (ps[k] - ys[k]) / dist[k]
+            cand = np.flatnonzero(np.all((hi_t >= lo[i]) & (lo_t <= hi[i]), axis=1))
+            if cand.size:
+                seg_idx.append(np.full(cand.size, i))
+                tri_idx.append(cand)
+        if seg_idx:
+            si, ti = np.concatenate(seg_idx), np.concatenate(tri_idx)
+            dist, ps, ys = closest_segment_triangle(a[si], b[si], tri[ti])
+            order = np.lexsort((dist, si))  # by segment, nearest first
+            first = order[np.r_[True, si[order][1:] != si[order][:-1]]]
+            has = si[first]
+            best_d, best_p, best_y = dist[first], ps[first], ys[first]
+            inside = self.inside(best_p)
+            for k, i in enumerate(has):
+                if best_d[k] <= 1e-12 or inside[k]:
+                    deep.append(int(i))
+                    continue
+                sd[i], p[i] = best_d[k], best_p[k]
+                normal[i] = (best_p[k] - best_y[k]) / best_d[k]
+            found = np.zeros(n, dtype=bool)
+            found[has] = True
+        else:
+            found = np.zeros(n, dtype=bool)
+        missing = np.flatnonzero(~found)
+        if missing.size:  # nothing within reach: outside, or deep inside a large mesh
+            deep += [int(i) for i in missing[self.inside(a[missing])]]
         if deep:
             t = np.linspace(0.0, 1.0, _DEPTH_SAMPLES)
             for i in deep:

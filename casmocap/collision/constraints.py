@@ -29,6 +29,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
+from casmocap.collision.geometry import closest_segment_segment
 from casmocap.collision.proxies import Proxy, proxies_for
 from casmocap.collision.scene import HalfSpace, MeshObstacle, Obstacle, Scene, Sphere
 from casmocap.errors import HierarchyError, ModelError, UnitsError
@@ -142,6 +143,8 @@ class Contacts:
         self.pair_names = tuple(f"{p.name}@{o.name}" for p in self.proxies for o in self.scene.obstacles)
         # (proxy, obstacle) of each linearised pair, and the rows of each
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
+        self._ends_jac_fn: ca.Function | None = None  # built when a Jacobian method first asks
+        self._last_clearances: tuple[bytes, NDArray] | None = None
         self.self_pairs = self._self_pairs(environment.self_collision)
         self.self_pair_names = tuple(f"{self.proxies[i].name}@{self.proxies[j].name}" for i, j in self.self_pairs)
 
@@ -175,8 +178,7 @@ class Contacts:
                           and frozenset((self.proxies[i].body, self.proxies[k].body)) not in joined]
             if not candidates:
                 return []
-            self.self_pairs = candidates
-            apart = self._self_closest(self.model.default_q())[0] > self.margin
+            apart = self._self_closest(self.model.default_q(), candidates)[0] > self.margin
             return [pair for pair, ok in zip(candidates, apart) if ok]
         pairs = []
         for a, b in spec:
@@ -217,12 +219,13 @@ class Contacts:
             rows.append(ca.dot(n, p1 - p2) - self.radii[i] - self.radii[j] + park)
         return ca.vertcat(*rows)
 
-    def _self_closest(self, q: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """(clearance, s, t, unit direction from the second core to the first) of every pair."""
-        from casmocap.collision.geometry import closest_segment_segment
-
+    def _self_closest(
+        self, q: NDArray, pairs: list[tuple[int, int]] | None = None
+    ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(clearance, s, t, unit direction from the second core to the first) of every pair
+        (default: the self-collision pairs)."""
         a, b = self.proxy_ends(q)
-        i, j = np.array(self.self_pairs).T
+        i, j = np.array(self.self_pairs if pairs is None else pairs).T
         s_, t_, c1, c2 = closest_segment_segment(a[i], b[i], a[j], b[j])
         v = c1 - c2
         d = np.linalg.norm(v, axis=1)
@@ -353,8 +356,6 @@ class Contacts:
                 continue
             if isinstance(o, Sphere):
                 centre = np.broadcast_to(o.center, a.shape)
-                from casmocap.collision.geometry import closest_segment_segment
-
                 t_all, _, p_all, _ = closest_segment_segment(a, b, centre, centre)
                 sd_all = o.signed_distance(p_all)
                 for i in range(len(a)):
@@ -376,7 +377,7 @@ class Contacts:
 
     def proxy_end_jacobians(self, q: NDArray) -> tuple[NDArray, NDArray]:
         """Jacobians d a / d q and d b / d q (n_proxies, 3, n_q) of every proxy's ends at q."""
-        if not hasattr(self, "_ends_jac_fn"):
+        if self._ends_jac_fn is None:
             qs = ca.SX.sym("q", self.kin.n_q)
             ends = ca.vertcat(*[self.kin.point_function(p.body, x)(qs) for p in self.proxies for x in (p.a, p.b)])
             self._ends_jac_fn = ca.Function("proxy_end_jacobians", [qs], [ca.densify(ca.jacobian(ends, qs))])
@@ -431,7 +432,7 @@ class Contacts:
         than the broad phase looks gets a lower bound (>= :data:`SEARCH_M`)."""
         q = np.asarray(q, dtype=float)
         key = q.tobytes()
-        cached = getattr(self, "_last_clearances", None)
+        cached = self._last_clearances
         if cached is not None and cached[0] == key:  # the driver asks twice per posture
             return cached[1].copy()
         out = self._clearances(q)

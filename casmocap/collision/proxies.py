@@ -23,23 +23,15 @@ this format, to be looked at and edited.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.collision._toml import positive, read_toml, vector3
 from casmocap.errors import FileFormatError, ModelError
 from casmocap.model.model import Model
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-_UNITS = {"m": 1.0, "mm": 1e-3}
 
 #: default proxy radii are clamped to this range [m]
 DEFAULT_RADIUS_RANGE = (0.015, 0.09)
@@ -150,16 +142,6 @@ def proxies_for(model: Model, extra: tuple[Proxy, ...] = ()) -> tuple[Proxy, ...
     return base + tuple(extra)
 
 
-def _point(path: Path, where: str, value: Any, scale: float) -> NDArray:
-    try:
-        v = np.asarray(value, dtype=float).reshape(3) * scale
-    except (TypeError, ValueError) as exc:
-        raise FileFormatError(path, f"{where}: expected three numbers, got {value!r}") from exc
-    if not np.all(np.isfinite(v)):
-        raise FileFormatError(path, f"{where}: not finite")
-    return v
-
-
 def load_proxies(path: str | Path, model: Model) -> tuple[Proxy, ...]:
     """Read a proxies file (see the module docstring) for ``model``.
 
@@ -168,14 +150,7 @@ def load_proxies(path: str | Path, model: Model) -> tuple[Proxy, ...]:
         ModelError: a proxy on a body the model does not have (names the body and the file).
     """
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise FileFormatError(path, f"cannot read proxies TOML: {exc}") from exc
-    units = doc.get("units")
-    if units not in _UNITS:
-        raise FileFormatError(path, f"units must be one of {sorted(_UNITS)} (explicit, never guessed), got {units!r}")
-    scale = _UNITS[units]
+    doc, scale = read_toml(path, "proxies")
     bodies = {b.name for b in model.bodies}
     out: list[Proxy] = []
     for kind in ("capsule", "sphere"):
@@ -191,14 +166,12 @@ def load_proxies(path: str | Path, model: Model) -> tuple[Proxy, ...]:
                     f"{path}: {where}: model '{model.name}' has no body {body!r} (bodies: {', '.join(sorted(bodies))})",
                     element=str(body), source=str(path),
                 )
-            r = t.get("radius")
-            if isinstance(r, bool) or not isinstance(r, (int, float)) or not np.isfinite(r) or r <= 0:
-                raise FileFormatError(path, f"{where}: radius must be a number > 0, got {r!r}")
+            radius = positive(path, f"{where}: radius", t.get("radius"), scale)
             if kind == "capsule":
-                a, b = _point(path, f"{where} a", t.get("a"), scale), _point(path, f"{where} b", t.get("b"), scale)
+                a, b = vector3(path, f"{where} a", t.get("a"), scale), vector3(path, f"{where} b", t.get("b"), scale)
             else:
-                a = b = _point(path, f"{where} center", t.get("center"), scale)
-            out.append(Proxy(name, str(body), a, b, float(r) * scale))
+                a = b = vector3(path, f"{where} center", t.get("center"), scale)
+            out.append(Proxy(name, str(body), a, b, radius))
     names = [p.name for p in out]
     if len(set(names)) != len(names):
         raise FileFormatError(path, f"proxy names must be unique: {names}")

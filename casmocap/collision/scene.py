@@ -36,7 +36,6 @@ in :attr:`Scene.notes`. A mesh still open or inconsistently wound afterwards is 
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -47,6 +46,7 @@ import numpy as np
 import trimesh
 from numpy.typing import ArrayLike, NDArray
 
+from casmocap.collision._toml import positive, read_toml, vector3
 from casmocap.collision.geometry import (
     closest_segment_segment,
     closest_segment_triangle,
@@ -55,12 +55,6 @@ from casmocap.collision.geometry import (
 )
 from casmocap.errors import FileFormatError, MeshError
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-_UNITS = {"m": 1.0, "mm": 1e-3}
 _KINDS = ("plane", "sphere", "box", "capsule", "mesh")
 #: penetration depth of a segment into a mesh is taken at this many points along it (only
 #: while the segment is inside: clear of the mesh the distance is exact)
@@ -382,31 +376,15 @@ class Scene:
         return out
 
 
-def _vector(path: Path, where: str, value: Any, scale: float) -> NDArray[np.float64]:
-    try:
-        v = np.asarray(value, dtype=float).reshape(3) * scale
-    except (TypeError, ValueError) as exc:
-        raise FileFormatError(path, f"{where}: expected three numbers, got {value!r}") from exc
-    if not np.all(np.isfinite(v)):
-        raise FileFormatError(path, f"{where}: not finite: {value!r}")
-    return v
-
-
-def _positive(path: Path, where: str, value: Any, scale: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or not value > 0:
-        raise FileFormatError(path, f"{where} must be a number > 0, got {value!r}")
-    return float(value) * scale
-
-
 def _placement(path: Path, table: dict[str, Any], where: str, scale: float) -> tuple[NDArray, NDArray]:
     """(R, t) of the obstacle's optional placement."""
-    t = _vector(path, f"{where} translation", table.get("translation", [0, 0, 0]), scale)
+    t = vector3(path, f"{where} translation", table.get("translation", [0, 0, 0]), scale)
     if "rotation_xyz_deg" in table and "matrix" in table:
         raise FileFormatError(path, f"{where}: give rotation_xyz_deg or matrix, not both")
     if "rotation_xyz_deg" in table:
         from scipy.spatial.transform import Rotation
 
-        angles = _vector(path, f"{where} rotation_xyz_deg", table["rotation_xyz_deg"], 1.0)
+        angles = vector3(path, f"{where} rotation_xyz_deg", table["rotation_xyz_deg"], 1.0)
         return Rotation.from_euler("XYZ", angles, degrees=True).as_matrix(), t
     if "matrix" in table:
         try:
@@ -487,24 +465,24 @@ def _obstacle(path: Path, table: dict[str, Any], index: int, scale: float, notes
     if not isinstance(spec, dict):
         raise FileFormatError(path, f"{where}: {kind} must be a table, got {spec!r}")
     if kind == "plane":
-        normal = _vector(path, f"{where} normal", spec.get("normal"), 1.0)
+        normal = vector3(path, f"{where} normal", spec.get("normal"), 1.0)
         length = float(np.linalg.norm(normal))
         if length < 1e-12:
             raise FileFormatError(path, f"{where}: the plane normal is zero")
-        point = _vector(path, f"{where} point", spec.get("point", [0, 0, 0]), scale)
+        point = vector3(path, f"{where} point", spec.get("point", [0, 0, 0]), scale)
         return HalfSpace(name, rot @ point + shift, rot @ normal / length)
     if kind == "sphere":
-        radius = _positive(path, f"{where}: sphere radius", spec.get("radius"), scale)
-        return Sphere(name, rot @ _vector(path, f"{where} center", spec.get("center"), scale) + shift, radius)
+        radius = positive(path, f"{where}: sphere radius", spec.get("radius"), scale)
+        return Sphere(name, rot @ vector3(path, f"{where} center", spec.get("center"), scale) + shift, radius)
     if kind == "capsule":
-        radius = _positive(path, f"{where}: capsule radius", spec.get("radius"), scale)
-        a = rot @ _vector(path, f"{where} a", spec.get("a"), scale) + shift
-        b = rot @ _vector(path, f"{where} b", spec.get("b"), scale) + shift
+        radius = positive(path, f"{where}: capsule radius", spec.get("radius"), scale)
+        a = rot @ vector3(path, f"{where} a", spec.get("a"), scale) + shift
+        b = rot @ vector3(path, f"{where} b", spec.get("b"), scale) + shift
         return CapsuleObstacle(name, a, b, radius)
-    size = _vector(path, f"{where} size", spec.get("size"), scale)
+    size = vector3(path, f"{where} size", spec.get("size"), scale)
     if not np.all(size > 0):
         raise FileFormatError(path, f"{where}: box size must be three numbers > 0, got {spec.get('size')!r}")
-    center = rot @ _vector(path, f"{where} center", spec.get("center", [0, 0, 0]), scale) + shift
+    center = rot @ vector3(path, f"{where} center", spec.get("center", [0, 0, 0]), scale) + shift
     return Box(name, center, size, rot)
 
 
@@ -516,14 +494,7 @@ def load_scene(path: str | Path) -> Scene:
         MeshError: a mesh whose inside cannot be trusted (names the mesh file and the defect).
     """
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise FileFormatError(path, f"cannot read scene TOML: {exc}") from exc
-    units = doc.get("units")
-    if units not in _UNITS:
-        raise FileFormatError(path, f"units must be one of {sorted(_UNITS)} (explicit, never guessed), got {units!r}")
-    scale = _UNITS[units]
+    doc, scale = read_toml(path, "scene")
     margin = doc.get("margin", 0.0)
     if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not np.isfinite(margin) or margin < 0:
         raise FileFormatError(path, f"margin must be a number >= 0, got {margin!r}")

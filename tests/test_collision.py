@@ -102,6 +102,8 @@ def test_segment_distances_of_linearised_obstacles_are_exact_where_clear():
                 assert sd[i] < 0
                 continue
             assert sd[i] <= brute + 1e-9  # never above a sampled value
+            if obstacle is not mesh:  # closed form, inside too: within the sampling's spacing
+                assert sd[i] >= brute - length / 4000 - 1e-9
             if sd[i] > 0:  # clear: exact (the sampled minimum is within its spacing)
                 assert sd[i] == pytest.approx(brute, abs=2e-4 * length)
                 # the separating plane through the closest point bounds the obstacle: its

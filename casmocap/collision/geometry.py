@@ -12,8 +12,6 @@ Every function takes arrays of pairs: ``(n, 3)`` points, ``(n, 3, 3)`` triangles
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
@@ -108,34 +106,3 @@ def winding_number(points: NDArray, triangles: NDArray) -> NDArray:
                + _dot(r2, r0) * ln[:, 1])
         out[i] = np.sum(np.arctan2(num, den)) * 2.0 / (4.0 * np.pi)
     return out
-
-
-def minimise_on_segments(
-    sdf: Callable[[NDArray], NDArray], a: NDArray, b: NDArray, iterations: int = 48
-) -> tuple[NDArray, NDArray]:
-    """min over t in [0, 1] of ``sdf(a + t (b - a))`` for each segment, by golden-section search:
-    exact (to 0.618^iterations of the segment) where ``sdf`` is convex along the segment, as the
-    signed distance of a convex solid is. Returns (value (n,), parameter t (n,))."""
-    g = (np.sqrt(5.0) - 1.0) / 2.0
-    lo, hi = np.zeros(len(a)), np.ones(len(a))
-    d = b - a
-
-    def f(t: NDArray) -> NDArray:
-        return sdf(a + t[:, None] * d)
-
-    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
-    f1, f2 = f(x1), f(x2)
-    for _ in range(iterations):
-        left = f1 <= f2  # the minimum is in [lo, x2]
-        hi = np.where(left, x2, hi)
-        lo = np.where(left, lo, x1)
-        x2n = np.where(left, x1, lo + g * (hi - lo))
-        x1n = np.where(left, hi - g * (hi - lo), x2)
-        fx = f(np.where(left, x1n, x2n))
-        f1, f2 = np.where(left, fx, f2), np.where(left, f1, fx)
-        x1, x2 = x1n, x2n
-    candidates = np.stack([np.zeros(len(a)), np.ones(len(a)), (lo + hi) / 2])
-    values = np.stack([f(c) for c in candidates])
-    best = np.argmin(values, axis=0)
-    idx = np.arange(len(a))
-    return values[best, idx], candidates[best, idx]

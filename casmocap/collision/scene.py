@@ -50,7 +50,6 @@ from casmocap.collision._toml import positive, read_toml, vector3
 from casmocap.collision.geometry import (
     closest_segment_segment,
     closest_segment_triangle,
-    minimise_on_segments,
     winding_number,
 )
 from casmocap.errors import FileFormatError, MeshError
@@ -157,18 +156,42 @@ def _normals(p: NDArray, y: NDArray, sd: NDArray, fallback: NDArray) -> NDArray:
 
 @dataclass(frozen=True, eq=False)
 class _Convex(_Linearised):
-    """A convex solid with an analytic signed distance: the smallest signed distance over a
-    segment is found by golden-section search (a convex function of the segment parameter)."""
+    """A convex solid with an analytic signed distance and an exact closest point of a segment."""
 
     def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:
         """(closest surface points, outward normal there) of (n, 3) points."""
         raise NotImplementedError
 
+    def _segment_minimum(self, a: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
+        """(smallest signed distance (n,), its parameter t in [0, 1] (n,)) along segments a-b."""
+        raise NotImplementedError
+
     def segment_closest(self, a: NDArray, b: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        sd, t = minimise_on_segments(self.signed_distance, a, b)
+        sd, t = self._segment_minimum(a, b)
         p = a + t[:, None] * (b - a)
         y, normal = self._closest_surface(p)
         return sd, p, _normals(p, y, sd, normal)
+
+
+def _box_edge_signs() -> tuple[NDArray, NDArray]:
+    starts, ends = [], []
+    for axis in range(3):
+        others = [i for i in range(3) if i != axis]
+        for s1 in (-1.0, 1.0):
+            for s2 in (-1.0, 1.0):
+                u = np.zeros(3)
+                u[others[0]], u[others[1]] = s1, s2
+                v = u.copy()
+                u[axis], v[axis] = -1.0, 1.0
+                starts.append(u)
+                ends.append(v)
+    return np.array(starts), np.array(ends)
+
+
+#: the box's 12 edges in its own frame, as signs of the half sizes at their two ends
+_BOX_EDGE_STARTS, _BOX_EDGE_ENDS = _box_edge_signs()
+#: the 15 pairs of the 6 face functions +-x_i - h_i
+_FACE_PAIRS = np.array([(k, m) for k in range(6) for m in range(k + 1, 6)])
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,6 +214,45 @@ class Box(_Convex):
     def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
         x = np.abs(self._local(points)) - self.size / 2
         return np.linalg.norm(np.maximum(x, 0.0), axis=1) + np.minimum(np.max(x, axis=1), 0.0)
+
+    def _segment_minimum(self, a: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
+        """Exact, in closed form. Everywhere sdf(x) >= max_k f_k(x), the six face functions
+        f = +-x_i - h_i (affine along the segment), with equality inside the box. Their maximum is
+        convex piecewise-linear in t: its minimum is at an end or where two pieces cross. Where
+        that minimum is negative the segment enters the box and it is the signed distance's
+        minimum; otherwise the segment is clear and its distance to the box is reached at one of
+        its ends or against one of the 12 edges (a point of a face nearer than both is reached
+        along a direction parallel to the face, so also at an end or an edge)."""
+        n = len(a)
+        la, lb = self._local(a), self._local(b)
+        h = self.size / 2
+        slope = np.concatenate([lb - la, la - lb], axis=1)  # (n, 6)
+        icpt = np.concatenate([la - h, -la - h], axis=1)
+        k, m = _FACE_PAIRS[:, 0], _FACE_PAIRS[:, 1]
+        ds = slope[:, k] - slope[:, m]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tc = np.where(np.abs(ds) > 1e-300, (icpt[:, m] - icpt[:, k]) / ds, 0.0)
+        tc = np.concatenate([np.zeros((n, 1)), np.ones((n, 1)), np.clip(np.nan_to_num(tc), 0.0, 1.0)], axis=1)
+        inner = np.max(icpt[:, None, :] + tc[:, :, None] * slope[:, None, :], axis=2)  # (n, 17)
+        best = np.argmin(inner, axis=1)
+        rows = np.arange(n)
+        value, t = inner[rows, best], tc[rows, best]
+        clear = value >= 0.0
+        if np.any(clear):
+            ca_, cb_ = la[clear], lb[clear]
+            c = len(ca_)
+            e0 = np.tile(_BOX_EDGE_STARTS * h, (c, 1))
+            e1 = np.tile(_BOX_EDGE_ENDS * h, (c, 1))
+            s_, _, p1, p2 = closest_segment_segment(np.repeat(ca_, 12, axis=0), np.repeat(cb_, 12, axis=0), e0, e1)
+            edge = np.linalg.norm(p1 - p2, axis=1).reshape(c, 12)
+            ends = np.stack([np.linalg.norm(np.maximum(np.abs(ca_) - h, 0.0), axis=1),
+                             np.linalg.norm(np.maximum(np.abs(cb_) - h, 0.0), axis=1)], axis=1)
+            cand = np.concatenate([ends, edge], axis=1)
+            cand_t = np.concatenate([np.zeros((c, 1)), np.ones((c, 1)), s_.reshape(c, 12)], axis=1)
+            j = np.argmin(cand, axis=1)
+            r = np.arange(c)
+            value[clear], t[clear] = cand[r, j], cand_t[r, j]
+        return value, t
 
     def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:
         x = self._local(points)
@@ -227,6 +289,12 @@ class CapsuleObstacle(_Convex):
     def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
         x = np.atleast_2d(np.asarray(points, dtype=float))
         return np.linalg.norm(x - self._axis(x), axis=1) - self.radius
+
+    def _segment_minimum(self, a: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
+        """Exact: the distance between the segment and the capsule's axis, minus its radius."""
+        n = len(a)
+        t, _, p1, p2 = closest_segment_segment(a, b, np.broadcast_to(self.a, (n, 3)), np.broadcast_to(self.b, (n, 3)))
+        return np.linalg.norm(p1 - p2, axis=1) - self.radius, t
 
     def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:
         c = self._axis(points)

@@ -497,7 +497,12 @@ class HierarchicalGaussNewton:
                     spoiled = np.flatnonzero(corr.merit() > allowed)
                     if not spoiled.size or spoiled[0] >= self.n_levels:
                         break
-                    top = int(spoiled.max())  # merit index j is level j (0: constraints)
+                    # merit index j is level j (0: constraints); the first level spoiled is the one
+                    # that rejects the step (a lower one only matters where it stays spoiled once
+                    # the higher ones are restored, the next round): the correction restores it
+                    # under the levels above it, and leaves the lower ones alone (including them
+                    # would undo the step: the lowest level, "hold the posture", always rises)
+                    top = int(spoiled[0])
                     dq_corr = self._step(corr, lam, corr.levels[:top])
                     size = float(np.max(np.abs(dq_corr))) if dq_corr.size else 0.0
                     if size > biggest:  # a correction is second order: larger than the step, it is no correction

@@ -43,6 +43,8 @@ class Point:
     ineq: NDArray[np.float64]  # (n_ineq,) c(q) - lower, >= 0 when satisfied
     ineq_jac: NDArray[np.float64]
     p: NDArray[np.float64]  # the frame's task parameters
+    #: violations up to this count as none in the merit [m or rad]
+    dead_zone: float = 0.0
 
     @property
     def objectives(self) -> NDArray[np.float64]:
@@ -50,7 +52,14 @@ class Point:
 
     @property
     def violation(self) -> float:
-        return float(self.eq @ self.eq + np.sum(np.minimum(self.ineq, 0.0) ** 2))
+        """Sum of squared constraint violations beyond ``dead_zone``. Within it a posture is
+        feasible: a repair of 1e-10 m must not outrank the levels (a step that trades a level-1
+        loss for such a repair, and the next one the repair back for a level-1 gain, would be
+        accepted in turn for ever)."""
+        dz = self.dead_zone
+        eq = np.maximum(np.abs(self.eq) - dz, 0.0)
+        ineq = np.maximum(-self.ineq - dz, 0.0)
+        return float(eq @ eq + ineq @ ineq)
 
     def merit(self) -> NDArray[np.float64]:
         """(violation, F_1, ..., F_K): what the lexicographic judge compares."""

@@ -57,6 +57,8 @@ BOUNDARY_M = 1e-6
 #: an inequality held on its boundary within this of it [m or rad] is held where it is, not
 #: driven to exactly zero (see ``_step``)
 HOLD_M = 1e-9
+#: constraint violations below this fraction of ``feasibility_tol`` count as none in the merit
+VIOLATION_DEAD_ZONE = 0.5
 
 
 @dataclass(frozen=True)
@@ -140,6 +142,8 @@ class HierarchicalGaussNewton:
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._lb, self._ub = solver_bounds(model, hierarchy)
         self._fixed = self._lb >= self._ub
+        #: the inequalities the last step held, and where it held them
+        self._held: tuple[NDArray[np.bool_], NDArray] = (np.zeros(0, dtype=bool), np.zeros(0))
         self._ipopt: LexicographicSolver | None = None
         self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
         self._curvature_on = False
@@ -211,7 +215,7 @@ class HierarchicalGaussNewton:
         out = self._levels_fn(q, p)
         levels = [LinearisedLevel(out[2 * k][:, 0], out[2 * k + 1]) for k in range(self.n_levels)]
         eq, eq_jac, ineq, ineq_jac = out[2 * self.n_levels:]
-        return Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac, p)
+        return Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac, p, VIOLATION_DEAD_ZONE * self.settings.feasibility_tol)
 
     def _curvature(self, point: Point, p: NDArray) -> dict[int, NDArray]:
         """Residual curvature of the levels whose objective is not (near) zero at this point."""
@@ -303,6 +307,8 @@ class HierarchicalGaussNewton:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
                 dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+        held = point.ineq[used]
+        self._held = (used, np.where((held >= 0.0) & (held <= HOLD_M), held, 0.0))
         if point.ineq.size:
             # ratio test: stop where the first constraint still clear of its boundary is reached
             lin = point.ineq_jac @ dq
@@ -312,6 +318,19 @@ class HierarchicalGaussNewton:
             if blocking.any():
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
+
+    def _restore_rows(self, point: Point, rows: NDArray[np.bool_], targets: NDArray, limit: float) -> Point | None:
+        """``point`` moved by the least-norm step that brings the inequalities ``rows`` to
+        ``targets`` and the equalities to zero (linearised there); None where that step is no
+        correction (larger than ``limit``)."""
+        eq_rows = np.vstack([point.eq_jac, point.ineq_jac[rows]])
+        eq_rhs = np.concatenate([-point.eq, targets - point.ineq[rows]])
+        free = ~self._fixed & (point.q > self._lb) & (point.q < self._ub)
+        dq = hierarchical_step([], free, np.zeros_like(point.q), 0.0, self.settings.rank_tol, eq_rows, eq_rhs)
+        size = float(np.max(np.abs(dq))) if dq.size else 0.0
+        if size > limit:
+            return None
+        return self._evaluate(np.clip(point.q + dq, self._lb, self._ub), point.p)
 
     def _row_hessian(self, i: int) -> BufferedFunction | None:
         """The Hessian (q, p) -> (n_q, n_q) of level-0 row i, or None where the row is linear."""
@@ -488,6 +507,16 @@ class HierarchicalGaussNewton:
                 [[st.feasibility_tol**2], [lv.delta(float(v)) for lv, v in zip(levels, best[1:])]]
             )
             verdict = judge(new_merit, merit, allowed, floor)
+            held_rows, held_targets = self._held
+            if verdict < 0 and held_rows.any():
+                # the Maratos effect: the step moved along the linearised contact, and the
+                # contact's curvature lifted the held rows off their boundary (or pushed them in);
+                # a step that puts them back where the step held them, constraints alone,
+                # restores the objectives the lift cost (second-order correction: Nocedal &
+                # Wright, Numerical Optimization, 2nd ed., section 15.6)
+                corr = self._restore_rows(new, held_rows, held_targets, biggest)
+                if corr is not None and judge(corr.merit(), merit, allowed, floor) > 0:
+                    new, new_merit, verdict = corr, corr.merit(), 1
             if verdict < 0:
                 # second-order correction: a lower level's step, taken in the null space of the
                 # linearised higher levels, raises them at second order; a step on the levels it

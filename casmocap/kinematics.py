@@ -234,6 +234,13 @@ class Kinematics:
         """q -> position (3,) [m] of a point fixed in ``body``."""
         return ca.Function("point", [self._q], [self._point_expr(body, offset)])
 
+    def points_function(self, points: list[tuple[str, ArrayLike]]) -> ca.Function:
+        """q (n_q,) -> positions (3, n) [m] of n points, each fixed in a body: one graph for all,
+        so that the bodies' poses are computed once (calling :meth:`point_function` per point
+        inside an expression repeats each chain's transforms for every point)."""
+        exprs = [self._point_expr(body, offset) for body, offset in points]
+        return ca.Function("points", [self._q], [ca.horzcat(*exprs) if exprs else ca.SX(3, 0)])
+
     def frame_function(self, body: str) -> ca.Function:
         """q -> (rotation body->world (3, 3), origin (3,)) of one body."""
         if body == GROUND:

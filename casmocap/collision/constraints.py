@@ -134,9 +134,7 @@ class Contacts:
             if p.body not in bodies:
                 raise ModelError(f"proxy '{p.name}' is on body '{p.body}', which model '{model.name}' lacks", element=p.body)
         self._check_sizes()
-        q = ca.SX.sym("q", self.kin.n_q)
-        ends = [self.kin.point_function(p.body, x)(q) for p in self.proxies for x in (p.a, p.b)]
-        self._ends_fn = ca.Function("proxy_ends", [q], [ca.horzcat(*ends).T])
+        self._ends_fn = self.kin.points_function([(p.body, x) for p in self.proxies for x in (p.a, p.b)])
         self.radii = np.array([p.radius for p in self.proxies])
         self.analytic = tuple(o for o in self.scene.obstacles if isinstance(o, (HalfSpace, Sphere)))
         self.linearised = tuple(o for o in self.scene.obstacles if not isinstance(o, (HalfSpace, Sphere)))
@@ -257,7 +255,8 @@ class Contacts:
         return out
 
     def _proxy_points(self, kin: Kinematics, q: ca.SX) -> list[tuple[ca.SX, ca.SX]]:
-        return [(kin.point_function(p.body, p.a)(q), kin.point_function(p.body, p.b)(q)) for p in self.proxies]
+        ends = kin.points_function([(p.body, x) for p in self.proxies for x in (p.a, p.b)])(q)
+        return [(ends[:, 2 * i], ends[:, 2 * i + 1]) for i in range(len(self.proxies))]
 
     def _analytic_rows(self, kin: Kinematics, q: ca.SX) -> ca.SX:
         rows = []
@@ -282,7 +281,7 @@ class Contacts:
     # -- numeric ----------------------------------------------------------------------------------
     def proxy_ends(self, q: NDArray) -> tuple[NDArray, NDArray]:
         """World positions of every proxy's ends a, b (n_proxies, 3) at posture q [m]."""
-        ends = np.asarray(self._ends_fn(np.asarray(q, dtype=float)))
+        ends = np.asarray(self._ends_fn(np.asarray(q, dtype=float))).T
         return ends[0::2], ends[1::2]
 
     def _closest(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -379,7 +378,7 @@ class Contacts:
         """Jacobians d a / d q and d b / d q (n_proxies, 3, n_q) of every proxy's ends at q."""
         if self._ends_jac_fn is None:
             qs = ca.SX.sym("q", self.kin.n_q)
-            ends = ca.vertcat(*[self.kin.point_function(p.body, x)(qs) for p in self.proxies for x in (p.a, p.b)])
+            ends = ca.vec(self._ends_fn(qs))  # (x, y, z) of each end in turn
             self._ends_jac_fn = ca.Function("proxy_end_jacobians", [qs], [ca.densify(ca.jacobian(ends, qs))])
         jac = np.asarray(self._ends_jac_fn(np.asarray(q, dtype=float))).reshape(len(self.proxies), 2, 3, self.kin.n_q)
         return jac[:, 0], jac[:, 1]

@@ -143,6 +143,7 @@ class Contacts:
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
         self._ends_jac_fn: ca.Function | None = None  # built when a Jacobian method first asks
         self._last_clearances: tuple[bytes, NDArray] | None = None
+        self._closest_memo: list[tuple[tuple[int, bytes, bytes], tuple[NDArray, ...]]] = []
         self.self_pairs = self._self_pairs(environment.self_collision)
         self.self_pair_names = tuple(f"{self.proxies[i].name}@{self.proxies[j].name}" for i, j in self.self_pairs)
 
@@ -285,7 +286,18 @@ class Contacts:
         return ends[0::2], ends[1::2]
 
     def _closest(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """(near, core signed distance, point, normal) of every proxy against a linearised obstacle."""
+        """(near, core signed distance, point, normal) of every proxy against a linearised obstacle
+        (the last few postures' kept: a frame asks at its start and at its solution for both the
+        planes and the clearances)."""
+        key = (id(o), a.tobytes(), b.tobytes())
+        for k, value in self._closest_memo:
+            if k == key:
+                return tuple(x.copy() for x in value)  # type: ignore[return-value]
+        value = self._closest_uncached(a, b, o)
+        self._closest_memo = [(key, value), *self._closest_memo[: 2 * len(self.linearised) - 1]]
+        return tuple(x.copy() for x in value)  # type: ignore[return-value]
+
+    def _closest_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         reach = self.radii + self.margin + SEARCH_M
         lo, hi = o.bounds  # type: ignore[union-attr]
         near = np.all((np.maximum(a, b) + reach[:, None] >= lo) & (np.minimum(a, b) - reach[:, None] <= hi), axis=1)

@@ -459,3 +459,23 @@ def test_self_collision_keeps_a_hand_out_of_the_thigh(tmp_path):
     write_markers(tmp_path / "pulled.trc", pulled)
     assert main(["ik", str(tmp_path / "pulled.trc"), "--model", "human", "-o", str(tmp_path / "p.mot"),
                  "--quiet", "--self-collision"]) == 0
+
+
+def test_a_forearm_pulled_across_a_table_edge_stays_on_the_fast_path():
+    """The reach under a table: the forearm's capsule is held on the table top while its markers
+    pull it across. Each full step along the linearised contact lifts the held rows off the top
+    (the contact's curvature: the Maratos effect of SQP) and used to be rejected until the frame
+    went to IPOPT (3 of these 40 frames); the second-order correction puts the rows back, and
+    every frame converges on the fast path, clear of the table."""
+    from problems import contact
+
+    spec = next(p for p in contact.PROBLEMS if p.name == "contact-reach-table")
+    problem = spec.load(40)
+    reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+    result = reconstructor.run(problem.trajectories)
+    in_contact = [r for r in result.records if "contact" in r.flags]
+    assert len(in_contact) >= 10
+    assert not [r.frame for r in result.records if "fallback" in r.flags]
+    assert all(r.success for r in result.records)
+    worst = min(reconstructor.contacts.clearances(q).min() for q in result.q)
+    assert worst >= -1e-8  # m: no penetration (the margin is 0)

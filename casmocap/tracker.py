@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from casmocap.collision import Environment
 from casmocap.errors import MarkerError
 from casmocap.hierarchy import Hierarchy
 from casmocap.ik.gauss_newton import GaussNewtonSettings
@@ -62,6 +63,8 @@ class Tracker:
         method: ``gauss-newton`` (the fast path, default) or ``ipopt``.
         gauss_newton: settings of the fast path (e.g. ``codegen=True`` for compiled functions).
         rate_hz: frame rate, for the times in the records [Hz].
+        environment: obstacles to keep the body out of (see :mod:`casmocap.collision`): the
+            frame's clearance, contacts and flags are in ``result.record``.
     """
 
     def __init__(
@@ -74,8 +77,9 @@ class Tracker:
         gauss_newton: GaussNewtonSettings | None = None,
         settings: IpoptSettings | None = None,
         rate_hz: float = 100.0,
+        environment: Environment | None = None,
     ):
-        self._driver = TrialReconstructor(model, hierarchy, settings, method, gauss_newton)
+        self._driver = TrialReconstructor(model, hierarchy, settings, method, gauss_newton, environment)
         self.model = model
         self.hierarchy = self._driver.hierarchy
         self.marker_names: tuple[str, ...] = self.hierarchy.marker_names()

@@ -62,3 +62,20 @@ def test_time_budget_cuts_a_frame_short_and_the_stream_goes_on(model, trial):
     later = Tracker(model, budget_ms=1e4)
     later.reset(tracker._state.q_good)
     assert later.update(stream[1]).success
+
+
+def test_tracker_with_an_environment_replays_the_batch_solve_and_keeps_the_body_out():
+    """A stream of reaches into a wall: the tracker keeps the hand out as the batch solve does,
+    frame for frame, and each result's record carries the contact columns."""
+    from problems import contact
+
+    spec = next(p for p in contact.PROBLEMS if p.name == "contact-wall-push")
+    problem = spec.load(30)
+    batch = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment).run(problem.trajectories)
+    tracker = Tracker(problem.model, problem.hierarchy, environment=problem.environment)
+    stream = problem.trajectories.select(tracker.marker_names).positions
+    results = [tracker.update(positions) for positions in stream]
+    np.testing.assert_array_equal(np.array([r.q for r in results]), batch.q)
+    assert [r.flags for r in results] == [r.flags for r in batch.records]
+    assert any("contact" in r.flags for r in results)
+    assert min(r.record.contact.min_clearance_mm for r in results) >= -1e-5

@@ -479,3 +479,89 @@ def test_a_forearm_pulled_across_a_table_edge_stays_on_the_fast_path():
     assert all(r.success for r in result.records)
     worst = min(reconstructor.contacts.clearances(q).min() for q in result.q)
     assert worst >= -1e-8  # m: no penetration (the margin is 0)
+
+
+def test_closest_features_of_a_box_and_its_mesh_agree_face_edge_vertex():
+    """Segments beside a face, across an edge and off a corner of a box: the analytic box and
+    the same box as a 12-triangle mesh (whose face diagonals are no features) find the same kind
+    of feature, the same feature point and direction, and the feature's distance is the exact
+    clearance."""
+    from casmocap.collision.scene import LINE, PLANE, POINT
+
+    rot = trimesh.transformations.rotation_matrix(0.4, [0, 1, 1])[:3, :3]
+    box = Box("box", np.array([0.2, 0.1, -0.1]), np.array([0.4, 0.3, 0.2]), rot)
+    mesh = MeshObstacle("mbox", _box_mesh(box.center, box.size, rot))
+    h = box.size / 2
+    local = [  # (a, b) in the box's frame
+        ([0.05, 0.3, -0.02], [-0.05, 0.3, 0.04]),  # above the +y face
+        ([0.1, 0.25, -0.3], [0.1, 0.35, 0.3]),  # over the +y face, rising along z: nearest the (+y, -z) edge
+        ([-0.1, 0.3, 0.2], [0.05, 0.3, 0.2]),  # along x above and beyond the (+y, +z) edge
+        ([0.3, 0.25, 0.2], [0.5, 0.4, 0.3]),  # off the (+x, +y, +z) corner
+    ]
+    a = np.array([p for p, _ in local]) @ rot.T + box.center
+    b = np.array([q for _, q in local]) @ rot.T + box.center
+    fb, fm = box.segment_features(a, b), mesh.segment_features(a, b, 2.0)
+    np.testing.assert_allclose(fm.sd, fb.sd, atol=1e-12)
+    np.testing.assert_array_equal(fm.kind, fb.kind)
+    np.testing.assert_array_equal(fb.kind, [PLANE, LINE, LINE, POINT])
+    for i in range(len(a)):
+        if fb.kind[i] == PLANE:
+            continue
+        np.testing.assert_allclose(fm.y[i], fb.y[i], atol=1e-12)
+        if fb.kind[i] == LINE:
+            assert abs(abs(fm.u[i] @ fb.u[i]) - 1.0) < 1e-12  # the same edge, either way along it
+            # the edge is one of the box's: its direction is a box axis, its point on two faces
+            assert np.max(np.abs(rot.T @ fb.u[i])) == pytest.approx(1.0)
+            on = np.abs(np.abs(rot.T @ (fb.y[i] - box.center)) - h) < 1e-12
+            assert on.sum() == 2
+        else:
+            on = np.abs(np.abs(rot.T @ (fb.y[i] - box.center)) - h) < 1e-12
+            assert on.sum() == 3
+
+
+def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
+    """A box ridge beside the right forearm: the pair's rows, taken at a posture, give the exact
+    clearance there (NumPy's copy and the CasADi rows alike), and the edge contact's row (the
+    distance between the core's line and the edge's line) stays exact as the arm moves round the
+    edge, not only to first order as a separating plane of fixed normal would."""
+    from casmocap.collision.scene import LINE
+
+    model = human()
+    q0 = model.default_q()
+    kin = Kinematics(model)
+    probe = Contacts(model, Environment(Scene((Sphere("far", np.array([0.0, 50.0, 0.0]), 1.0),))), kin)
+    a, b = probe.proxy_ends(q0)
+    k = int(np.argmax(a[:, 2] + b[:, 2]))  # the proxy farthest to the right (+z)
+    mid = (a[k] + b[k]) / 2
+    edge = mid + (probe.radii[k] + 0.03) * np.array([0.0, 0.0, 1.0])
+    n1, n2 = np.array([0.0, 1.0, -1.0]) / np.sqrt(2), np.array([0.0, -1.0, -1.0]) / np.sqrt(2)
+    rotation = np.column_stack([[1.0, 0.0, 0.0], n2, n1])  # faces +n2, +n1 meet at the ridge
+    size = np.array([0.6, 0.1, 0.1])
+    box = Box("ridge", edge - n2 * size[1] / 2 - n1 * size[2] / 2, size, rotation)
+    contacts = Contacts(model, Environment(Scene((box,))), kin)
+    (lin,) = [c for c in contacts.inequalities() if c.n_params]
+    params, _ = lin.relinearise(q0, None)
+    _, features = contacts._features(*contacts.proxy_ends(q0), box)
+    assert features.kind[k] == LINE
+    exact = contacts.clearances(q0)
+    assert exact[k] == pytest.approx(0.03, abs=2e-3)
+    seen = contacts._seen(*contacts.proxy_ends(q0), params)
+    near = np.isfinite(features.sd) & (features.sd < 1.0)
+    np.testing.assert_allclose(seen[near], exact[near], atol=1e-12)
+    qs, ps = ca.SX.sym("q", model.n_q), ca.SX.sym("p", params.size)
+    rows = np.asarray(ca.Function("rows", [qs, ps], [lin.build(kin, qs, ps)])(q0, params)).ravel()
+    firsts = np.cumsum([0] + [1 if p.is_sphere else 2 for p in contacts.proxies])[:-1]
+    np.testing.assert_allclose(rows[firsts[k]], seen[k], atol=1e-12)
+    rng = np.random.default_rng(3)
+    tried = 0
+    for _ in range(8):
+        q = q0 + rng.normal(0.0, 0.02, model.n_q)
+        ends = contacts.proxy_ends(q)
+        _, fq = contacts._features(*ends, box)
+        if fq.kind[k] != LINE:
+            continue
+        tried += 1
+        moved = contacts.clearances(q)[k]
+        assert abs(moved - exact[k]) > 1e-4  # the arm did move relative to the edge
+        assert contacts._seen(*ends, params)[k] == pytest.approx(moved, abs=1e-12)
+    assert tried >= 4

@@ -4,15 +4,21 @@ Two kinds of rows enter level 0 (every level of the hierarchy keeps them):
 
 - **analytic** (half-spaces, spheres): the exact clearance as a CasADi expression of q (for a
   half-space one row per end of the capsule: a linear function is smallest at an end);
-- **linearised** (boxes, capsules, meshes): per proxy-obstacle pair, the separating plane of their
-  closest features at a posture, ``n . x - d`` with ``n`` the outward normal at the obstacle's
-  closest point, one row per end of the proxy. The plane is a per-frame parameter of a NLP
-  built once (:class:`casmocap.hierarchy.Inequality` with ``relinearise``); after each solve it
-  is taken again at the solution, and the frame is solved again until the clearances the solver
-  saw agree with the exact ones there (:data:`SETTLE_TOL_M`). At the plane's own posture the row
-  equals the exact clearance (for a convex obstacle the plane through the closest points separates
-  the segment from the obstacle, so the segment's smallest distance to it is reached at the same
-  point); away from it, for a convex obstacle, it never over-estimates the clearance.
+- **re-taken** (boxes, capsules, meshes): per proxy-obstacle pair, rows built from the closest
+  features of the two at a posture (per-frame parameters of a NLP built once:
+  :class:`casmocap.hierarchy.Inequality` with ``relinearise``). Against a face, the plane of the
+  face through the closest point, one row per end of the proxy's core (a linear function is
+  smallest at an end); against an edge or a vertex, the exact distance between the core (or its
+  end) and that feature (the distance between two lines, from a line to a point, between two
+  points). After each solve the features are taken again at the solution, and the frame is
+  solved again until the clearances the rows give agree with the exact ones there
+  (:data:`SETTLE_TOL_M`). At their own posture the rows equal the exact clearance; the face's
+  plane never over-estimates it for a convex obstacle; an edge's or vertex's distance stays exact
+  while the closest points stay on those features (a plane of fixed normal there would hold the
+  core back from the edge's rounded side and settle over many re-takes). Where the core went
+  into the obstacle beside the feature it was held off (into a face next to the edge), the pair
+  is held by the separating plane for the rest of the frame's re-takes, unless a face is then its
+  closest feature.
 
 A broad phase takes each pair's plane only where the proxy is within :data:`SEARCH_M` of the
 obstacle's bounding box; a pair farther away gets a parked plane (a row that is always satisfied
@@ -31,7 +37,16 @@ from numpy.typing import NDArray
 
 from casmocap.collision.geometry import closest_segment_segment
 from casmocap.collision.proxies import Proxy, proxies_for
-from casmocap.collision.scene import HalfSpace, MeshObstacle, Obstacle, Scene, Sphere
+from casmocap.collision.scene import (
+    LINE,
+    PLANE,
+    Features,
+    HalfSpace,
+    MeshObstacle,
+    Obstacle,
+    Scene,
+    Sphere,
+)
 from casmocap.errors import HierarchyError, ModelError, UnitsError
 from casmocap.hierarchy import Hierarchy, Inequality
 from casmocap.kinematics import Kinematics
@@ -50,6 +65,8 @@ CONTACT_M = 1e-4
 #: a pair deeper than this below the margin after the rounds: ``infeasible_contact`` [m]
 INFEASIBLE_M = 1e-5
 _PARK = 1e3
+#: parameters of one linearised row (see :meth:`Contacts._linearised_rows`)
+ROW_PARAMS = 14
 
 
 @dataclass(frozen=True)
@@ -143,7 +160,7 @@ class Contacts:
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
         self._ends_jac_fn: ca.Function | None = None  # built when a Jacobian method first asks
         self._last_clearances: tuple[bytes, NDArray] | None = None
-        self._closest_memo: list[tuple[tuple[int, bytes, bytes], tuple[NDArray, ...]]] = []
+        self._closest_memo: list[tuple[tuple[int, bytes, bytes], tuple[NDArray, Features]]] = []
         self.self_pairs = self._self_pairs(environment.self_collision)
         self.self_pair_names = tuple(f"{self.proxies[i].name}@{self.proxies[j].name}" for i, j in self.self_pairs)
 
@@ -196,7 +213,7 @@ class Contacts:
         if self.linearised:
             out.append(Inequality(
                 "non_penetration_linearised", self._linearised_rows, self.margin,
-                n_params=4 * len(self._lin_pairs), relinearise=self.relinearise,
+                n_params=2 * ROW_PARAMS * len(self._lin_pairs), relinearise=self.relinearise,
             ))
         if self.self_pairs:
             out.append(Inequality(
@@ -268,15 +285,46 @@ class Contacts:
         return ca.vertcat(*rows)
 
     def _linearised_rows(self, kin: Kinematics, q: ca.SX, params: ca.SX) -> ca.SX:
+        """Two rows per pair (one for a sphere proxy): the clearance of the proxy's core from the
+        obstacle's closest feature, by the expression exact for that pair of features.
+        Parameters per row (:data:`ROW_PARAMS`): ``[s, y (3), u (3), w (5), offset, planes]``
+        (``planes``, not in the expression: the pair is held by planes for the rest of the frame,
+        see :meth:`relinearise`); with
+        ``e = a + s (b - a)`` a point of the core, ``d = b - a`` its direction, ``v = e - y``, the
+        row is ``sum_k w_k f_k - radius - offset`` over:
+
+        - ``u . v``: e beyond the plane through y of normal u (a face: one row per end);
+        - ``|v - (u . v) u|``: e from the line through y along u (an end of the core at an edge);
+        - ``|v|``: e from the point y (an end of the core at a vertex);
+        - ``|(a - y) . (d x u)| / |d x u|``: the core's line from the edge's line (the inside of
+          the core at the inside of an edge: exact while the closest points stay inside both);
+        - ``|(y - a) x d| / |d|``: the core's line from the point y (the inside of the core at a
+          vertex).
+        """
         points = self._proxy_points(kin, q)
         rows = []
+        eps = 1e-24
         for k, (i, _) in enumerate(self._lin_pairs):
-            n, d = params[4 * k: 4 * k + 3], params[4 * k + 3]
             a, b = points[i]
-            r = self.proxies[i].radius
-            rows.append(ca.dot(n, a) - d - r)
-            if not self.proxies[i].is_sphere:
-                rows.append(ca.dot(n, b) - d - r)
+            d = b - a
+            for row in range(1 if self.proxies[i].is_sphere else 2):
+                base = ROW_PARAMS * (2 * k + row)
+                s_, y, u = params[base], params[base + 1: base + 4], params[base + 4: base + 7]
+                w = params[base + 7: base + 12]
+                offset = params[base + 12]
+                v = a + s_ * d - y
+                uv = ca.dot(u, v)
+                vv = ca.dot(v, v)
+                du = ca.cross(d, u)
+                ay = a - y
+                terms = [
+                    uv,
+                    ca.sqrt(ca.fmax(vv - uv**2, 0.0) + eps),
+                    ca.sqrt(vv + eps),
+                    ca.sqrt(ca.dot(ay, du) ** 2 + eps) / ca.sqrt(ca.dot(du, du) + eps),
+                    ca.sqrt(ca.sumsqr(ca.cross(ay, d)) + eps) / ca.sqrt(ca.dot(d, d) + eps),
+                ]
+                rows.append(sum(w[m] * terms[m] for m in range(5)) - self.proxies[i].radius - offset)
         return ca.vertcat(*rows)
 
     # -- numeric ----------------------------------------------------------------------------------
@@ -285,55 +333,73 @@ class Contacts:
         ends = np.asarray(self._ends_fn(np.asarray(q, dtype=float))).T
         return ends[0::2], ends[1::2]
 
-    def _closest(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """(near, core signed distance, point, normal) of every proxy against a linearised obstacle
-        (the last few postures' kept: a frame asks at its start and at its solution for both the
-        planes and the clearances)."""
+    def _features(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
+        """(near, closest features) of every proxy against a linearised obstacle (the features of
+        a proxy not near it are not computed: ``sd`` inf). The last few postures' are kept: a
+        frame asks at its start and at its solution for both the rows and the clearances."""
         key = (id(o), a.tobytes(), b.tobytes())
-        for k, value in self._closest_memo:
+        for k, (near, f) in self._closest_memo:
             if k == key:
-                return tuple(x.copy() for x in value)  # type: ignore[return-value]
-        value = self._closest_uncached(a, b, o)
-        self._closest_memo = [(key, value), *self._closest_memo[: 2 * len(self.linearised) - 1]]
-        return tuple(x.copy() for x in value)  # type: ignore[return-value]
+                return near.copy(), Features(*(x.copy() for x in f))
+        near, f = self._features_uncached(a, b, o)
+        self._closest_memo = [(key, (near, f)), *self._closest_memo[: 2 * len(self.linearised) - 1]]
+        return near.copy(), Features(*(x.copy() for x in f))
 
-    def _closest_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    def _features_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
         reach = self.radii + self.margin + SEARCH_M
         lo, hi = o.bounds  # type: ignore[union-attr]
         near = np.all((np.maximum(a, b) + reach[:, None] >= lo) & (np.minimum(a, b) - reach[:, None] <= hi), axis=1)
         n = len(a)
-        sd, point, normal = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
-        idx = np.flatnonzero(near)
-        if idx.size:
-            if isinstance(o, MeshObstacle):
-                s, pt, nm = o.segment_closest(a[idx], b[idx], reach[idx])
-            else:
-                s, pt, nm = o.segment_closest(a[idx], b[idx])  # type: ignore[union-attr]
-            sd[idx], point[idx], normal[idx] = s, pt, nm
+        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
+                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
         if isinstance(o, MeshObstacle) and (~near).any():
             # a proxy wholly inside a large mesh is not near its surface: catch it
             far = np.flatnonzero(~near)
-            inside = o.inside(a[far])
-            for i in far[inside]:
-                s, pt, nm = o.segment_closest(a[i:i + 1], b[i:i + 1], reach[i:i + 1])
-                near[i], sd[i], point[i], normal[i] = True, s[0], pt[0], nm[0]
-        return near, sd, point, normal
+            near[far[o.inside(a[far])]] = True
+        idx = np.flatnonzero(near)
+        if idx.size:
+            if isinstance(o, MeshObstacle):
+                f = o.segment_features(a[idx], b[idx], reach[idx])
+            else:
+                f = o.segment_features(a[idx], b[idx])  # type: ignore[union-attr]
+            for mine, theirs in zip(out, f):
+                mine[idx] = theirs
+        return near, out
+
+    def _closest(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(near, core signed distance, point, normal) of every proxy against a linearised obstacle."""
+        near, f = self._features(a, b, o)
+        return near, f.sd, f.p, f.normal
 
     def relinearise(self, q: NDArray, p_old: NDArray | None) -> tuple[NDArray, bool]:
-        """The separating planes at posture q, and whether ``p_old`` agreed with them there."""
+        """The rows' features at posture q (see :meth:`_linearised_rows`), and whether ``p_old``
+        agreed with them there. A face holds both ends of the core on its side of the face's
+        plane (exact: a linear function is smallest at an end). An edge or a vertex holds the
+        core by its exact distance from that feature (a plane of fixed normal there would hold the
+        core back from the edge's rounded side, each re-take moving it only part of the way: a
+        contact sliding round an edge would settle slowly, if at all)."""
         a, b = self.proxy_ends(q)
-        params = np.zeros(4 * len(self._lin_pairs))
+        table = np.zeros((2 * len(self._lin_pairs), ROW_PARAMS))
+        table[:, 7], table[:, 12] = 1.0, -_PARK  # parked: a plane of zero normal, a kilometre off
         exact = np.full(len(self._lin_pairs), np.inf)
+        ab = b - a
+        length2 = np.einsum("ij,ij->i", ab, ab)
+        old = None if p_old is None else p_old.reshape(-1, ROW_PARAMS)
         for j, o in enumerate(self.linearised):
-            near, sd, point, normal = self._closest(a, b, o)
-            for i in range(len(self.proxies)):
-                k = i * len(self.linearised) + j
-                if near[i] and np.isfinite(sd[i]):
-                    params[4 * k: 4 * k + 3] = normal[i]
-                    params[4 * k + 3] = normal[i] @ point[i] - sd[i]
-                    exact[k] = sd[i] - self.radii[i]
-                else:
-                    params[4 * k + 3] = -_PARK
+            near, f = self._features(a, b, o)
+            t = np.clip(np.einsum("ij,ij->i", f.p - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
+            for i in np.flatnonzero(near & np.isfinite(f.sd)):
+                k = int(i) * len(self.linearised) + j
+                exact[k] = f.sd[i] - self.radii[i]
+                # an exact feature distance holds the core off that feature only: where the core
+                # went into the obstacle beside it (into a face next to the edge it was held off),
+                # the pair is held by the conservative plane for the rest of the frame's re-takes
+                # (a face is held by its own plane anyway)
+                planes = old is not None and f.kind[i] != PLANE and (
+                    bool(old[2 * k, 13]) or (old[2 * k, 7] == 0.0 and exact[k] < self.margin - SETTLE_TOL_M)
+                )
+                table[2 * k: 2 * k + 2] = _feature_rows(f, int(i), float(t[i]), ab[i], bool(self.proxies[i].is_sphere), planes)
+        params = table.ravel()
         if p_old is None:
             return params, False
         seen = self._seen(a, b, p_old)
@@ -342,12 +408,29 @@ class Contacts:
         return params, settled
 
     def _seen(self, a: NDArray, b: NDArray, params: NDArray) -> NDArray:
-        """Per linearised pair, the clearance its rows give at ends a, b [m]."""
-        out = np.empty(len(self._lin_pairs))
-        for k, (i, _) in enumerate(self._lin_pairs):
-            n, d = params[4 * k: 4 * k + 3], params[4 * k + 3]
-            out[k] = min(n @ a[i], n @ b[i]) - d - self.radii[i]
-        return out
+        """Per linearised pair, the clearance its rows give at ends a, b [m] (the smaller row;
+        NumPy's copy of :meth:`_linearised_rows`)."""
+        table = params.reshape(-1, ROW_PARAMS)
+        i = np.repeat([i for i, _ in self._lin_pairs], 2)
+        s_, y, u, w, offset = table[:, 0], table[:, 1:4], table[:, 4:7], table[:, 7:12], table[:, 12]
+        aa, d = a[i], b[i] - a[i]
+        v = aa + s_[:, None] * d - y
+        uv = np.einsum("ij,ij->i", u, v)
+        vv = np.einsum("ij,ij->i", v, v)
+        du = np.cross(d, u)
+        ay = aa - y
+        eps = 1e-24
+        terms = np.stack([
+            uv,
+            np.sqrt(np.maximum(vv - uv**2, 0.0) + eps),
+            np.sqrt(vv + eps),
+            np.sqrt(np.einsum("ij,ij->i", ay, du) ** 2 + eps) / np.sqrt(np.einsum("ij,ij->i", du, du) + eps),
+            np.sqrt(np.sum(np.cross(ay, d) ** 2, axis=1) + eps) / np.sqrt(np.einsum("ij,ij->i", d, d) + eps),
+        ], axis=1)
+        rows = np.einsum("ij,ij->i", w, terms) - self.radii[i] - offset
+        sphere = np.repeat([self.proxies[i].is_sphere for i, _ in self._lin_pairs], 2)
+        rows[1::2] = np.where(sphere[1::2], np.inf, rows[1::2])
+        return np.minimum(rows[0::2], rows[1::2])
 
     def closest_features(self, q: NDArray, band: float) -> list[tuple[int, float, float, NDArray]]:
         """The pairs whose clearance at posture q is below ``margin + band`` [m], each as
@@ -495,6 +578,44 @@ class Contacts:
             inside = tuple(np.asarray(marker_names)[visible][self.scene.contains(markers[visible])])
         return ContactReport(float(clear.min()) * 1e3 if clear.size else float("inf"), contacts, inside,
                              float(max(errors)) * 1e3, infeasible)
+
+
+#: an edge within this angle of the core's direction is held by the plane rows instead: the
+#: distance between two nearly parallel lines is ill-conditioned [rad]
+_PARALLEL_RAD = 0.1
+#: a closest point within this fraction of the core's length of its end counts as at the end
+_END_T = 1e-9
+
+
+def _feature_rows(f: Features, i: int, t: float, d: NDArray, sphere: bool, planes: bool = False) -> NDArray:
+    """The two rows (2, :data:`ROW_PARAMS`) of proxy i's pair from its closest features (the
+    separating plane's whatever the feature where ``planes``)."""
+    out = np.zeros((2, ROW_PARAMS))
+    out[:, 12] = -_PARK
+    out[:, 7] = 1.0
+    out[:, 13] = float(planes)
+    at_end = sphere or t <= _END_T or t >= 1.0 - _END_T
+    s_end = 0.0 if (sphere or t <= 0.5) else 1.0
+    length = float(np.linalg.norm(d))
+    kind = PLANE if planes else int(f.kind[i])
+    if kind == LINE and not at_end:
+        sin = float(np.linalg.norm(np.cross(d, f.u[i]))) / max(length, 1e-300)
+        if sin < np.sin(_PARALLEL_RAD):
+            kind = PLANE  # nearly parallel to the edge: the plane of the contact holds both ends
+    if kind == PLANE:
+        out[0, :7] = [0.0, *f.y[i], *f.normal[i]]
+        out[1, :7] = [1.0, *f.y[i], *f.normal[i]]
+        out[:, 7:13] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        return out
+    weights = np.zeros(5)
+    if kind == LINE:
+        weights[1 if at_end else 3] = 1.0
+    else:  # POINT
+        weights[2 if at_end else 4] = 1.0
+    out[0, :7] = [s_end if at_end else 0.0, *f.y[i], *f.u[i]]
+    out[0, 7:12] = weights
+    out[0, 12] = f.offset[i]
+    return out
 
 
 def with_environment(

@@ -39,7 +39,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -58,6 +58,10 @@ _KINDS = ("plane", "sphere", "box", "capsule", "mesh")
 #: penetration depth of a segment into a mesh is taken at this many points along it (only
 #: while the segment is inside: clear of the mesh the distance is exact)
 _DEPTH_SAMPLES = 33
+#: faces meeting at less than this angle are coplanar: their edge is no feature of its own [rad]
+_FLAT_RAD = 1e-4
+#: a barycentric coordinate below this is zero: the point lies on the opposite edge
+_BARY_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -117,10 +121,42 @@ class Sphere:
         return 2.0 * self.radius
 
 
+#: kinds of closest obstacle feature (:class:`Features`)
+PLANE, LINE, POINT = 0, 1, 2
+#: a segment whose core is this close to an obstacle (or inside it) is held by the separating
+#: plane, whatever its closest feature: the direction to an edge or vertex is ill-defined there [m]
+PLANE_BELOW_M = 1e-3
+
+
+class Features(NamedTuple):
+    """The closest features of segments (n of them) and an obstacle.
+
+    ``sd``, ``p``, ``normal``: as :meth:`_Linearised.segment_closest`. ``kind``: per segment, what
+    the obstacle's closest point lies on: :data:`PLANE` (a face, or any feature where the segment
+    is within :data:`PLANE_BELOW_M` or inside), :data:`LINE` (an edge, or a capsule's axis) or
+    :data:`POINT` (a vertex, or an end of a capsule's axis). ``y``: a point of that feature (the
+    closest surface point for a plane; on the edge's line, or the vertex, otherwise), ``u``: the
+    plane's normal or the edge's unit direction (zero for a point), ``offset``: what the distance
+    to the feature exceeds the signed distance by (a capsule obstacle's radius, else 0).
+    """
+
+    sd: NDArray[np.float64]
+    p: NDArray[np.float64]
+    normal: NDArray[np.float64]
+    kind: NDArray[np.intp]
+    y: NDArray[np.float64]
+    u: NDArray[np.float64]
+    offset: NDArray[np.float64]
+
+
+def _plane_features(sd: NDArray, p: NDArray, normal: NDArray) -> Features:
+    n = len(sd)
+    return Features(sd, p, normal, np.full(n, PLANE), p - sd[:, None] * normal, normal.copy(), np.zeros(n))
+
+
 class _Linearised:
-    """An obstacle whose clearance enters the NLP through the separating plane of the closest
-    features (re-taken at each solution until the contact settles; see
-    :mod:`casmocap.collision.constraints`)."""
+    """An obstacle whose clearance enters the NLP through its closest features, re-taken at each
+    solution until the contact settles (see :mod:`casmocap.collision.constraints`)."""
 
     name: str
 
@@ -142,6 +178,10 @@ class _Linearised:
 
     def segment_distance(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
         return self.segment_closest(a, b)[0]
+
+    def segment_features(self, a: NDArray, b: NDArray) -> Features:
+        """The closest features of segments a-b (n, 3): see :class:`Features`."""
+        return _plane_features(*self.segment_closest(a, b))
 
 
 def _normals(p: NDArray, y: NDArray, sd: NDArray, fallback: NDArray) -> NDArray:
@@ -254,6 +294,30 @@ class Box(_Convex):
             value[clear], t[clear] = cand[r, j], cand_t[r, j]
         return value, t
 
+    def segment_features(self, a: NDArray, b: NDArray) -> Features:
+        """Where a segment's closest point lies outside the box across one of its faces' planes,
+        the feature is that face; across two, the edge between them; across three, the vertex."""
+        sd, p, normal = self.segment_closest(a, b)
+        out = _plane_features(sd, p, normal)
+        x = self._local(p)
+        h = self.size / 2
+        beyond = np.abs(x) > h
+        count = beyond.sum(axis=1)
+        clear = sd > PLANE_BELOW_M
+        corner = np.clip(x, -h, h) @ self.rotation.T + self.center
+        line = clear & (count == 2)
+        if line.any():
+            axis = np.argmin(beyond[line], axis=1)  # the one coordinate within the box
+            out.kind[line] = LINE
+            out.y[line] = corner[line]
+            out.u[line] = self.rotation.T[axis]
+        point = clear & (count == 3)
+        if point.any():
+            out.kind[point] = POINT
+            out.y[point] = corner[point]
+            out.u[point] = 0.0
+        return out
+
     def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:
         x = self._local(points)
         h = self.size / 2
@@ -289,6 +353,27 @@ class CapsuleObstacle(_Convex):
     def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
         x = np.atleast_2d(np.asarray(points, dtype=float))
         return np.linalg.norm(x - self._axis(x), axis=1) - self.radius
+
+    def segment_features(self, a: NDArray, b: NDArray) -> Features:
+        """The feature is the capsule's axis (a line, offset by the radius) where the closest
+        point of the axis is inside it, else the end of the axis (a point)."""
+        n = len(a)
+        _, s_axis, p, c = closest_segment_segment(a, b, np.broadcast_to(self.a, (n, 3)), np.broadcast_to(self.b, (n, 3)))
+        core = np.linalg.norm(p - c, axis=1)
+        sd = core - self.radius
+        y, normal = self._closest_surface(p)
+        normal = _normals(p, y, sd, normal)
+        out = _plane_features(sd, p, normal)
+        clear = core > PLANE_BELOW_M
+        length = float(np.linalg.norm(self.b - self.a))
+        interior = clear & (s_axis > 0.0) & (s_axis < 1.0) & (length > 0)
+        ends = clear & ~interior
+        out.kind[interior], out.kind[ends] = LINE, POINT
+        out.y[clear] = c[clear]
+        out.u[interior] = (self.b - self.a) / max(length, 1e-300)
+        out.u[ends] = 0.0
+        out.offset[clear] = self.radius
+        return out
 
     def _segment_minimum(self, a: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
         """Exact: the distance between the segment and the capsule's axis, minus its radius."""
@@ -345,6 +430,24 @@ class MeshObstacle(_Linearised):
         _, dist, _ = trimesh.proximity.closest_point(self.mesh, x)
         return np.where(self.inside(x), -1.0, 1.0) * np.asarray(dist, dtype=float)
 
+    @cached_property
+    def _sharp_edges(self) -> frozenset[tuple[int, int]]:
+        """Edges (sorted vertex pairs) whose two faces meet at an angle (not coplanar)."""
+        edges = np.sort(np.asarray(self.mesh.face_adjacency_edges), axis=1)
+        angles = np.asarray(self.mesh.face_adjacency_angles)
+        return frozenset(map(tuple, edges[angles > _FLAT_RAD].tolist()))
+
+    @cached_property
+    def _sharp_vertices(self) -> NDArray[np.bool_]:
+        """Vertices whose faces are not all coplanar."""
+        normals = np.asarray(self.mesh.face_normals)
+        out = np.zeros(len(self.mesh.vertices), dtype=bool)
+        for v, faces in enumerate(np.asarray(self.mesh.vertex_faces)):
+            f = faces[faces >= 0]
+            if f.size:
+                out[v] = bool(np.any(normals[f] @ normals[f[0]] < np.cos(_FLAT_RAD)))
+        return out
+
     def segment_closest(
         self, a: NDArray, b: NDArray, search: float | NDArray = 0.1
     ) -> tuple[NDArray, NDArray, NDArray]:
@@ -352,7 +455,17 @@ class MeshObstacle(_Linearised):
         than ``search`` [m] (per segment or one value) from every triangle get the lower bound
         ``search`` (outside) without a closest point. Inside, the depth is that of the deepest of
         33 points along the segment."""
+        f = self.segment_features(a, b, search)
+        return f.sd, f.p, f.normal
+
+    def segment_features(self, a: NDArray, b: NDArray, search: float | NDArray = 0.1) -> Features:  # type: ignore[override]
+        """As :meth:`segment_closest`, with the features: the closest point of the mesh on the
+        inside of a triangle is on a face; on an edge between two faces at an angle, on that edge
+        (a line); on a vertex where faces meet at an angle, on that vertex; an edge or vertex
+        among coplanar faces is part of their face."""
         n = len(a)
+        closest_tri = np.full(n, -1)
+        closest_y = np.zeros((n, 3))
         search = np.broadcast_to(np.asarray(search, dtype=float), (n,))
         sd = np.array(search, dtype=float)
         p = (a + b) / 2
@@ -384,6 +497,7 @@ class MeshObstacle(_Linearised):
                     continue
                 sd[i], p[i] = best_d[k], best_p[k]
                 normal[i] = (best_p[k] - best_y[k]) / best_d[k]
+                closest_tri[i], closest_y[i] = ti[first][k], best_y[k]
             found = np.zeros(n, dtype=bool)
             found[has] = True
         else:
@@ -402,7 +516,21 @@ class MeshObstacle(_Linearised):
                 v = closest[k] - pts[k] if signed[k] < 0 else pts[k] - closest[k]
                 length = float(np.linalg.norm(v))
                 normal[i] = v / length if length > 1e-12 else self.mesh.face_normals[face[k]]
-        return sd, p, normal
+        out = _plane_features(sd, p, normal)
+        sharp = np.flatnonzero((closest_tri >= 0) & (sd > PLANE_BELOW_M))
+        if sharp.size:
+            faces = np.asarray(self.mesh.faces)[closest_tri[sharp]]
+            bary = trimesh.triangles.points_to_barycentric(tri[closest_tri[sharp]], closest_y[sharp])
+            on = bary > _BARY_EPS  # the triangle's vertices the point depends on
+            verts = np.asarray(self.mesh.vertices, dtype=float)
+            for k, m in enumerate(sharp):
+                used = faces[k][on[k]]
+                if used.size == 2 and tuple(sorted(used.tolist())) in self._sharp_edges:
+                    d = verts[used[1]] - verts[used[0]]
+                    out.kind[m], out.y[m], out.u[m] = LINE, closest_y[m], d / np.linalg.norm(d)
+                elif used.size == 1 and self._sharp_vertices[used[0]]:
+                    out.kind[m], out.y[m], out.u[m] = POINT, verts[used[0]], 0.0
+        return out
 
 
 Obstacle = HalfSpace | Sphere | Box | CapsuleObstacle | MeshObstacle

@@ -550,8 +550,8 @@ def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
     np.testing.assert_allclose(seen[near], exact[near], atol=1e-12)
     qs, ps = ca.SX.sym("q", model.n_q), ca.SX.sym("p", params.size)
     rows = np.asarray(ca.Function("rows", [qs, ps], [lin.build(kin, qs, ps)])(q0, params)).ravel()
-    firsts = np.cumsum([0] + [1 if p.is_sphere else 2 for p in contacts.proxies])[:-1]
-    np.testing.assert_allclose(rows[firsts[k]], seen[k], atol=1e-12)
+    per_pair = np.split(rows, np.cumsum([2 if p.is_sphere else 3 for p in contacts.proxies])[:-1])
+    np.testing.assert_allclose([g.min() for g in per_pair], seen, atol=1e-12)
     rng = np.random.default_rng(3)
     tried = 0
     for _ in range(8):

@@ -65,8 +65,8 @@ CONTACT_M = 1e-4
 #: a pair deeper than this below the margin after the rounds: ``infeasible_contact`` [m]
 INFEASIBLE_M = 1e-5
 _PARK = 1e3
-#: parameters of one linearised row (see :meth:`Contacts._linearised_rows`)
-ROW_PARAMS = 14
+#: parameters of one linearised pair (see :meth:`Contacts._linearised_rows`)
+PAIR_PARAMS = 19
 
 
 @dataclass(frozen=True)
@@ -213,7 +213,7 @@ class Contacts:
         if self.linearised:
             out.append(Inequality(
                 "non_penetration_linearised", self._linearised_rows, self.margin,
-                n_params=2 * ROW_PARAMS * len(self._lin_pairs), relinearise=self.relinearise,
+                n_params=PAIR_PARAMS * len(self._lin_pairs), relinearise=self.relinearise,
             ))
         if self.self_pairs:
             out.append(Inequality(
@@ -285,46 +285,48 @@ class Contacts:
         return ca.vertcat(*rows)
 
     def _linearised_rows(self, kin: Kinematics, q: ca.SX, params: ca.SX) -> ca.SX:
-        """Two rows per pair (one for a sphere proxy): the clearance of the proxy's core from the
-        obstacle's closest feature, by the expression exact for that pair of features.
-        Parameters per row (:data:`ROW_PARAMS`): ``[s, y (3), u (3), w (5), offset, planes]``
-        (``planes``, not in the expression: the pair is held by planes for the rest of the frame,
-        see :meth:`relinearise`); with
-        ``e = a + s (b - a)`` a point of the core, ``d = b - a`` its direction, ``v = e - y``, the
-        row is ``sum_k w_k f_k - radius - offset`` over:
+        """Per pair, the clearance of the proxy's core from the obstacle's closest feature, by the
+        expression exact for that pair of features: a face's plane at each end of the core (one
+        row each; a sphere has one end), and one row for an edge or a vertex. Parameters per pair
+        (:data:`PAIR_PARAMS`): ``[y (3), n (3), plane_offset, s, z (3), u (3), w (3),
+        feature_offset, planes]``. With ``e`` an end of the core, the plane rows are
+        ``n . (e - y) - radius - plane_offset``. With ``d = b - a`` the core's direction,
+        ``x = a + s d`` one of its points and ``v = x - z``, the feature row is
+        ``sum_k w_k f_k - radius - feature_offset`` over:
 
-        - ``u . v``: e beyond the plane through y of normal u (a face: one row per end);
-        - ``|v - (u . v) u|``: e from the line through y along u (an end of the core at an edge);
-        - ``|v|``: e from the point y (an end of the core at a vertex);
-        - ``|(a - y) . (d x u)| / |d x u|``: the core's line from the edge's line (the inside of
+        - ``|v - (u . v) u|``: x from the line through z along u (an end of the core at an edge),
+          or from the point z (u = 0: an end at a vertex);
+        - ``|(a - z) . (d x u)| / |d x u|``: the core's line from the edge's line (the inside of
           the core at the inside of an edge: exact while the closest points stay inside both);
-        - ``|(y - a) x d| / |d|``: the core's line from the point y (the inside of the core at a
+        - ``|(z - a) x d| / |d|``: the core's line from the point z (the inside of the core at a
           vertex).
+
+        Offsets of a kilometre park rows that are not in use; ``planes`` is not in the rows (see
+        :meth:`relinearise`).
         """
         points = self._proxy_points(kin, q)
         rows = []
         eps = 1e-24
         for k, (i, _) in enumerate(self._lin_pairs):
             a, b = points[i]
+            r = self.proxies[i].radius
+            base = PAIR_PARAMS * k
+            y, n, plane_offset = params[base: base + 3], params[base + 3: base + 6], params[base + 6]
+            s_, z, u = params[base + 7], params[base + 8: base + 11], params[base + 11: base + 14]
+            w, feature_offset = params[base + 14: base + 17], params[base + 17]
+            for e in (a,) if self.proxies[i].is_sphere else (a, b):
+                rows.append(ca.dot(n, e - y) - r - plane_offset)
             d = b - a
-            for row in range(1 if self.proxies[i].is_sphere else 2):
-                base = ROW_PARAMS * (2 * k + row)
-                s_, y, u = params[base], params[base + 1: base + 4], params[base + 4: base + 7]
-                w = params[base + 7: base + 12]
-                offset = params[base + 12]
-                v = a + s_ * d - y
-                uv = ca.dot(u, v)
-                vv = ca.dot(v, v)
-                du = ca.cross(d, u)
-                ay = a - y
-                terms = [
-                    uv,
-                    ca.sqrt(ca.fmax(vv - uv**2, 0.0) + eps),
-                    ca.sqrt(vv + eps),
-                    ca.sqrt(ca.dot(ay, du) ** 2 + eps) / ca.sqrt(ca.dot(du, du) + eps),
-                    ca.sqrt(ca.sumsqr(ca.cross(ay, d)) + eps) / ca.sqrt(ca.dot(d, d) + eps),
-                ]
-                rows.append(sum(w[m] * terms[m] for m in range(5)) - self.proxies[i].radius - offset)
+            v = a + s_ * d - z
+            uv = ca.dot(u, v)
+            az = a - z
+            du = ca.cross(d, u)
+            terms = [
+                ca.sqrt(ca.fmax(ca.dot(v, v) - uv**2, 0.0) + eps),
+                ca.sqrt(ca.dot(az, du) ** 2 + eps) / ca.sqrt(ca.dot(du, du) + eps),
+                ca.sqrt(ca.sumsqr(ca.cross(az, d)) + eps) / ca.sqrt(ca.dot(d, d) + eps),
+            ]
+            rows.append(w[0] * terms[0] + w[1] * terms[1] + w[2] * terms[2] - r - feature_offset)
         return ca.vertcat(*rows)
 
     # -- numeric ----------------------------------------------------------------------------------
@@ -379,12 +381,12 @@ class Contacts:
         core back from the edge's rounded side, each re-take moving it only part of the way: a
         contact sliding round an edge would settle slowly, if at all)."""
         a, b = self.proxy_ends(q)
-        table = np.zeros((2 * len(self._lin_pairs), ROW_PARAMS))
-        table[:, 7], table[:, 12] = 1.0, -_PARK  # parked: a plane of zero normal, a kilometre off
+        table = np.zeros((len(self._lin_pairs), PAIR_PARAMS))
+        table[:, 6], table[:, 17] = -_PARK, -_PARK  # parked: every row a kilometre off
         exact = np.full(len(self._lin_pairs), np.inf)
         ab = b - a
         length2 = np.einsum("ij,ij->i", ab, ab)
-        old = None if p_old is None else p_old.reshape(-1, ROW_PARAMS)
+        old = None if p_old is None else p_old.reshape(-1, PAIR_PARAMS)
         for j, o in enumerate(self.linearised):
             near, f = self._features(a, b, o)
             t = np.clip(np.einsum("ij,ij->i", f.p - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
@@ -396,9 +398,9 @@ class Contacts:
                 # the pair is held by the conservative plane for the rest of the frame's re-takes
                 # (a face is held by its own plane anyway)
                 planes = old is not None and f.kind[i] != PLANE and (
-                    bool(old[2 * k, 13]) or (old[2 * k, 7] == 0.0 and exact[k] < self.margin - SETTLE_TOL_M)
+                    bool(old[k, 18]) or (old[k, 17] > -_PARK and exact[k] < self.margin - SETTLE_TOL_M)
                 )
-                table[2 * k: 2 * k + 2] = _feature_rows(f, int(i), float(t[i]), ab[i], bool(self.proxies[i].is_sphere), planes)
+                table[k] = _pair_params(f, int(i), float(t[i]), ab[i], bool(self.proxies[i].is_sphere), planes)
         params = table.ravel()
         if p_old is None:
             return params, False
@@ -408,29 +410,30 @@ class Contacts:
         return params, settled
 
     def _seen(self, a: NDArray, b: NDArray, params: NDArray) -> NDArray:
-        """Per linearised pair, the clearance its rows give at ends a, b [m] (the smaller row;
+        """Per linearised pair, the clearance its rows give at ends a, b [m] (the smallest row;
         NumPy's copy of :meth:`_linearised_rows`)."""
-        table = params.reshape(-1, ROW_PARAMS)
-        i = np.repeat([i for i, _ in self._lin_pairs], 2)
-        s_, y, u, w, offset = table[:, 0], table[:, 1:4], table[:, 4:7], table[:, 7:12], table[:, 12]
-        aa, d = a[i], b[i] - a[i]
-        v = aa + s_[:, None] * d - y
+        table = params.reshape(-1, PAIR_PARAMS)
+        i = np.array([i for i, _ in self._lin_pairs], dtype=int)
+        r = self.radii[i]
+        y, n, plane_offset = table[:, 0:3], table[:, 3:6], table[:, 6]
+        s_, z, u, w, feature_offset = table[:, 7], table[:, 8:11], table[:, 11:14], table[:, 14:17], table[:, 17]
+        aa, bb = a[i], b[i]
+        sphere = np.array([self.proxies[j].is_sphere for j in i], dtype=bool)
+        plane_a = np.einsum("ij,ij->i", n, aa - y) - r - plane_offset
+        plane_b = np.where(sphere, np.inf, np.einsum("ij,ij->i", n, bb - y) - r - plane_offset)
+        d = bb - aa
+        v = aa + s_[:, None] * d - z
         uv = np.einsum("ij,ij->i", u, v)
-        vv = np.einsum("ij,ij->i", v, v)
+        az = aa - z
         du = np.cross(d, u)
-        ay = aa - y
         eps = 1e-24
         terms = np.stack([
-            uv,
-            np.sqrt(np.maximum(vv - uv**2, 0.0) + eps),
-            np.sqrt(vv + eps),
-            np.sqrt(np.einsum("ij,ij->i", ay, du) ** 2 + eps) / np.sqrt(np.einsum("ij,ij->i", du, du) + eps),
-            np.sqrt(np.sum(np.cross(ay, d) ** 2, axis=1) + eps) / np.sqrt(np.einsum("ij,ij->i", d, d) + eps),
+            np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - uv**2, 0.0) + eps),
+            np.sqrt(np.einsum("ij,ij->i", az, du) ** 2 + eps) / np.sqrt(np.einsum("ij,ij->i", du, du) + eps),
+            np.sqrt(np.sum(np.cross(az, d) ** 2, axis=1) + eps) / np.sqrt(np.einsum("ij,ij->i", d, d) + eps),
         ], axis=1)
-        rows = np.einsum("ij,ij->i", w, terms) - self.radii[i] - offset
-        sphere = np.repeat([self.proxies[i].is_sphere for i, _ in self._lin_pairs], 2)
-        rows[1::2] = np.where(sphere[1::2], np.inf, rows[1::2])
-        return np.minimum(rows[0::2], rows[1::2])
+        feature = np.einsum("ij,ij->i", w, terms) - r - feature_offset
+        return np.minimum(np.minimum(plane_a, plane_b), feature)
 
     def closest_features(self, q: NDArray, band: float) -> list[tuple[int, float, float, NDArray]]:
         """The pairs whose clearance at posture q is below ``margin + band`` [m], each as
@@ -587,34 +590,31 @@ _PARALLEL_RAD = 0.1
 _END_T = 1e-9
 
 
-def _feature_rows(f: Features, i: int, t: float, d: NDArray, sphere: bool, planes: bool = False) -> NDArray:
-    """The two rows (2, :data:`ROW_PARAMS`) of proxy i's pair from its closest features (the
-    separating plane's whatever the feature where ``planes``)."""
-    out = np.zeros((2, ROW_PARAMS))
-    out[:, 12] = -_PARK
-    out[:, 7] = 1.0
-    out[:, 13] = float(planes)
+def _pair_params(f: Features, i: int, t: float, d: NDArray, sphere: bool, planes: bool = False) -> NDArray:
+    """The parameters (:data:`PAIR_PARAMS`,) of proxy i's pair from its closest features (the
+    separating plane whatever the feature where ``planes``)."""
+    out = np.zeros(PAIR_PARAMS)
+    out[6], out[17], out[18] = -_PARK, -_PARK, float(planes)
     at_end = sphere or t <= _END_T or t >= 1.0 - _END_T
-    s_end = 0.0 if (sphere or t <= 0.5) else 1.0
-    length = float(np.linalg.norm(d))
     kind = PLANE if planes else int(f.kind[i])
     if kind == LINE and not at_end:
-        sin = float(np.linalg.norm(np.cross(d, f.u[i]))) / max(length, 1e-300)
+        sin = float(np.linalg.norm(np.cross(d, f.u[i]))) / max(float(np.linalg.norm(d)), 1e-300)
         if sin < np.sin(_PARALLEL_RAD):
             kind = PLANE  # nearly parallel to the edge: the plane of the contact holds both ends
     if kind == PLANE:
-        out[0, :7] = [0.0, *f.y[i], *f.normal[i]]
-        out[1, :7] = [1.0, *f.y[i], *f.normal[i]]
-        out[:, 7:13] = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        out[0:3], out[3:6], out[6] = f.y[i], f.normal[i], 0.0
         return out
-    weights = np.zeros(5)
-    if kind == LINE:
-        weights[1 if at_end else 3] = 1.0
-    else:  # POINT
-        weights[2 if at_end else 4] = 1.0
-    out[0, :7] = [s_end if at_end else 0.0, *f.y[i], *f.u[i]]
-    out[0, 7:12] = weights
-    out[0, 12] = f.offset[i]
+    out[7] = (0.0 if (sphere or t <= 0.5) else 1.0) if at_end else 0.0
+    out[8:11] = f.y[i]
+    out[17] = f.offset[i]
+    if at_end:  # from the core's end: to the edge's line (u its direction) or the vertex (u = 0)
+        out[11:14] = f.u[i] if kind == LINE else 0.0
+        out[14] = 1.0
+    elif kind == LINE:
+        out[11:14] = f.u[i]
+        out[15] = 1.0
+    else:
+        out[16] = 1.0
     return out
 
 

@@ -1,0 +1,21 @@
+"""Subject calibration: scaling a generic model to a subject."""
+
+from casmocap.calibration.scaling import (
+    MeasurementFactor,
+    PairMeasure,
+    ScaleFactors,
+    frame_range,
+    measurement_factors,
+    merge_markers,
+    scale_factors,
+)
+
+__all__ = [
+    "MeasurementFactor",
+    "PairMeasure",
+    "ScaleFactors",
+    "frame_range",
+    "measurement_factors",
+    "merge_markers",
+    "scale_factors",
+]

@@ -1,0 +1,180 @@
+"""Measurement-based segment scaling, as OpenSim's ScaleTool does it.
+
+For each applied measurement, each marker pair's experimental distance, averaged over the frames
+of the time range, is divided by the pair's distance on the generic model at its default posture;
+the measurement's factor is the mean over its pairs, and it is set on the listed axes of the listed
+bodies. Manual scales copy their factors. The steps run in the setup's ``scaling_order``; a body no
+step names keeps 1. (The rules and the frame range are OpenSim 4.6's: ``ModelScaler::processModel``,
+``computeMeasurementScaleFactor``, ``takeExperimentalMarkerMeasurement`` and
+``MarkerData::findFrameRange``, opensim-core.)
+
+Where OpenSim gives up on a measurement silently (a marker absent from the model or the data: a
+warning in its log), casmocap keeps the reason: :attr:`MeasurementFactor.dropped`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from casmocap.io.opensim_scale import ModelScalerSetup
+from casmocap.kinematics import Kinematics
+from casmocap.model.elements import Marker
+from casmocap.model.model import Model
+from casmocap.motion import MarkerTrajectories
+
+
+@dataclass(frozen=True)
+class PairMeasure:
+    """One marker pair of a measurement [m]."""
+
+    first: str
+    second: str
+    model_length: float
+    experimental_length: float
+    frames: int
+
+    @property
+    def ratio(self) -> float:
+        return self.experimental_length / self.model_length
+
+
+@dataclass(frozen=True)
+class MeasurementFactor:
+    """A measurement's scale factor, or why it was dropped (``factor`` NaN)."""
+
+    name: str
+    factor: float
+    pairs: tuple[PairMeasure, ...] = ()
+    dropped: str = ""
+
+
+@dataclass(frozen=True)
+class ScaleFactors:
+    """Per-body scale factors (X, Y, Z) and how they were obtained."""
+
+    bodies: dict[str, NDArray[np.float64]]
+    measurements: tuple[MeasurementFactor, ...] = field(default=())
+    frames: tuple[int, int] = (0, 0)
+    #: what was ignored, one line each (a body the model lacks: OpenSim ignores it silently)
+    notes: tuple[str, ...] = ()
+
+    @property
+    def dropped(self) -> tuple[MeasurementFactor, ...]:
+        return tuple(m for m in self.measurements if m.dropped)
+
+
+def merge_markers(model: Model, markers: tuple[Marker, ...]) -> Model:
+    """``model`` with ``markers`` added, replacing its markers of the same names (as OpenSim's
+    ``Model::updateMarkerSet`` does with a setup's marker set file)."""
+    by_name = {m.name: m for m in model.markers}
+    extra = []
+    for m in markers:
+        if m.name in by_name:
+            by_name[m.name] = m
+        else:
+            extra.append(m)
+    return model.with_markers([*by_name.values(), *extra])
+
+
+def frame_range(times: NDArray[np.float64], start: float, end: float) -> tuple[int, int]:
+    """First and last frame (inclusive) of the time range, as OpenSim picks them: the last frame at
+    or before ``start`` (else the first frame), then the first frame at or after ``end`` (else the
+    last)."""
+    n = len(times)
+    first = 0
+    before = np.flatnonzero(times <= start)
+    if before.size:
+        first = int(before[-1])
+    after = np.flatnonzero(times[first:] >= end)
+    last = first + int(after[0]) if after.size else n - 1
+    return first, last
+
+
+def measurement_factors(
+    model: Model, markers: MarkerTrajectories, scaler: ModelScalerSetup, kin: Kinematics | None = None
+) -> tuple[tuple[MeasurementFactor, ...], tuple[int, int]]:
+    """The factor of every measurement of ``scaler`` (applied or not: an unapplied one is dropped
+    with that reason), from the generic ``model``'s markers at its default posture and the
+    experimental ``markers`` over ``scaler.time_range``."""
+    kin = kin or Kinematics(model)
+    model_positions = dict(zip(model.marker_names, kin.markers(model.default_q())))
+    first, last = frame_range(markers.times, *scaler.time_range)
+    data = markers.positions[first: last + 1]
+    column = {name: i for i, name in enumerate(markers.names)}
+    out = []
+    for m in scaler.measurements:
+        if not m.apply:
+            out.append(MeasurementFactor(m.name, float("nan"), dropped="not applied"))
+            continue
+        if not m.pairs:
+            out.append(MeasurementFactor(m.name, float("nan"), dropped="no marker pairs"))
+            continue
+        pairs: list[PairMeasure] = []
+        reason = ""
+        for pair in m.pairs:
+            missing_model = [n for n in (pair.first, pair.second) if n not in model_positions]
+            missing_data = [n for n in (pair.first, pair.second) if n not in column]
+            if missing_model:
+                reason = f"marker(s) {', '.join(missing_model)} not on model '{model.name}'"
+                break
+            if missing_data:
+                reason = f"marker(s) {', '.join(missing_data)} not in {markers.source or 'the marker data'}"
+                break
+            d = np.linalg.norm(data[:, column[pair.second]] - data[:, column[pair.first]], axis=1)
+            seen = np.isfinite(d)
+            if not seen.any():
+                reason = f"markers {pair.first} and {pair.second} never both visible in frames {first}-{last}"
+                break
+            model_length = float(np.linalg.norm(model_positions[pair.second] - model_positions[pair.first]))
+            if model_length <= 0:
+                reason = f"markers {pair.first} and {pair.second} coincide on model '{model.name}'"
+                break
+            pairs.append(PairMeasure(pair.first, pair.second, model_length, float(d[seen].mean()), int(seen.sum())))
+        if reason:
+            out.append(MeasurementFactor(m.name, float("nan"), tuple(pairs), reason))
+        else:
+            out.append(MeasurementFactor(m.name, float(np.mean([p.ratio for p in pairs])), tuple(pairs)))
+    return tuple(out), (first, last)
+
+
+def scale_factors(
+    model: Model, scaler: ModelScalerSetup, markers: MarkerTrajectories | None = None,
+    kin: Kinematics | None = None,
+) -> ScaleFactors:
+    """Per-body factors (X, Y, Z) after every step of ``scaler.scaling_order``.
+
+    A measurement or manual scale naming a body the model lacks is ignored, as OpenSim does, and
+    said in :attr:`ScaleFactors.notes`.
+
+    Raises:
+        ValueError: measurements are in the order but no marker data is given.
+    """
+    bodies = {b.name: np.ones(3) for b in model.bodies}
+    measured: tuple[MeasurementFactor, ...] = ()
+    frames = (0, 0)
+    notes: list[str] = []
+    for step in scaler.scaling_order:
+        if step == "measurements":
+            if markers is None:
+                raise ValueError("the scaling order has 'measurements' but no marker file is given")
+            measured, frames = measurement_factors(model, markers, scaler, kin)
+            for m, factor in zip(scaler.measurements, measured):
+                if factor.dropped:
+                    continue
+                for body, axes in m.bodies:
+                    if body not in bodies:
+                        notes.append(f"measurement '{m.name}': body '{body}' is not in model '{model.name}' (ignored)")
+                        continue
+                    bodies[body][list(axes)] = factor.factor
+        elif step == "manualScale":
+            for s in scaler.manual:
+                if not s.apply:
+                    continue
+                if s.body not in bodies:
+                    notes.append(f"manual scale: body '{s.body}' is not in model '{model.name}' (ignored)")
+                    continue
+                bodies[s.body] = np.array(s.factors, dtype=float)
+    return ScaleFactors(bodies, measured, frames, tuple(dict.fromkeys(notes)))

@@ -1,0 +1,122 @@
+"""Subject calibration: OpenSim Scale setups read, and measurement-based scale factors.
+
+The Gait2354 example ships OpenSim's own output of its Scale setup (``subject01_scaleSet_applied.xml``,
+written by the ScaleTool): casmocap's factors from the same setup, model and static trial must
+match it to the six digits it is printed with.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from casmocap.calibration import frame_range, merge_markers, scale_factors
+from casmocap.errors import FileFormatError, ModelError
+from casmocap.io import read_markers
+from casmocap.io.opensim_scale import read_marker_set, read_scale_set, read_scale_setup
+from casmocap.model.osim import load_osim
+from casmocap.motion import MarkerTrajectories
+
+
+@pytest.fixture(scope="module")
+def gait2354(data_dir):
+    setup = read_scale_setup(data_dir / "osim-gait2354-walk" / "subject01_Setup_Scale.xml")
+    generic = load_osim(setup.model_file)
+    model = merge_markers(generic, read_marker_set(setup.marker_set_file, generic))
+    return setup, generic, model
+
+
+def test_scale_setup_is_read_with_paths_from_its_folder(gait2354, data_dir):
+    setup, generic, model = gait2354
+    folder = data_dir / "osim-gait2354-walk"
+    assert setup.name == "subject01" and setup.mass == pytest.approx(72.6) and setup.height == pytest.approx(1803.4)
+    assert setup.model_file == (folder / "gait2354_simbody.osim").resolve()
+    assert setup.scaler.scaling_order == ("measurements", "manualScale")
+    assert setup.scaler.marker_file == (folder / "subject01_static.trc").resolve()
+    assert setup.scaler.time_range == (1.0, 2.0)
+    names = [m.name for m in setup.scaler.measurements]
+    assert names[:2] == ["torso", "pelvis"]
+    thigh = setup.scaler.measurements[names.index("thigh")]
+    assert [(p.first, p.second) for p in thigh.pairs] == [("R.ASIS", "R.Knee.Lat"), ("L.ASIS", "L.Knee.Lat")]
+    assert dict(thigh.bodies)["femur_r"] == (0, 1, 2)
+    assert {s.body for s in setup.scaler.manual} == {"femur_r", "femur_l", "tibia_r", "tibia_l"}
+    assert setup.placer.apply and setup.placer.marker_file == (folder / "subject01_static.trc").resolve()
+    weights = {t.name: t.weight for t in setup.placer.marker_tasks}
+    assert weights["R.ASIS"] == 1000.0 and weights["Sternum"] == 1.0
+    # the generic model has no markers: the setup's marker set brings them
+    assert not generic.markers and len(model.markers) == 39
+    assert dict(zip(model.marker_names, (m.body for m in model.markers)))["Sternum"] == "torso"
+
+
+def test_measurement_scale_factors_equal_opensims_own_output(gait2354, data_dir):
+    setup, _, model = gait2354
+    factors = scale_factors(model, setup.scaler, read_markers(setup.scaler.marker_file))
+    reference = read_scale_set(data_dir / "osim-gait2354-walk" / "OutputReference" / "subject01_scaleSet_applied.xml")
+    compared = [b for b in reference if b in factors.bodies]
+    assert len(compared) == len(model.bodies)
+    for body in compared:
+        # OpenSim prints 6 significant digits
+        np.testing.assert_allclose(factors.bodies[body], reference[body], rtol=6e-6, err_msg=body)
+    # measurements first, then the manual scales of the thighs and shanks override them
+    thigh = next(m for m in factors.measurements if m.name == "thigh")
+    assert not np.allclose(thigh.factor, factors.bodies["femur_r"][0])
+    assert factors.bodies["femur_r"] == pytest.approx([1.14724] * 3)
+    # the measurement names a patella the model does not have: ignored, as OpenSim does, and said
+    assert any("patella_r" in note for note in factors.notes)
+    # each pair's factor is its mean experimental over its model distance, over frames 1-2 s at 60 Hz
+    assert factors.frames == (60, 120)
+    assert all(p.frames == 61 for m in factors.measurements for p in m.pairs)
+
+
+def test_frame_range_follows_opensim():
+    times = np.arange(10) / 10.0
+    assert frame_range(times, 0.25, 0.55) == (2, 6)  # last frame <= start, first frame >= end
+    assert frame_range(times, 0.3, 0.3) == (3, 3)
+    assert frame_range(times, -1.0, -1.0) == (0, 0)  # OpenSim's default: the first frame only
+    assert frame_range(times, 0.0, 5.0) == (0, 9)
+
+
+def test_measurements_with_missing_markers_are_dropped_with_the_reason(gait2354):
+    setup, _, model = gait2354
+    static = read_markers(setup.scaler.marker_file)
+    keep = [n for n in static.names if n != "Top.Head"]
+    partial = static.select(keep)
+    factors = scale_factors(model, setup.scaler, partial)
+    torso = next(m for m in factors.measurements if m.name == "torso")
+    assert np.isnan(torso.factor) and "Top.Head" in torso.dropped
+    assert factors.bodies["torso"] == pytest.approx([1.0, 1.0, 1.0])  # unscaled, as OpenSim leaves it
+    assert {m.name for m in factors.dropped} == {"torso"}
+    # a marker never visible in the range is dropped too
+    pos = static.positions.copy()
+    pos[:, static.names.index("R.ASIS")] = np.nan
+    hidden = MarkerTrajectories(static.names, static.times, pos)
+    pelvis = next(m for m in scale_factors(model, setup.scaler, hidden).measurements if m.name == "pelvis")
+    assert np.isnan(pelvis.factor) and "never both visible" in pelvis.dropped
+
+
+def test_bad_scale_setups_name_the_file_and_element(tmp_path, gait2354):
+    setup, generic, _ = gait2354
+    text = setup.source.read_text()
+    bad_step = tmp_path / "step.xml"
+    bad_step.write_text(text.replace("measurements manualScale", "measurements guesswork"))
+    with pytest.raises(FileFormatError, match="guesswork"):
+        read_scale_setup(bad_step)
+    bad_axes = tmp_path / "axes.xml"
+    bad_axes.write_text(text.replace("<axes> X Y Z </axes>", "<axes> X Q </axes>", 1))
+    with pytest.raises(FileFormatError, match="axes"):
+        read_scale_setup(bad_axes)
+    bad_pair = tmp_path / "pair.xml"
+    bad_pair.write_text(text.replace("<markers> R.ASIS L.ASIS </markers>", "<markers> R.ASIS </markers>", 1))
+    with pytest.raises(FileFormatError, match="two markers"):
+        read_scale_setup(bad_pair)
+    not_scale = tmp_path / "ik.xml"
+    not_scale.write_text('<OpenSimDocument><InverseKinematicsTool name="x"/></OpenSimDocument>')
+    with pytest.raises(FileFormatError, match="ScaleTool"):
+        read_scale_setup(not_scale)
+    markers = tmp_path / "markers.xml"
+    markers.write_text(
+        '<OpenSimDocument><MarkerSet><objects><Marker name="Nose"><body>head</body>'
+        "<location>0 0 0</location></Marker></objects></MarkerSet></OpenSimDocument>"
+    )
+    with pytest.raises(ModelError, match="head"):
+        read_marker_set(markers, generic)

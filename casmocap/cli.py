@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from casmocap.errors import CasmocapError
+from casmocap.errors import CasmocapError, FileFormatError
 
 MARKER_SUFFIXES = {".trc", ".c3d"}
 
@@ -178,6 +178,59 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- scale-factors ----------------------------------------------------------------------------
+def _cmd_scale_factors(args: argparse.Namespace) -> int:
+    from casmocap.calibration import merge_markers, scale_factors
+    from casmocap.io import read_markers
+    from casmocap.io.opensim_scale import read_marker_set, read_scale_setup, write_scale_set
+    from casmocap.model.loading import load_model
+
+    setup = read_scale_setup(args.setup)
+    model_path = args.model or setup.model_file
+    if model_path is None:
+        raise FileFormatError(setup.source, "the setup names no model file: pass --model GENERIC.osim")
+    model = load_model(str(model_path))
+    if setup.marker_set_file is not None:
+        model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
+    marker_file = args.markers or setup.scaler.marker_file
+    needs_markers = "measurements" in setup.scaler.scaling_order
+    if needs_markers and marker_file is None:
+        raise FileFormatError(setup.source, "its measurements need a marker file: pass --markers STATIC.trc")
+    markers = read_markers(marker_file) if needs_markers and marker_file is not None else None
+    factors = scale_factors(model, setup.scaler, markers)
+    if args.output:
+        out = Path(args.output)
+        if out.suffix.lower() == ".json":
+            from casmocap.io.atomic import write_text_atomic
+
+            payload = {
+                "setup": str(setup.source),
+                "model": str(model_path),
+                "frames": list(factors.frames),
+                "bodies": {b: [float(x) for x in f] for b, f in factors.bodies.items()},
+                "measurements": [
+                    {"name": m.name, "factor": None if m.dropped else m.factor, "dropped": m.dropped,
+                     "pairs": [{"markers": [p.first, p.second], "model_m": p.model_length,
+                                "experimental_m": p.experimental_length, "frames": p.frames} for p in m.pairs]}
+                    for m in factors.measurements
+                ],
+                "notes": list(factors.notes),
+            }
+            write_text_atomic(out, json.dumps(payload, indent=1) + "\n")
+        else:
+            write_scale_set(out, factors.bodies)
+    if not args.quiet:
+        for m in factors.measurements:
+            print(f"measurement {m.name}: " + (f"dropped ({m.dropped})" if m.dropped else f"{m.factor:.6f}"))
+        for note in factors.notes:
+            print(f"note: {note}")
+        for body, f in factors.bodies.items():
+            print(f"{body}: {f[0]:.6f} {f[1]:.6f} {f[2]:.6f}")
+        if args.output:
+            print(f"wrote {args.output}")
+    return 0
+
+
 # -- demo -------------------------------------------------------------------------------------
 def _cmd_demo(args: argparse.Namespace) -> int:
     from casmocap.demo import run_demo
@@ -264,6 +317,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_ik)
+
+    p = sub.add_parser("scale-factors", help="segment scale factors of an OpenSim Scale setup (measurements, manual)")
+    p.add_argument("--setup", required=True, help="OpenSim ScaleTool setup XML")
+    p.add_argument("--model", help="generic model (default: the setup's)")
+    p.add_argument("--markers", help="marker file of the measurements (default: the setup's)")
+    p.add_argument("-o", "--output", help="write the factors: .xml (an OpenSim ScaleSet) or .json (with the measurements)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_scale_factors)
 
     sub.add_parser("compare", help="run problems x solvers, write tables and plots (see compare --help)")
 

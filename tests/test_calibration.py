@@ -120,3 +120,71 @@ def test_bad_scale_setups_name_the_file_and_element(tmp_path, gait2354):
     )
     with pytest.raises(ModelError, match="head"):
         read_marker_set(markers, generic)
+
+
+def test_casmocap_scale_factors_command_writes_an_opensim_scale_set(tmp_path, data_dir):
+    from casmocap.cli import main
+
+    folder = data_dir / "osim-gait2392-walk"
+    out = tmp_path / "factors.xml"
+    # the setup names gait2392_simbody.osim; the shared folder holds the same generic model under
+    # another name, passed on the command line as a user would
+    rc = main(["scale-factors", "--setup", str(folder / "subject01_Setup_Scale.xml"),
+               "--model", str(folder / "gait2392_thelen2003muscle.osim"), "-o", str(out), "--quiet"])
+    assert rc == 0
+    factors = read_scale_set(out)
+    assert factors["femur_r"] == pytest.approx([1.14724] * 3)  # the manual scale, applied last
+    assert factors["pelvis"] == pytest.approx([1.024577] * 3, abs=1e-6)
+    js = tmp_path / "factors.json"
+    assert main(["scale-factors", "--setup", str(folder / "subject01_Setup_Scale.xml"),
+                 "--model", str(folder / "gait2392_thelen2003muscle.osim"), "-o", str(js), "--quiet"]) == 0
+    import json
+
+    payload = json.loads(js.read_text())
+    assert {m["name"] for m in payload["measurements"]} == {"torso", "pelvis", "thigh", "shank", "foot"}
+    assert all(len(m["pairs"]) >= 1 and m["dropped"] == "" for m in payload["measurements"])
+    # without --model the setup's generic model is not there: a clear error naming the file
+    assert main(["scale-factors", "--setup", str(folder / "subject01_Setup_Scale.xml"), "--quiet"]) == 2
+
+
+_OPENSIM_SCALE = """
+import sys, opensim as osim
+setup, model, out = sys.argv[1:4]
+tool = osim.ScaleTool(setup)
+tool.getGenericModelMaker().setModelFileName(model)
+tool.getModelScaler().setOutputScaleFileName(out)
+tool.getModelScaler().setOutputModelFileName("")
+tool.getMarkerPlacer().setApply(False)
+tool.run()
+"""
+
+
+@pytest.mark.slow
+def test_scale_factors_equal_opensim_46_scaletool_on_gait2392(tmp_path, data_dir):
+    """The peer itself: OpenSim 4.6's ScaleTool run on the Gait2392 setup (in its own folder as
+    working directory, as the GUI does; output to a temporary folder) gives the factors casmocap
+    computes, to its 6 printed digits."""
+    import subprocess
+
+    from solvers.opensim_peer import find_opensim_python
+
+    python = find_opensim_python()
+    if python is None:
+        pytest.skip("no OpenSim 4.6 venv (see solvers.opensim_peer.ensure_opensim_env)")
+    folder = data_dir / "osim-gait2392-walk"
+    setup_path, generic = folder / "subject01_Setup_Scale.xml", folder / "gait2392_thelen2003muscle.osim"
+    work = tmp_path / "work"
+    work.mkdir()
+    # the setup's relative paths are resolved from its folder: copy it where OpenSim may write its log
+    for name in ("subject01_Setup_Scale.xml", "gait2392_Scale_MarkerSet.xml", "subject01_static.trc"):
+        (work / name).write_bytes((folder / name).read_bytes())
+    out = tmp_path / "opensim_scale_set.xml"
+    subprocess.run([str(python), "-c", _OPENSIM_SCALE, "subject01_Setup_Scale.xml", str(generic), str(out)],
+                   cwd=work, check=True, capture_output=True, timeout=600)
+    theirs = read_scale_set(out)
+    setup = read_scale_setup(setup_path)
+    model = load_osim(generic)
+    model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
+    ours = scale_factors(model, setup.scaler, read_markers(setup.scaler.marker_file))
+    for body, factors in ours.bodies.items():
+        np.testing.assert_allclose(factors, theirs[body], rtol=6e-6, err_msg=body)

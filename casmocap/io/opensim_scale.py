@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.io.atomic import write_text_atomic
 from casmocap.io.opensim_setup import IKCoordinateTask, IKMarkerTask, _path, _tasks
 from casmocap.model.elements import Marker
 from casmocap.model.model import Model
@@ -319,6 +320,22 @@ def read_scale_set(path: str | Path) -> dict[str, NDArray[np.float64]]:
     return out
 
 
+def write_scale_set(path: str | Path, bodies: dict[str, NDArray[np.float64]]) -> None:
+    """Write per-body factors (X, Y, Z) as an OpenSim ScaleSet file (what the ScaleTool writes as
+    its ``output_scale_file``), atomically."""
+    document = ET.Element("OpenSimDocument", Version="40000")
+    scale_set = ET.SubElement(document, "ScaleSet", name="ScaleSet")
+    objects = ET.SubElement(scale_set, "objects")
+    for body, factors in bodies.items():
+        scale = ET.SubElement(objects, "Scale")
+        ET.SubElement(scale, "scales").text = " ".join(f"{float(f):.12g}" for f in factors)
+        ET.SubElement(scale, "segment").text = body
+        ET.SubElement(scale, "apply").text = "true"
+    ET.SubElement(scale_set, "groups")
+    ET.indent(document, space="\t")
+    write_text_atomic(path, '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(document, encoding="unicode") + "\n")
+
+
 __all__ = [
     "ManualScale",
     "MarkerPair",
@@ -329,4 +346,5 @@ __all__ = [
     "read_marker_set",
     "read_scale_set",
     "read_scale_setup",
+    "write_scale_set",
 ]

@@ -565,3 +565,18 @@ def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
         assert abs(moved - exact[k]) > 1e-4  # the arm did move relative to the edge
         assert contacts._seen(*ends, params)[k] == pytest.approx(moved, abs=1e-12)
     assert tried >= 4
+
+
+def test_frames_in_parallel_with_an_environment_equal_the_sequential_solve():
+    """Chunks of a trial with obstacles, solved in two processes (each warm-started by an overlap),
+    give the sequential postures and flags: the contact rows' features travel with the chunks."""
+    from problems import contact
+
+    spec = next(p for p in contact.PROBLEMS if p.name == "contact-wall-push")
+    problem = spec.load(60)
+    reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+    sequential = reconstructor.run(problem.trajectories)
+    parallel = reconstructor.run(problem.trajectories, jobs=2)
+    assert np.degrees(np.abs(parallel.q - sequential.q)).max() <= 1e-6
+    assert [r.flags for r in parallel.records] == [r.flags for r in sequential.records]
+    assert any("contact" in r.flags for r in parallel.records)

@@ -10,10 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from casmocap.calibration import frame_range, merge_markers, scale_factors
+from casmocap.calibration import frame_range, merge_markers, scale_factors, scale_model
 from casmocap.errors import FileFormatError, ModelError
 from casmocap.io import read_markers
 from casmocap.io.opensim_scale import read_marker_set, read_scale_set, read_scale_setup
+from casmocap.kinematics import Kinematics
 from casmocap.model.osim import load_osim
 from casmocap.motion import MarkerTrajectories
 
@@ -149,11 +150,11 @@ def test_casmocap_scale_factors_command_writes_an_opensim_scale_set(tmp_path, da
 
 _OPENSIM_SCALE = """
 import sys, opensim as osim
-setup, model, out = sys.argv[1:4]
+setup, model, out, scaled = sys.argv[1:5]
 tool = osim.ScaleTool(setup)
 tool.getGenericModelMaker().setModelFileName(model)
 tool.getModelScaler().setOutputScaleFileName(out)
-tool.getModelScaler().setOutputModelFileName("")
+tool.getModelScaler().setOutputModelFileName(scaled)
 tool.getMarkerPlacer().setApply(False)
 tool.run()
 """
@@ -178,8 +179,8 @@ def test_scale_factors_equal_opensim_46_scaletool_on_gait2392(tmp_path, data_dir
     # the setup's relative paths are resolved from its folder: copy it where OpenSim may write its log
     for name in ("subject01_Setup_Scale.xml", "gait2392_Scale_MarkerSet.xml", "subject01_static.trc"):
         (work / name).write_bytes((folder / name).read_bytes())
-    out = tmp_path / "opensim_scale_set.xml"
-    subprocess.run([str(python), "-c", _OPENSIM_SCALE, "subject01_Setup_Scale.xml", str(generic), str(out)],
+    out, scaled = tmp_path / "opensim_scale_set.xml", tmp_path / "opensim_scaled.osim"
+    subprocess.run([str(python), "-c", _OPENSIM_SCALE, "subject01_Setup_Scale.xml", str(generic), str(out), str(scaled)],
                    cwd=work, check=True, capture_output=True, timeout=600)
     theirs = read_scale_set(out)
     setup = read_scale_setup(setup_path)
@@ -188,3 +189,53 @@ def test_scale_factors_equal_opensim_46_scaletool_on_gait2392(tmp_path, data_dir
     ours = scale_factors(model, setup.scaler, read_markers(setup.scaler.marker_file))
     for body, factors in ours.bodies.items():
         np.testing.assert_allclose(factors, theirs[body], rtol=6e-6, err_msg=body)
+    # the model OpenSim scaled (before marker placement), loaded by casmocap, against casmocap's
+    # own scaling of the generic model: every marker at random postures, the masses
+    mine = scale_model(model, ours.bodies, mass=setup.mass)
+    opensim_model = load_osim(scaled)
+    assert opensim_model.marker_names == mine.marker_names and opensim_model.q_names == mine.q_names
+    ka, kb = Kinematics(mine), Kinematics(opensim_model)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        q = mine.default_q() + rng.normal(0.0, 0.3, mine.n_q)
+        np.testing.assert_allclose(ka.markers(q), kb.markers(q), atol=1e-12)
+    np.testing.assert_allclose([b.mass for b in mine.bodies], [b.mass for b in opensim_model.bodies], rtol=1e-12)
+
+
+def test_scaled_model_has_the_joint_centres_and_masses_of_opensims_subject_model(gait2354, data_dir):
+    """The Gait2354 example's subject model (OpenSim's ScaleTool output, markers then placed):
+    casmocap's scaling of the generic model by the setup's factors puts every body where OpenSim's
+    does, at any posture (within what its 6-digit factors allow), with the same masses."""
+    setup, _, model = gait2354
+    factors = scale_factors(model, setup.scaler, read_markers(setup.scaler.marker_file))
+    mine = scale_model(model, factors.bodies, mass=setup.mass)
+    reference = load_osim(data_dir / "osim-gait2354-walk" / "OutputReference" / "subject01_simbody.osim")
+    ka, kb = Kinematics(mine), Kinematics(reference)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        q = mine.default_q() + rng.normal(0.0, 0.3, mine.n_q)
+        ours, theirs = ka.body_poses(q), kb.body_poses(q)
+        for body in ours:
+            np.testing.assert_allclose(ours[body].translation, theirs[body].translation, atol=1e-6, err_msg=body)
+    assert sum(b.mass for b in mine.bodies) == pytest.approx(setup.mass)
+    np.testing.assert_allclose([b.mass for b in mine.bodies], [b.mass for b in reference.bodies], rtol=1e-12)
+
+
+def test_uniform_scaling_scales_every_point_of_the_model(gait2354):
+    """Scaling every body by s scales every point of the model by s about the origin, at any
+    posture whose translational coordinates are scaled by s too (the knee's coupled translations
+    included): a property of the scaling, not of a reference."""
+    _, _, model = gait2354
+    s = 1.13
+    scaled = scale_model(model, {b.name: (s, s, s) for b in model.bodies})
+    translational = np.array([not c.is_rotational for c in model.coordinates if c.name in model.q_names])
+    ka, kb = Kinematics(model), Kinematics(scaled)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        q = model.default_q() + rng.normal(0.0, 0.3, model.n_q)
+        q_scaled = np.where(translational, q * s, q)
+        np.testing.assert_allclose(kb.markers(q_scaled), s * ka.markers(q), atol=1e-12)
+    with pytest.raises(ValueError, match="positive"):
+        scale_model(model, {"pelvis": (1.0, -1.0, 1.0)})
+    with pytest.raises(ValueError, match="mass"):
+        scale_model(model, {}, mass=0.0)

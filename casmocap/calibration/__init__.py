@@ -8,6 +8,7 @@ from casmocap.calibration.scaling import (
     measurement_factors,
     merge_markers,
     scale_factors,
+    scale_model,
 )
 
 __all__ = [
@@ -18,4 +19,5 @@ __all__ = [
     "measurement_factors",
     "merge_markers",
     "scale_factors",
+    "scale_model",
 ]

@@ -14,16 +14,19 @@ warning in its log), casmocap keeps the reason: :attr:`MeasurementFactor.dropped
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from casmocap.io.opensim_scale import ModelScalerSetup
 from casmocap.kinematics import Kinematics
-from casmocap.model.elements import Marker
+from casmocap.model.elements import GROUND, AxisKind, Marker
+from casmocap.model.functions import Linear, Scaled
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
+from casmocap.spatial import Transform
 
 
 @dataclass(frozen=True)
@@ -178,3 +181,80 @@ def scale_factors(
                     continue
                 bodies[s.body] = np.array(s.factors, dtype=float)
     return ScaleFactors(bodies, measured, frames, tuple(dict.fromkeys(notes)))
+
+
+def _is_identity(function: object) -> bool:
+    return function is None or (isinstance(function, Linear) and function.slope == 1.0 and function.intercept == 0.0)
+
+
+def scale_model(
+    model: Model,
+    factors: Mapping[str, ArrayLike],
+    *,
+    mass: float | None = None,
+    preserve_mass_distribution: bool = True,
+    name: str | None = None,
+) -> Model:
+    """``model`` with its bodies scaled by ``factors`` (body -> (X, Y, Z); bodies absent keep 1),
+    as OpenSim 4.6's ``Model::scale`` scales the kinematics:
+
+    - every point fixed in a body (its joint frames, markers, centre of mass, point-constraint
+      points, collision capsules) scales with that body's factors, component by component in the
+      body's frame;
+    - a translation of a joint's spatial transform that is a function of a coordinate (e.g. the
+      knee's coupled translations) or a constant is multiplied by ``|axis| . factors`` of the
+      joint's parent body (``SpatialTransform::scale``); a translation that is a degree of freedom
+      (identity function) is not;
+    - masses: kept in proportion where ``preserve_mass_distribution`` (else each scales with its
+      body's volume, the product of its factors), then all scaled together to ``mass`` [kg] when
+      given. Inertias scale with their body's mass only (their change of shape is not applied).
+
+    Rotations, coordinates, ranges and couplers are unchanged. An ellipsoid joint's radii are not
+    scaled (see :class:`casmocap.model.elements.Ellipsoid`).
+
+    Raises:
+        ValueError: a factor that is not three positive numbers, or ``mass`` <= 0.
+    """
+    s: dict[str, NDArray[np.float64]] = {GROUND: np.ones(3)}
+    for b in model.bodies:
+        value = np.asarray(factors.get(b.name, (1.0, 1.0, 1.0)), dtype=float).reshape(-1)
+        if value.shape != (3,) or not np.all(np.isfinite(value)) or not np.all(value > 0):
+            raise ValueError(f"scale factors of body '{b.name}' must be three positive numbers, got {value}")
+        s[b.name] = value
+    if mass is not None and not mass > 0:
+        raise ValueError(f"subject mass must be > 0, got {mass}")
+
+    def moved(transform: Transform, body: str) -> Transform:
+        return Transform(transform.rotation, transform.translation * s[body])
+
+    joints = []
+    for j in model.joints:
+        axes = []
+        for ax in j.axes:
+            if ax.kind is AxisKind.TRANSLATION and not _is_identity(ax.function):
+                factor = float(np.abs(ax.axis) @ s[j.parent])
+                inner = ax.function
+                assert inner is not None
+                function = Scaled(inner.inner, inner.scale * factor) if isinstance(inner, Scaled) else Scaled(inner, factor)
+                ax = replace(ax, function=function)
+            axes.append(ax)
+        joints.append(replace(j, axes=tuple(axes), frame_in_parent=moved(j.frame_in_parent, j.parent),
+                              frame_in_child=moved(j.frame_in_child, j.child)))
+    masses = np.array([b.mass * (1.0 if preserve_mass_distribution else float(np.prod(s[b.name]))) for b in model.bodies])
+    total = float(masses.sum())
+    if mass is not None and total > 0:
+        masses *= mass / total
+    bodies = []
+    for b, m in zip(model.bodies, masses):
+        ratio = m / b.mass if b.mass > 0 else 1.0
+        proxies = tuple(
+            replace(c, start=c.start * s[b.name], end=c.end * s[b.name], radius=c.radius * float(np.mean(s[b.name])))
+            for c in b.proxies
+        )
+        bodies.append(replace(b, mass=float(m), com=b.com * s[b.name],
+                              inertia=None if b.inertia is None else b.inertia * ratio, proxies=proxies))
+    markers = [replace(mk, offset=mk.offset * s[mk.body]) for mk in model.markers]
+    constraints = [replace(pc, point_in_body1=pc.point_in_body1 * s[pc.body1], point_in_body2=pc.point_in_body2 * s[pc.body2])
+                   for pc in model.point_constraints]
+    return replace(model, name=name or model.name, bodies=tuple(bodies), joints=tuple(joints), markers=tuple(markers),
+                   point_constraints=tuple(constraints))

@@ -12,7 +12,7 @@ weighted marker and coordinate tasks) plus level 0.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -29,7 +29,13 @@ from casmocap.hierarchy import (
 from casmocap.ik.gauss_newton import GaussNewtonSettings
 from casmocap.ik.lexicographic import IpoptSettings
 from casmocap.io import read_markers, write_motion
-from casmocap.io.opensim_setup import CoordinateValueType, IKSetup, read_ik_setup
+from casmocap.io.opensim_setup import (
+    CoordinateValueType,
+    IKCoordinateTask,
+    IKMarkerTask,
+    IKSetup,
+    read_ik_setup,
+)
 from casmocap.io.records import write_rows_csv
 from casmocap.model.loading import load_model
 from casmocap.model.model import Model
@@ -101,18 +107,28 @@ def hierarchy_from_setup(model: Model, setup: IKSetup) -> Hierarchy:
     Marker tasks for markers the model lacks are dropped (OpenSim does the same); coordinate tasks
     on coupled or unknown coordinates are dropped too.
     """
+    return hierarchy_from_tasks(model, setup.marker_tasks, setup.coordinate_tasks, setup.source)
+
+
+def hierarchy_from_tasks(
+    model: Model, marker_tasks: Sequence[IKMarkerTask], coordinate_tasks_in: Sequence[IKCoordinateTask],
+    source: Path | str, markers: Collection[str] | None = None,
+) -> Hierarchy:
+    """One level with the applied marker and coordinate tasks of an OpenSim task set (an IK setup's
+    or a scale setup's marker placer), restricted to the markers the model has (and ``markers``,
+    those of the data, when given)."""
     marker_weights = {
         task.name: float(task.weight)
-        for task in setup.marker_tasks
-        if task.apply and task.weight > 0 and task.name in model.marker_names
+        for task in marker_tasks
+        if task.apply and task.weight > 0 and task.name in model.marker_names and (markers is None or task.name in markers)
     }
     coordinate_tasks = []
-    for task in setup.coordinate_tasks:
+    for task in coordinate_tasks_in:
         if not (task.apply and task.weight > 0) or task.name not in model.q_names:
             continue
         if task.value_type is CoordinateValueType.FROM_FILE:
             raise CasmocapError(
-                f"{setup.source}: coordinate task '{task.name}' takes its values from a file, which "
+                f"{source}: coordinate task '{task.name}' takes its values from a file, which "
                 "is not supported yet; set value_type to default_value or manual_value"
             )
         value = task.value if task.value_type is CoordinateValueType.MANUAL_VALUE else None
@@ -120,7 +136,7 @@ def hierarchy_from_setup(model: Model, setup: IKSetup) -> Hierarchy:
             CoordinateTask(f"coordinate_{task.name}", task.name, value, float(task.weight))
         )
     if not marker_weights:
-        raise CasmocapError(f"{setup.source}: the IK setup applies no marker task that the model has")
+        raise CasmocapError(f"{source}: the task set applies no marker task that the model (and the data) have")
     return single_level(model, tuple(marker_weights), marker_weights, coordinate_tasks)
 
 

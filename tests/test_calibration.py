@@ -239,3 +239,120 @@ def test_uniform_scaling_scales_every_point_of_the_model(gait2354):
         scale_model(model, {"pelvis": (1.0, -1.0, 1.0)})
     with pytest.raises(ValueError, match="mass"):
         scale_model(model, {}, mass=0.0)
+
+
+def test_marker_placement_puts_the_markers_on_the_static_pose(gait2354):
+    """The scaled model posed by IK on the static trial: every moved marker coincides with the
+    averaged static frame at that pose; fixed markers stay; the pose keeps the setup's coordinate
+    tasks (subtalar and mtp at their defaults, lumbar extension at its manual 0, weight 1000)."""
+    from casmocap.calibration import place_markers
+
+    setup, _, model = gait2354
+    static = read_markers(setup.placer.marker_file)
+    scaled = scale_model(model, scale_factors(model, setup.scaler, static).bodies, mass=setup.mass)
+    fixed_name = scaled.markers[0].name
+    scaled = scaled.with_markers([m if m.name != fixed_name else type(m)(m.name, m.body, m.offset, fixed=True)
+                                  for m in scaled.markers])
+    placement = place_markers(scaled, static, setup.placer)
+    assert placement.frames == (60, 60)  # 1.00-1.01 s at 60 Hz: one frame
+    assert placement.solve.records[0].success
+    kin = Kinematics(placement.model)
+    at_pose = dict(zip(placement.model.marker_names, kin.markers(placement.q)))
+    frame = dict(zip(static.names, static.positions[60]))
+    assert set(placement.moved_mm) == {m.name for m in scaled.markers} - {fixed_name}
+    for name in placement.moved_mm:
+        np.testing.assert_allclose(at_pose[name], frame[name], atol=1e-9, err_msg=name)
+    assert placement.unmoved == {fixed_name: "fixed"}
+    original = {m.name: m.offset for m in scaled.markers}
+    np.testing.assert_array_equal(dict((m.name, m.offset) for m in placement.model.markers)[fixed_name], original[fixed_name])
+    q = dict(zip(scaled.q_names, placement.q))
+    for name in ("subtalar_angle_r", "mtp_angle_l", "lumbar_extension"):
+        assert abs(q[name]) < np.radians(2.0), name  # held near 0 by its weight-1000 task
+
+
+def test_a_static_trial_that_moves_too_much_is_refused_naming_the_markers(gait2354):
+    from dataclasses import replace
+
+    from casmocap.calibration import average_static_frames
+    from casmocap.errors import MarkerError
+
+    setup, _, _ = gait2354
+    static = read_markers(setup.placer.marker_file)
+    pos = static.positions.copy()
+    pos[:, static.names.index("R.Heel")] += np.linspace(0.0, 0.05, len(static.times))[:, None] * np.array([1.0, 0.0, 0.0])
+    moving = MarkerTrajectories(static.names, static.times, pos)
+    with pytest.raises(MarkerError, match=r"R\.Heel"):
+        average_static_frames(moving, (0.0, 4.0), 0.01)
+    mean, frames = average_static_frames(moving, (0.0, 4.0), -1.0)  # no bound: averaged
+    assert frames == (0, 240) and np.all(np.isfinite(mean))  # 0-4 s at 60 Hz
+    placer = replace(setup.placer, time_range=(0.0, 4.0), max_marker_movement=0.01)
+    from casmocap.calibration import place_markers
+
+    with pytest.raises(MarkerError, match="max_marker_movement"):
+        place_markers(gait2354[2], moving, placer)
+
+
+_OPENSIM_PLACE = """
+import sys, opensim as osim
+setup, model, placed, motion = sys.argv[1:5]
+tool = osim.ScaleTool(setup)
+tool.getGenericModelMaker().setModelFileName(model)
+tool.getModelScaler().setOutputModelFileName("")
+tool.getModelScaler().setOutputScaleFileName("")
+tool.getMarkerPlacer().setOutputModelFileName(placed)
+tool.getMarkerPlacer().setOutputMotionFileName(motion)
+tool.run()
+"""
+
+
+@pytest.mark.slow
+def test_marker_placement_beside_opensim_46_markerplacer(tmp_path, data_dir):
+    """OpenSim 4.6's ScaleTool with its MarkerPlacer on the Gait2354 setup, beside casmocap's
+    scaling and placement: the static poses agree within 1 deg, and casmocap's pose has the
+    lower IK objective of the two (judged on the same scaled model, which both compute alike)."""
+    import subprocess
+
+    from casmocap.calibration import average_static_frames, place_markers
+    from casmocap.io import read_motion
+    from solvers.opensim_peer import find_opensim_python
+
+    python = find_opensim_python()
+    if python is None:
+        pytest.skip("no OpenSim 4.6 venv (see solvers.opensim_peer.ensure_opensim_env)")
+    folder = data_dir / "osim-gait2354-walk"
+    work = tmp_path / "work"
+    work.mkdir()
+    for name in ("subject01_Setup_Scale.xml", "gait2354_Scale_MarkerSet.xml", "subject01_static.trc"):
+        (work / name).write_bytes((folder / name).read_bytes())
+    placed, motion = tmp_path / "placed.osim", tmp_path / "static.mot"
+    subprocess.run([str(python), "-c", _OPENSIM_PLACE, "subject01_Setup_Scale.xml", str(folder / "gait2354_simbody.osim"),
+                    str(placed), str(motion)], cwd=work, check=True, capture_output=True, timeout=600)
+    setup = read_scale_setup(folder / "subject01_Setup_Scale.xml")
+    generic = load_osim(setup.model_file)
+    model = merge_markers(generic, read_marker_set(setup.marker_set_file, generic))
+    static = read_markers(setup.placer.marker_file)
+    scaled = scale_model(model, scale_factors(model, setup.scaler, static).bodies, mass=setup.mass)
+    mine = place_markers(scaled, static, setup.placer)
+    table = read_motion(motion)
+    theirs = {n.split("/")[-2]: float(table.column(n)[0]) for n in table.names if n.endswith("/value")}
+    q_theirs = np.array([theirs[n] for n in scaled.q_names])
+    rotational = np.array([c.is_rotational for c in scaled.coordinates if c.name in scaled.q_names])
+    assert np.degrees(np.abs(mine.q - q_theirs)[rotational]).max() < 1.0
+    mean, _ = average_static_frames(static, setup.placer.time_range)
+    data = dict(zip(static.names, mean))
+    kin = Kinematics(scaled)
+    defaults = dict(zip(scaled.q_names, scaled.default_q()))
+
+    def objective(q):
+        pos = dict(zip(scaled.marker_names, kin.markers(q)))
+        value = sum(t.weight * float(np.sum((pos[t.name] - data[t.name]) ** 2))
+                    for t in setup.placer.marker_tasks if t.apply and t.name in pos and t.name in data)
+        qq = dict(zip(scaled.q_names, q))
+        for t in setup.placer.coordinate_tasks:
+            if t.apply:
+                target = t.value if t.value_type.value == "manual_value" else defaults[t.name]
+                value += t.weight * (qq[t.name] - target) ** 2
+        return value
+
+    assert objective(mine.q) <= objective(q_theirs) * (1 + 1e-9)
+    assert load_osim(placed).marker_names == mine.model.marker_names

@@ -1,5 +1,6 @@
 """Subject calibration: scaling a generic model to a subject."""
 
+from casmocap.calibration.placement import MarkerPlacement, average_static_frames, place_markers
 from casmocap.calibration.scaling import (
     MeasurementFactor,
     PairMeasure,
@@ -12,12 +13,15 @@ from casmocap.calibration.scaling import (
 )
 
 __all__ = [
+    "MarkerPlacement",
     "MeasurementFactor",
     "PairMeasure",
     "ScaleFactors",
+    "average_static_frames",
     "frame_range",
     "measurement_factors",
     "merge_markers",
+    "place_markers",
     "scale_factors",
     "scale_model",
 ]

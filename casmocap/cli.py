@@ -231,6 +231,21 @@ def _cmd_scale_factors(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- calibrate-subject ------------------------------------------------------------------------
+def _cmd_calibrate_subject(args: argparse.Namespace) -> int:
+    from casmocap.calibration import calibrate_from_setup
+
+    output = Path(args.output) if args.output else None
+    report = Path(args.report) if args.report else (output.with_suffix(".report.json") if output else None)
+    result = calibrate_from_setup(args.setup, model_path=args.model, output=output, report=report)
+    if not args.quiet:
+        for line in result.lines():
+            print(line)
+        if report is not None:
+            print(f"wrote {report}")
+    return 0
+
+
 # -- demo -------------------------------------------------------------------------------------
 def _cmd_demo(args: argparse.Namespace) -> int:
     from casmocap.demo import run_demo
@@ -317,6 +332,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_ik)
+
+    p = sub.add_parser("calibrate-subject", help="a subject model from an OpenSim Scale setup (scale, place markers)")
+    p.add_argument("--setup", required=True, help="OpenSim ScaleTool setup XML")
+    p.add_argument("--model", help="generic model (default: the setup's)")
+    p.add_argument("-o", "--output", help="subject model .osim (default: the setup's output model)")
+    p.add_argument("--report", help="report JSON (default: OUTPUT.report.json)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_calibrate_subject)
 
     p = sub.add_parser("scale-factors", help="segment scale factors of an OpenSim Scale setup (measurements, manual)")
     p.add_argument("--setup", required=True, help="OpenSim ScaleTool setup XML")

@@ -356,3 +356,86 @@ def test_marker_placement_beside_opensim_46_markerplacer(tmp_path, data_dir):
 
     assert objective(mine.q) <= objective(q_theirs) * (1 + 1e-9)
     assert load_osim(placed).marker_names == mine.model.marker_names
+
+
+def test_calibrate_subject_writes_a_model_that_reads_back_as_computed(tmp_path, data_dir):
+    """`casmocap calibrate-subject` on the Gait2354 setup: the subject model it writes (the generic
+    file edited) reads back with the kinematics, masses and placed markers computed in memory, its
+    markers lie on the static frame at the static pose, and the report says what was done."""
+    import json
+
+    from casmocap.calibration import calibrate_from_setup
+    from casmocap.calibration.subject import default_output
+    from casmocap.cli import main
+
+    folder = data_dir / "osim-gait2354-walk"
+    out = tmp_path / "subject01.osim"
+    assert main(["calibrate-subject", "--setup", str(folder / "subject01_Setup_Scale.xml"), "-o", str(out), "--quiet"]) == 0
+    written = load_osim(out)
+    computed = calibrate_from_setup(folder / "subject01_Setup_Scale.xml", output=tmp_path / "api.osim")
+    # without -o the setup's own output (never written here: the shared folder is read-only)
+    assert default_output(read_scale_setup(folder / "subject01_Setup_Scale.xml")) == (folder / "subject01_simbody.osim").resolve()
+    assert written.name == "subject01" and written.marker_names == computed.model.marker_names
+    ka, kb = Kinematics(written), Kinematics(computed.model)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = written.default_q() + rng.normal(0.0, 0.3, written.n_q)
+        np.testing.assert_allclose(ka.markers(q), kb.markers(q), atol=1e-12)
+    np.testing.assert_allclose([b.mass for b in written.bodies], [b.mass for b in computed.model.bodies], rtol=1e-12)
+    assert computed.placement is not None
+    static = read_markers(folder / "subject01_static.trc")
+    frame = dict(zip(static.names, static.positions[60]))
+    at_pose = dict(zip(written.marker_names, ka.markers(computed.placement.q)))
+    for name in computed.placement.moved_mm:
+        np.testing.assert_allclose(at_pose[name], frame[name], atol=1e-9, err_msg=name)
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["subject"] == "subject01" and report["mass_kg"] == pytest.approx(72.6)
+    assert report["scale_factors"]["femur_r"] == pytest.approx([1.14724] * 3)
+    assert set(report["placement"]["marker_moved_mm"]) == set(computed.placement.moved_mm)
+    assert any("patella" in w for w in report["warnings"])
+
+
+_OPENSIM_MARKERS = """
+import sys, json, opensim as osim
+model = osim.Model(sys.argv[1]); state = model.initSystem()
+values = json.loads(sys.argv[2])
+for name, value in values.items():
+    model.getCoordinateSet().get(name).setValue(state, value, False)
+model.assemble(state) if model.getConstraintSet().getSize() else None
+model.realizePosition(state)
+markers = model.getMarkerSet()
+print(json.dumps({markers.get(i).getName(): list(markers.get(i).getLocationInGround(state).to_numpy())
+                  for i in range(markers.getSize())}))
+"""
+
+
+@pytest.mark.slow
+def test_opensim_46_loads_the_subject_model_and_places_its_markers_as_casmocap(tmp_path, data_dir):
+    """OpenSim 4.6 reads the subject model casmocap wrote (Gait2392: its knees' translation
+    functions wrapped in multipliers) and puts every marker where casmocap does, at the default
+    posture and at a bent one."""
+    import json
+    import subprocess
+
+    from casmocap.calibration import calibrate_from_setup
+    from solvers.opensim_peer import find_opensim_python
+
+    python = find_opensim_python()
+    if python is None:
+        pytest.skip("no OpenSim 4.6 venv (see solvers.opensim_peer.ensure_opensim_env)")
+    folder = data_dir / "osim-gait2392-walk"
+    out = tmp_path / "subject01.osim"
+    calibrate_from_setup(folder / "subject01_Setup_Scale.xml", model_path=folder / "gait2392_thelen2003muscle.osim", output=out)
+    model = load_osim(out)
+    kin = Kinematics(model)
+    bent = dict(zip(model.q_names, model.default_q()))
+    bent.update(knee_angle_r=-1.0, knee_angle_l=-0.5, hip_flexion_r=0.6, ankle_angle_l=0.2)
+    for values in ({}, bent):
+        done = subprocess.run([str(python), "-c", _OPENSIM_MARKERS, str(out), json.dumps(values)],
+                              cwd=tmp_path, check=True, capture_output=True, text=True, timeout=600)
+        theirs = json.loads(done.stdout.strip().splitlines()[-1])
+        q = np.array([values.get(n, d) for n, d in zip(model.q_names, model.default_q())])
+        ours = dict(zip(model.marker_names, kin.markers(q)))
+        assert set(theirs) == set(ours)
+        for name, p in theirs.items():
+            np.testing.assert_allclose(p, ours[name], atol=1e-9, err_msg=name)

@@ -1,5 +1,6 @@
 """Subject calibration: scaling a generic model to a subject."""
 
+from casmocap.calibration.osim_subject import write_subject_osim
 from casmocap.calibration.placement import MarkerPlacement, average_static_frames, place_markers
 from casmocap.calibration.scaling import (
     MeasurementFactor,
@@ -11,17 +12,21 @@ from casmocap.calibration.scaling import (
     scale_factors,
     scale_model,
 )
+from casmocap.calibration.subject import SubjectCalibration, calibrate_from_setup
 
 __all__ = [
     "MarkerPlacement",
     "MeasurementFactor",
     "PairMeasure",
     "ScaleFactors",
+    "SubjectCalibration",
     "average_static_frames",
+    "calibrate_from_setup",
     "frame_range",
     "measurement_factors",
     "merge_markers",
     "place_markers",
     "scale_factors",
     "scale_model",
+    "write_subject_osim",
 ]

@@ -1,0 +1,150 @@
+"""A subject model from an OpenSim Scale setup: scale, place the markers, write, report."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from casmocap.calibration.osim_subject import write_subject_osim
+from casmocap.calibration.placement import MarkerPlacement, place_markers
+from casmocap.calibration.scaling import ScaleFactors, merge_markers, scale_factors, scale_model
+from casmocap.errors import FileFormatError
+from casmocap.io import read_markers
+from casmocap.io.atomic import write_text_atomic
+from casmocap.io.opensim_scale import ScaleSetup, read_marker_set, read_scale_setup
+from casmocap.model.model import Model
+from casmocap.model.osim import load_osim
+
+#: a segment scaled by more than this fraction either way is reported
+SCALE_WARNING = 0.30
+#: a marker moved farther than this by the placement is reported [mm]
+MOVE_WARNING_MM = 30.0
+
+
+@dataclass(frozen=True)
+class SubjectCalibration:
+    """What :func:`calibrate_from_setup` did.
+
+    Attributes:
+        setup: the setup.
+        model: the subject model (scaled, markers placed).
+        factors: the scale factors and their measurements.
+        placement: the marker placement, or None where the setup does not place markers.
+        output: the subject model file written, or None.
+        warnings: segments scaled beyond +-30 %, markers moved more than 30 mm, dropped measurements,
+            what the scaling ignored.
+    """
+
+    setup: ScaleSetup
+    model: Model
+    factors: ScaleFactors
+    placement: MarkerPlacement | None
+    output: Path | None
+    warnings: tuple[str, ...] = field(default=())
+
+    def report(self) -> dict:
+        """The report as JSON-able data."""
+        p = self.placement
+        return {
+            "setup": str(self.setup.source),
+            "subject": self.model.name,
+            "mass_kg": float(sum(b.mass for b in self.model.bodies)),
+            "output": None if self.output is None else str(self.output),
+            "scale_factors": {b: [float(x) for x in f] for b, f in self.factors.bodies.items()},
+            "measurements": [
+                {"name": m.name, "factor": None if m.dropped else m.factor, "dropped": m.dropped,
+                 "pairs": [{"markers": [q.first, q.second], "model_m": q.model_length,
+                            "experimental_m": q.experimental_length, "frames": q.frames} for q in m.pairs]}
+                for m in self.factors.measurements
+            ],
+            "placement": None if p is None else {
+                "frames": list(p.frames),
+                "static_pose": dict(zip(self.model.q_names, (float(v) for v in p.q))),
+                "marker_moved_mm": p.moved_mm,
+                "marker_residual_mm_before_move": p.residual_mm,
+                "unmoved": p.unmoved,
+                "solve": {"success": bool(p.solve.records[0].success), "iterations": int(p.solve.records[0].iterations),
+                          "flags": list(p.solve.records[0].flags)},
+            },
+            "warnings": list(self.warnings),
+        }
+
+    def lines(self) -> list[str]:
+        """A human-readable summary."""
+        out = [f"subject {self.model.name}: {len(self.factors.bodies)} bodies, mass "
+               f"{sum(b.mass for b in self.model.bodies):.2f} kg"]
+        for m in self.factors.measurements:
+            out.append(f"  measurement {m.name}: " + (f"dropped ({m.dropped})" if m.dropped else f"{m.factor:.4f}"))
+        p = self.placement
+        if p is not None:
+            moved = sorted(p.moved_mm.items(), key=lambda kv: -kv[1])
+            rms = float(np.sqrt(np.mean(np.square(list(p.residual_mm.values()))))) if p.residual_mm else 0.0
+            out.append(f"  markers placed: {len(p.moved_mm)} moved (largest {moved[0][0]} {moved[0][1]:.1f} mm), "
+                       f"static-pose marker RMS before the move {rms:.1f} mm" if moved else "  no marker moved")
+        out += [f"  warning: {w}" for w in self.warnings]
+        if self.output is not None:
+            out.append(f"wrote {self.output}")
+        return out
+
+
+def default_output(setup: ScaleSetup) -> Path | None:
+    """Where OpenSim writes the subject model of ``setup``: its marker placer's output model where
+    it places markers, else its scaler's."""
+    if setup.placer.apply and setup.placer.output_model_file is not None:
+        return setup.placer.output_model_file
+    return setup.scaler.output_model_file
+
+
+def calibrate_from_setup(
+    setup_path: str | Path, *, model_path: str | Path | None = None, output: str | Path | None = None,
+    report: str | Path | None = None,
+) -> SubjectCalibration:
+    """Do what OpenSim's ScaleTool does with a setup: scale the generic model (its ModelScaler),
+    place the markers (its MarkerPlacer), write the subject model; ``model_path`` and ``output``
+    override the setup's (else the placer's output model, else the scaler's).
+
+    Raises:
+        FileFormatError: the setup names no model and none is given; a marker file is needed and
+            absent.
+    """
+    setup = read_scale_setup(setup_path)
+    generic_path = Path(model_path) if model_path is not None else setup.model_file
+    if generic_path is None:
+        raise FileFormatError(setup.source, "the setup names no model file: pass the generic model")
+    generic = load_osim(generic_path)
+    model = generic
+    if setup.marker_set_file is not None:
+        model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
+    scaler, placer = setup.scaler, setup.placer
+    factors = ScaleFactors({b.name: np.ones(3) for b in model.bodies})
+    if scaler.apply:
+        markers = None
+        if "measurements" in scaler.scaling_order:
+            if scaler.marker_file is None:
+                raise FileFormatError(setup.source, "its measurements need a <marker_file>")
+            markers = read_markers(scaler.marker_file)
+        factors = scale_factors(model, scaler, markers)
+    subject = scale_model(model, factors.bodies, mass=setup.mass if setup.mass > 0 else None,
+                          preserve_mass_distribution=scaler.preserve_mass_distribution, name=setup.name)
+    placement = None
+    if placer.apply:
+        if placer.marker_file is None:
+            raise FileFormatError(setup.source, "its marker placer needs a <marker_file>")
+        placement = place_markers(subject, read_markers(placer.marker_file), placer)
+        subject = placement.model
+    warnings = [f"measurement '{m.name}' dropped: {m.dropped}" for m in factors.dropped] + list(factors.notes)
+    for body, f in factors.bodies.items():
+        if np.any(np.abs(f - 1.0) > SCALE_WARNING):
+            warnings.append(f"body '{body}' scaled by {', '.join(f'{x:.3f}' for x in f)} (beyond +-{SCALE_WARNING:.0%})")
+    if placement is not None:
+        warnings += [f"marker '{n}' moved {d:.1f} mm" for n, d in placement.moved_mm.items() if d > MOVE_WARNING_MM]
+    target = Path(output) if output is not None else default_output(setup)
+    if target is not None:
+        write_subject_osim(generic_path, target, subject, factors.bodies, name=setup.name)
+    result = SubjectCalibration(setup, subject, factors, placement, target, tuple(warnings))
+    if report is not None:
+        write_text_atomic(report, json.dumps(result.report(), indent=1) + "\n")
+    return result

@@ -439,3 +439,50 @@ def test_opensim_46_loads_the_subject_model_and_places_its_markers_as_casmocap(t
         assert set(theirs) == set(ours)
         for name, p in theirs.items():
             np.testing.assert_allclose(p, ours[name], atol=1e-9, err_msg=name)
+
+
+def test_swapped_markers_in_the_static_trial_are_refused_naming_them(gait2354):
+    """A knee marker swapped with a toe marker: the thigh measurement's pair is then over 2.5
+    times its model distance on one side: refused, both markers named; a milder mislabel (a
+    pair of one measurement disagreeing with the other by over 20 %) is reported."""
+    from casmocap.errors import MarkerError
+
+    setup, _, model = gait2354
+    static = read_markers(setup.scaler.marker_file)
+    names = list(static.names)
+    i, j = names.index("R.Knee.Lat"), names.index("R.Toe.Tip")
+    names[i], names[j] = names[j], names[i]
+    swapped = MarkerTrajectories(tuple(names), static.times, static.positions)
+    with pytest.raises(MarkerError, match=r"R\.Knee\.Lat") as caught:
+        scale_factors(model, setup.scaler, swapped)
+    assert "swapped" in str(caught.value)
+    # shift one thigh marker by 12 cm along the thigh: its pair disagrees with the other side's
+    pos = static.positions.copy()
+    k, hip = static.names.index("L.Knee.Lat"), static.names.index("L.ASIS")
+    pos[:, k] += 0.12 * (pos[:, k] - pos[:, hip]) / np.linalg.norm(pos[:, k] - pos[:, hip], axis=1, keepdims=True)
+    factors = scale_factors(model, setup.scaler, MarkerTrajectories(static.names, static.times, pos))
+    assert any("thigh" in n and "disagree" in n for n in factors.notes)
+
+
+def test_bad_subject_mass_and_a_foreign_marker_set_are_refused(tmp_path, data_dir):
+    from casmocap.calibration import calibrate_from_setup
+    from casmocap.errors import MarkerError
+
+    folder = data_dir / "osim-gait2354-walk"
+    text = (folder / "subject01_Setup_Scale.xml").read_text()
+    zero = tmp_path / "zero.xml"
+    zero.write_text(text.replace("<mass>      72.60000000 </mass>", "<mass> 0 </mass>"))
+    with pytest.raises(FileFormatError, match="mass"):
+        read_scale_setup(zero)
+    # a static trial of another marker set (the Arnold2013 markers) with this model
+    foreign_folder = tmp_path / "foreign"
+    foreign_folder.mkdir()
+    for name in ("gait2354_Scale_MarkerSet.xml",):
+        (foreign_folder / name).write_bytes((folder / name).read_bytes())
+    arnold = data_dir / "nimble-arnold2013-synthetic" / "subject01" / "trials" / "walk2" / "markers.trc"
+    (foreign_folder / "subject01_static.trc").write_bytes(arnold.read_bytes())
+    setup = foreign_folder / "setup.xml"
+    setup.write_text(text)
+    with pytest.raises(MarkerError, match="marker set"):
+        calibrate_from_setup(setup, model_path=folder / "gait2354_simbody.osim", output=tmp_path / "out.osim")
+    assert not (tmp_path / "out.osim").exists()

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from casmocap.errors import MarkerError
 from casmocap.io.opensim_scale import ModelScalerSetup
 from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND, AxisKind, Marker
@@ -27,6 +28,15 @@ from casmocap.model.functions import Linear, Scaled
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
 from casmocap.spatial import Transform
+
+#: a marker pair whose experimental distance is more than this times (or less than its inverse)
+#: its distance on the model is refused: no subject is three times its model's size
+IMPLAUSIBLE_RATIO = 3.0
+#: pairs of one measurement whose ratios differ by more than this fraction are reported
+INCONSISTENT_PAIRS = 0.2
+#: a pair whose ratio is more than this times (or less than its inverse) the median of the other
+#: pairs of its measurement is refused (two sides of one body are not 50 % apart)
+SWAPPED_PAIRS = 1.5
 
 
 @dataclass(frozen=True)
@@ -138,8 +148,21 @@ def measurement_factors(
             pairs.append(PairMeasure(pair.first, pair.second, model_length, float(d[seen].mean()), int(seen.sum())))
         if reason:
             out.append(MeasurementFactor(m.name, float("nan"), tuple(pairs), reason))
-        else:
-            out.append(MeasurementFactor(m.name, float(np.mean([p.ratio for p in pairs])), tuple(pairs)))
+            continue
+        ratios = np.array([p.ratio for p in pairs])
+        for measure in pairs:
+            others = ratios[[p is not measure for p in pairs]]
+            apart = others.size > 0 and not (1.0 / SWAPPED_PAIRS <= measure.ratio / float(np.median(others)) <= SWAPPED_PAIRS)
+            if apart or not 1.0 / IMPLAUSIBLE_RATIO <= measure.ratio <= IMPLAUSIBLE_RATIO:
+                raise MarkerError(
+                    f"measurement '{m.name}': markers {measure.first} and {measure.second} are "
+                    f"{measure.experimental_length * 1e3:.0f} mm apart in {markers.source or 'the marker data'} and "
+                    f"{measure.model_length * 1e3:.0f} mm on model '{model.name}' (ratio {measure.ratio:.2f}; its "
+                    f"measurement's other pairs {', '.join(f'{r:.2f}' for r in ratios if r != measure.ratio) or 'none'}): swapped "
+                    "or mislabelled markers, or a marker set that is not the model's? Fix the labels or drop the pair",
+                    markers=(measure.first, measure.second),
+                )
+        out.append(MeasurementFactor(m.name, float(np.mean([p.ratio for p in pairs])), tuple(pairs)))
     return tuple(out), (first, last)
 
 
@@ -154,6 +177,9 @@ def scale_factors(
 
     Raises:
         ValueError: measurements are in the order but no marker data is given.
+        MarkerError: a marker pair measures less than a third or more than three times its model
+            distance, or more than 1.5 times (or less than 1/1.5) the other pairs of its measurement
+            (swapped or mislabelled markers), both markers named.
     """
     bodies = {b.name: np.ones(3) for b in model.bodies}
     measured: tuple[MeasurementFactor, ...] = ()
@@ -167,6 +193,12 @@ def scale_factors(
             for m, factor in zip(scaler.measurements, measured):
                 if factor.dropped:
                     continue
+                ratios = [p.ratio for p in factor.pairs]
+                if len(ratios) > 1 and max(ratios) > (1.0 + INCONSISTENT_PAIRS) * min(ratios):
+                    notes.append(
+                        f"measurement '{m.name}': its pairs disagree ({', '.join(f'{p.first}-{p.second} {p.ratio:.3f}' for p in factor.pairs)}): "
+                        "a misplaced or mislabelled marker?"
+                    )
                 for body, axes in m.bodies:
                     if body not in bodies:
                         notes.append(f"measurement '{m.name}': body '{body}' is not in model '{model.name}' (ignored)")

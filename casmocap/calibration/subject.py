@@ -11,7 +11,7 @@ import numpy as np
 from casmocap.calibration.osim_subject import write_subject_osim
 from casmocap.calibration.placement import MarkerPlacement, place_markers
 from casmocap.calibration.scaling import ScaleFactors, merge_markers, scale_factors, scale_model
-from casmocap.errors import FileFormatError
+from casmocap.errors import FileFormatError, MarkerError
 from casmocap.io import read_markers
 from casmocap.io.atomic import write_text_atomic
 from casmocap.io.opensim_scale import ScaleSetup, read_marker_set, read_scale_setup
@@ -22,6 +22,8 @@ from casmocap.model.osim import load_osim
 SCALE_WARNING = 0.30
 #: a marker moved farther than this by the placement is reported [mm]
 MOVE_WARNING_MM = 30.0
+#: a static pose where most markers are farther than this from the model's is reported [mm]
+FAR_POSE_MM = 100.0
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,22 @@ class SubjectCalibration:
         return out
 
 
+def _check_marker_set(setup: ScaleSetup, model: Model) -> None:
+    """Refuse marker files that share no marker with the model (the wrong marker set)."""
+    files = {f for f in (setup.scaler.marker_file if setup.scaler.apply else None,
+                         setup.placer.marker_file if setup.placer.apply else None) if f is not None}
+    for path in files:
+        names = set(read_markers(path).names)
+        common = names & set(model.marker_names)
+        if not common:
+            raise MarkerError(
+                f"{path}: none of its {len(names)} markers is on model '{model.name}' (model markers: "
+                f"{', '.join(model.marker_names[:6])}...): is it this model's marker set? Give the setup a "
+                "<marker_set_file> with the trial's markers",
+                markers=(),
+            )
+
+
 def default_output(setup: ScaleSetup) -> Path | None:
     """Where OpenSim writes the subject model of ``setup``: its marker placer's output model where
     it places markers, else its scaler's."""
@@ -119,6 +137,7 @@ def calibrate_from_setup(
     if setup.marker_set_file is not None:
         model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
     scaler, placer = setup.scaler, setup.placer
+    _check_marker_set(setup, model)
     factors = ScaleFactors({b.name: np.ones(3) for b in model.bodies})
     if scaler.apply:
         markers = None
@@ -127,7 +146,7 @@ def calibrate_from_setup(
                 raise FileFormatError(setup.source, "its measurements need a <marker_file>")
             markers = read_markers(scaler.marker_file)
         factors = scale_factors(model, scaler, markers)
-    subject = scale_model(model, factors.bodies, mass=setup.mass if setup.mass > 0 else None,
+    subject = scale_model(model, factors.bodies, mass=None if setup.mass == -1.0 else setup.mass,
                           preserve_mass_distribution=scaler.preserve_mass_distribution, name=setup.name)
     placement = None
     if placer.apply:
@@ -141,6 +160,14 @@ def calibrate_from_setup(
             warnings.append(f"body '{body}' scaled by {', '.join(f'{x:.3f}' for x in f)} (beyond +-{SCALE_WARNING:.0%})")
     if placement is not None:
         warnings += [f"marker '{n}' moved {d:.1f} mm" for n, d in placement.moved_mm.items() if d > MOVE_WARNING_MM]
+        record = placement.solve.records[0]
+        if not record.success:
+            warnings.append(f"the static pose's IK did not converge (flags {', '.join(record.flags)}): check the static trial")
+        far = [n for n, d in placement.residual_mm.items() if d > FAR_POSE_MM]
+        if len(far) > len(placement.residual_mm) // 2:
+            warnings.append(f"the static trial is far from any posture of the scaled model ({len(far)} of "
+                            f"{len(placement.residual_mm)} markers over {FAR_POSE_MM:.0f} mm away at the static pose): "
+                            "a wrong time range, or a trial that is not of this subject?")
     target = Path(output) if output is not None else default_output(setup)
     if target is not None:
         write_subject_osim(generic_path, target, subject, factors.bodies, name=setup.name)

@@ -142,7 +142,8 @@ def read_scale_setup(path: str | Path) -> ScaleSetup:
         FileNotFoundError: no such setup file (or task-set file it names).
         FileFormatError: not a ScaleTool setup, malformed XML or numbers, an unknown scaling step,
             a marker pair that is not two names, axes other than X, Y, Z, a time range whose start
-            follows its end (file and line named).
+            follows its end, a subject mass that is neither -1 (keep the model's) nor positive
+            (file and line named).
     """
     doc = read_xml(path)
     tool = _tool(doc)
@@ -150,10 +151,15 @@ def read_scale_setup(path: str | Path) -> ScaleSetup:
     maker = tool.find("GenericModelMaker")
     scaler_el = tool.find("ModelScaler")
     placer_el = tool.find("MarkerPlacer")
+    mass = number(doc, tool, "mass", default=-1.0)
+    if mass != -1.0 and not mass > 0:
+        raise doc.format_error(
+            child_or_self(tool, "mass"), f"subject mass {mass:g} kg: give the subject's mass in kg, or -1 to keep the model's"
+        )
     return ScaleSetup(
         name=tool.get("name") or doc.path.stem,
         source=doc.path.resolve(),
-        mass=number(doc, tool, "mass", default=-1.0),
+        mass=mass,
         height=number(doc, tool, "height", default=-1.0),
         model_file=None if maker is None else _path(maker, "model_file", folder),
         marker_set_file=None if maker is None else _path(maker, "marker_set_file", folder),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from casmocap.io.atomic import write_text_atomic
 from casmocap.io.opensim_scale import ScaleSetup, read_marker_set, read_scale_setup
 from casmocap.model.model import Model
 from casmocap.model.osim import load_osim
+from casmocap.motion import MarkerTrajectories
 
 #: a segment scaled by more than this fraction either way is reported
 SCALE_WARNING = 0.30
@@ -92,12 +94,12 @@ class SubjectCalibration:
         return out
 
 
-def _check_marker_set(setup: ScaleSetup, model: Model) -> None:
+def _check_marker_set(setup: ScaleSetup, model: Model, trial: Callable[[Path], MarkerTrajectories]) -> None:
     """Refuse marker files that share no marker with the model (the wrong marker set)."""
     files = {f for f in (setup.scaler.marker_file if setup.scaler.apply else None,
                          setup.placer.marker_file if setup.placer.apply else None) if f is not None}
     for path in files:
-        names = set(read_markers(path).names)
+        names = set(trial(path).names)
         common = names & set(model.marker_names)
         if not common:
             raise MarkerError(
@@ -137,14 +139,21 @@ def calibrate_from_setup(
     if setup.marker_set_file is not None:
         model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
     scaler, placer = setup.scaler, setup.placer
-    _check_marker_set(setup, model)
+    trials: dict[Path, MarkerTrajectories] = {}
+
+    def trial(path: Path) -> MarkerTrajectories:
+        if path not in trials:
+            trials[path] = read_markers(path)
+        return trials[path]
+
+    _check_marker_set(setup, model, trial)
     factors = ScaleFactors({b.name: np.ones(3) for b in model.bodies})
     if scaler.apply:
         markers = None
         if "measurements" in scaler.scaling_order:
             if scaler.marker_file is None:
                 raise FileFormatError(setup.source, "its measurements need a <marker_file>")
-            markers = read_markers(scaler.marker_file)
+            markers = trial(scaler.marker_file)
         factors = scale_factors(model, scaler, markers)
     subject = scale_model(model, factors.bodies, mass=None if setup.mass == -1.0 else setup.mass,
                           preserve_mass_distribution=scaler.preserve_mass_distribution, name=setup.name)
@@ -152,7 +161,7 @@ def calibrate_from_setup(
     if placer.apply:
         if placer.marker_file is None:
             raise FileFormatError(setup.source, "its marker placer needs a <marker_file>")
-        placement = place_markers(subject, read_markers(placer.marker_file), placer)
+        placement = place_markers(subject, trial(placer.marker_file), placer)
         subject = placement.model
     warnings = [f"measurement '{m.name}' dropped: {m.dropped}" for m in factors.dropped] + list(factors.notes)
     for body, f in factors.bodies.items():

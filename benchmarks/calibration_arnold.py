@@ -15,7 +15,9 @@ pipeline calibrates a subject model and solves IK on the whole trial:
   the trial's first frame (1 ms of it: OpenSim needs a time range longer than zero) with every
   marker at weight 1;
 - **casmocap**: ``calibrate_from_setup`` then its IK (one level, every marker at weight 1:
-  OpenSim's problem);
+  OpenSim's problem); and the same start refined by the joint fit
+  (``casmocap.calibration.joint_fit``: scales, offsets and 12 frames' postures in one NLP, default
+  settings) before the IK;
 - **OpenSim 4.6**: its ScaleTool on the same setup, then its IK tool (every marker at weight 1,
   accuracy 1e-6);
 - **no calibration**: casmocap's IK on the generic model.
@@ -41,10 +43,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from casmocap.calibration import calibrate_from_setup  # noqa: E402
+from casmocap.calibration.joint_fit import fit_scales_and_offsets  # noqa: E402
 from casmocap.hierarchy import single_level  # noqa: E402
 from casmocap.io import read_markers, read_motion  # noqa: E402
 from casmocap.kinematics import Kinematics  # noqa: E402
 from casmocap.model.osim import load_osim  # noqa: E402
+from casmocap.motion import MarkerTrajectories  # noqa: E402
 from casmocap.reconstruct import TrialReconstructor  # noqa: E402
 from solvers.opensim_peer import find_opensim_python, run_opensim_ik  # noqa: E402
 
@@ -162,6 +166,15 @@ def main() -> int:
             q = casmocap_ik(subject_model, markers)
             rows = [("casmocap: calibrate-subject + IK", scores(q, subject_model.q_names, truth, subject_model, markers),
                      lengths_error(subject_model), t_ours)]
+            frames = np.linspace(0, len(markers.times) - 1, 12).round().astype(int)
+            chosen = MarkerTrajectories(markers.names, markers.times[frames], markers.positions[frames])
+            t = time.perf_counter()
+            fit = fit_scales_and_offsets(generic, subject_model, calibration.factors.bodies, markers,
+                                         casmocap_ik(subject_model, chosen), frames)
+            t_fit = t_ours + time.perf_counter() - t
+            q_fit = casmocap_ik(fit.model, markers)
+            rows.append(("casmocap: calibrate-subject, then the joint fit (12 frames) + IK",
+                         scores(q_fit, fit.model.q_names, truth, fit.model, markers), lengths_error(fit.model), t_fit))
             if python is not None:
                 placed = work / "opensim_subject.osim"
                 # (OpenSim prefixes the setup's folder to its output paths: give both relative)

@@ -486,3 +486,60 @@ def test_bad_subject_mass_and_a_foreign_marker_set_are_refused(tmp_path, data_di
     with pytest.raises(MarkerError, match="marker set"):
         calibrate_from_setup(setup, model_path=folder / "gait2354_simbody.osim", output=tmp_path / "out.osim")
     assert not (tmp_path / "out.osim").exists()
+
+
+def test_scaled_forward_kinematics_of_the_joint_fit_equal_the_scaled_model(data_dir):
+    """The joint fit's symbolic kinematics (scale factors and marker offsets as unknowns) give, for
+    any factors and offsets, the markers of the model :func:`scale_model` builds with them: on
+    Gait2392, whose knees translate along functions of the knee angle."""
+    from casmocap.calibration.joint_fit import _groups, scaled_marker_function
+
+    folder = data_dir / "osim-gait2392-walk"
+    setup = read_scale_setup(folder / "subject01_Setup_Scale.xml")
+    generic = load_osim(folder / "gait2392_thelen2003muscle.osim")
+    model = merge_markers(generic, read_marker_set(setup.marker_set_file, generic))
+    groups = _groups(model, symmetric=False)
+    fk = scaled_marker_function(model, groups)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        s = rng.uniform(0.8, 1.25, len(groups))
+        factors = {b: np.full(3, s[i]) for i, bodies in enumerate(groups.values()) for b in bodies}
+        offsets = np.array([m.offset for m in model.markers]) + rng.normal(0, 0.02, (len(model.markers), 3))
+        scaled = scale_model(model, factors)
+        scaled = scaled.with_markers([type(m)(m.name, m.body, offsets[i], m.fixed) for i, m in enumerate(scaled.markers)])
+        q = model.default_q() + rng.normal(0.0, 0.3, model.n_q)
+        np.testing.assert_allclose(np.asarray(fk(q, s, offsets.T)).T, Kinematics(scaled).markers(q), atol=1e-12)
+
+
+def test_joint_fit_recovers_scales_and_offsets_from_noise_free_frames(gait2354):
+    """Markers generated from a subject (the Gait2354 generic model scaled by known factors, its
+    markers at their scaled generic places) at 8 postures; the fit starts from the generic model
+    (factors 1) and its IK postures, and recovers the subject: every factor within 0.5 %, every
+    marker within 1 mm, the markers fitted within 0.1 mm."""
+    from casmocap.calibration.joint_fit import JointFitSettings, _groups, fit_scales_and_offsets
+    from casmocap.hierarchy import single_level
+    from casmocap.reconstruct import TrialReconstructor
+
+    _, _, model = gait2354
+    groups = _groups(model, symmetric=True)
+    rng = np.random.default_rng(7)
+    truth = {g: float(rng.uniform(0.9, 1.15)) for g in groups}
+    factors = {b: np.full(3, truth[g]) for g, bodies in groups.items() for b in bodies}
+    subject = scale_model(model, factors)
+    kin = Kinematics(subject)
+    q_true = np.array([subject.default_q() + np.clip(rng.normal(0.0, 0.35, subject.n_q), -0.6, 0.6) for _ in range(8)])
+    trans = np.array([not c.is_rotational for c in subject.coordinates if c.name in subject.q_names])
+    q_true[:, trans] = subject.default_q()[trans] + rng.normal(0.0, 0.05, (8, int(trans.sum())))
+    positions = np.array([kin.markers(q) for q in q_true])
+    data = MarkerTrajectories(subject.marker_names, np.arange(8) / 100.0, positions)
+    start = TrialReconstructor(model, single_level(model, model.marker_names)).run(data)
+    fit = fit_scales_and_offsets(model, model, {}, data, np.asarray(start.q), range(8),
+                                 JointFitSettings(offset_prior=1e-2, scale_prior=1e-6))
+    assert fit.status == "Solve_Succeeded"
+    assert fit.marker_rms_mm < 0.1 < fit.start_marker_rms_mm
+    for g, bodies in groups.items():
+        if any(m.body in bodies for m in model.markers):  # a group no marker is on keeps its prior
+            assert fit.factors[bodies[0]][0] == pytest.approx(truth[g], rel=5e-3), g
+    recovered = {m.name: m.offset for m in fit.model.markers}
+    for m in subject.markers:
+        assert np.linalg.norm(recovered[m.name] - m.offset) < 1e-3, m.name

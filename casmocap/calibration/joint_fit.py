@@ -1,0 +1,214 @@
+"""Segment scales, marker offsets and postures fitted together, as one NLP (CasADi, IPOPT).
+
+The idea is AddBiomechanics' (Werling et al., PLoS Comput. Biol. 2023): instead of scale factors
+from a few marker pairs and marker offsets from one posture, fit the scale factor of every body
+group, the offset of every marker in its body and the postures of a set of frames to all the
+markers of those frames at once. Written here as one nonlinear least-squares problem:
+
+    min   sum_k sum_m w_m |x_m(q_k, s, c) - y_mk|^2                      (markers, frames k)
+        + offset_prior * sum_m |c_m - s_b(m) * c0_m|^2                    (toward the generic places)
+        + scale_prior * sum_g (s_g - s0_g)^2                              (toward the start's scales)
+    s.t.  joint limits on every q_k, 0.5 <= s_g <= 2
+
+with ``x_m`` the forward kinematics of the model scaled by ``s`` as :func:`scale_model` scales it
+(joint frames and translation functions by their body's, or parent's, factor), ``c_m`` the marker's
+offset in its scaled body, ``c0_m`` its generic offset. The offset prior fixes what the markers
+alone cannot (a cluster turned about a limb's axis with the joint turned back leaves every marker
+where it was); the scale prior keeps a body no marker measures at the start's scale. One factor per
+body group (uniform on X, Y, Z); with ``symmetric``, a body and its mirror (``_r``/``_l``) share it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from casmocap.errors import SolverError
+from casmocap.kinematics import _compose, joint_transform
+from casmocap.model.elements import GROUND, AxisKind
+from casmocap.model.functions import Linear, Scaled
+from casmocap.model.model import Model
+from casmocap.motion import MarkerTrajectories
+
+
+@dataclass(frozen=True)
+class JointFitSettings:
+    """Settings of :func:`fit_scales_and_offsets`.
+
+    Attributes:
+        frames: frames fitted (spread evenly over the trial).
+        offset_prior: weight of the offsets' pull toward their generic places [per m^2, against
+            marker weights of 1 per m^2 on each frame].
+        scale_prior: weight of the scales' pull toward the start's.
+        symmetric: mirror bodies (``_r``/``_l``) share a factor.
+        max_iter: IPOPT iterations.
+        tol: IPOPT's tolerance.
+    """
+
+    frames: int = 12
+    offset_prior: float = 1e-2
+    scale_prior: float = 1e-3
+    symmetric: bool = True
+    max_iter: int = 300
+    tol: float = 1e-9
+
+
+@dataclass(frozen=True)
+class JointFit:
+    """The fit: the subject model, its factors, the fitted frames' postures and diagnostics."""
+
+    model: Model
+    factors: dict[str, NDArray[np.float64]]
+    frames: tuple[int, ...]
+    q: NDArray[np.float64]
+    marker_rms_mm: float
+    start_marker_rms_mm: float
+    iterations: int
+    status: str
+    groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+
+def _groups(model: Model, symmetric: bool) -> dict[str, tuple[str, ...]]:
+    out: dict[str, list[str]] = {}
+    for b in model.bodies:
+        key = b.name
+        if symmetric and (b.name.endswith("_r") or b.name.endswith("_l")):
+            key = b.name[:-2] + "_rl"
+        out.setdefault(key, []).append(b.name)
+    return {k: tuple(v) for k, v in out.items()}
+
+
+def _is_identity(function: object) -> bool:
+    return function is None or (isinstance(function, Linear) and function.slope == 1.0 and function.intercept == 0.0)
+
+
+def scaled_marker_function(model: Model, groups: Mapping[str, Sequence[str]]) -> ca.Function:
+    """(q (n_q,), s (n_groups,), c (3, n_markers)) -> marker positions (3, n_markers) of ``model``
+    scaled by group factors ``s`` (see :func:`casmocap.calibration.scale_model`), each marker at
+    offset ``c`` in its (scaled) body."""
+    q = ca.SX.sym("q", model.n_q)
+    s = ca.SX.sym("s", len(groups))
+    c = ca.SX.sym("c", 3, len(model.markers))
+    index = {body: i for i, bodies in enumerate(groups.values()) for body in bodies}
+
+    def factor(body: str) -> ca.SX:
+        return ca.SX.ones(3, 1) if body == GROUND else s[index[body]] * ca.SX.ones(3, 1)
+
+    values: dict[str, ca.SX] = {name: q[i] for i, name in enumerate(model.q_names)}
+    for cp in model.couplers:
+        values[cp.dependent] = cp.function.expression(values[cp.independent[0]])
+    poses = {GROUND: (ca.SX.eye(3), ca.SX.zeros(3, 1))}
+    for joint in model.joints_in_order:
+        parent_s = factor(joint.parent)
+        axes = []
+        for ax in joint.axes:
+            if ax.kind is AxisKind.TRANSLATION and not _is_identity(ax.function):
+                k = ca.dot(ca.DM(np.abs(ax.axis)), parent_s)
+                ax = replace(ax, function=Scaled(ax.function, k))  # type: ignore[arg-type]
+            axes.append(ax)
+        scaled = replace(joint, axes=tuple(axes))
+        r_pf = ca.SX(ca.DM(joint.frame_in_parent.rotation))
+        x_pf = (r_pf, ca.SX(ca.DM(joint.frame_in_parent.translation.reshape(3, 1))) * parent_s)
+        r_cf = ca.SX(ca.DM(joint.frame_in_child.rotation))
+        t_cf = ca.SX(ca.DM(joint.frame_in_child.translation.reshape(3, 1))) * factor(joint.child)
+        x_mb = (r_cf.T, -r_cf.T @ t_cf)
+        poses[joint.child] = _compose(_compose(_compose(poses[joint.parent], x_pf), joint_transform(scaled, values)), x_mb)
+    columns = [poses[m.body][0] @ c[:, i] + poses[m.body][1] for i, m in enumerate(model.markers)]
+    return ca.Function("scaled_markers", [q, s, c], [ca.horzcat(*columns)])
+
+
+def fit_scales_and_offsets(
+    generic: Model,
+    start: Model,
+    start_factors: Mapping[str, NDArray[np.float64]],
+    trajectories: MarkerTrajectories,
+    start_q: NDArray[np.float64],
+    frames: Sequence[int],
+    settings: JointFitSettings | None = None,
+    weights: Mapping[str, float] | None = None,
+) -> JointFit:
+    """Fit scales, offsets and the postures of ``frames`` together (see the module docstring).
+
+    Args:
+        generic: the generic model with its markers (the offsets' priors).
+        start: the starting subject model (scaled and placed: e.g. a ScaleTool setup's result);
+            its markers are the starting offsets.
+        start_factors: its per-body factors (their group means start the group factors).
+        trajectories: the marker data.
+        start_q: (len(frames), n_q) starting postures of those frames (IK on ``start``).
+        frames: indices of the frames fitted.
+        weights: per-marker weights (default 1).
+
+    Raises:
+        SolverError: IPOPT failed.
+    """
+    st = settings or JointFitSettings()
+    groups = _groups(generic, st.symmetric)
+    fk = scaled_marker_function(generic, groups)
+    names = generic.marker_names
+    column = {n: i for i, n in enumerate(trajectories.names)}
+    y = np.full((len(frames), 3, len(names)), np.nan)
+    for j, n in enumerate(names):
+        if n in column:
+            y[:, :, j] = trajectories.positions[list(frames), column[n]]
+    w = np.array([0.0 if np.isnan(y[:, 0, j]).all() else (weights or {}).get(n, 1.0) for j, n in enumerate(names)])
+    seen = np.isfinite(y)
+    n_q, n_g, n_m, n_k = generic.n_q, len(groups), len(names), len(frames)
+    Q = ca.SX.sym("Q", n_q, n_k)
+    S = ca.SX.sym("S", n_g)
+    C = ca.SX.sym("C", 3, n_m)
+    objective = ca.SX(0)
+    for k in range(n_k):
+        diff = fk(Q[:, k], S, C) - ca.DM(np.nan_to_num(y[k]))
+        mask = ca.DM((seen[k] * w[None, :]).astype(float))
+        objective += ca.sumsqr(diff * ca.sqrt(mask))
+    body_group = {b: i for i, bodies in enumerate(groups.values()) for b in bodies}
+    c0 = np.array([m.offset for m in generic.markers]).T  # (3, n_m)
+    prior_c = ca.horzcat(*[S[body_group[m.body]] * ca.DM(c0[:, i]) if m.body != GROUND else ca.DM(c0[:, i])
+                          for i, m in enumerate(generic.markers)])
+    objective += st.offset_prior * ca.sumsqr(C - prior_c)
+    s0 = np.array([float(np.mean([np.mean(start_factors.get(b, np.ones(3))) for b in bodies])) for bodies in groups.values()])
+    objective += st.scale_prior * ca.sumsqr(S - ca.DM(s0))
+    x = ca.vertcat(ca.vec(Q), S, ca.vec(C))
+    by_name = {c.name: c for c in generic.coordinates}
+    independent = [by_name[n] for n in generic.q_names]
+    lb_q = np.array([c.default if c.locked else (c.range[0] if c.clamped else -np.inf) for c in independent])
+    ub_q = np.array([c.default if c.locked else (c.range[1] if c.clamped else np.inf) for c in independent])
+    lbx = np.concatenate([np.tile(lb_q, n_k), np.full(n_g, 0.5), np.full(3 * n_m, -np.inf)])
+    ubx = np.concatenate([np.tile(ub_q, n_k), np.full(n_g, 2.0), np.full(3 * n_m, np.inf)])
+    start_offsets = np.array([{m.name: m for m in start.markers}[n].offset for n in names]).T
+    x0 = np.concatenate([np.asarray(start_q, dtype=float).T.ravel(order="F"), s0, start_offsets.ravel(order="F")])
+    x0 = np.clip(x0, lbx, ubx)
+    solver = ca.nlpsol("joint_fit", "ipopt", {"x": x, "f": objective},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": st.max_iter, "ipopt.tol": st.tol})
+    sol = solver(x0=x0, lbx=lbx, ubx=ubx)
+    stats = solver.stats()
+    if not stats.get("success", False) and stats.get("return_status") not in ("Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded"):
+        raise SolverError(f"subject fit: IPOPT {stats.get('return_status')}")
+    xs = np.asarray(sol["x"]).ravel()
+    q = xs[: n_q * n_k].reshape(n_k, n_q)
+    s_fit = xs[n_q * n_k: n_q * n_k + n_g]
+    offsets = xs[n_q * n_k + n_g:].reshape(n_m, 3)
+    factors = {b: np.full(3, s_fit[i]) for i, bodies in enumerate(groups.values()) for b in bodies}
+    from casmocap.calibration.scaling import scale_model
+
+    subject = scale_model(generic, factors, mass=sum(b.mass for b in start.bodies) or None, name=start.name)
+    subject = subject.with_markers([replace(m, offset=offsets[i]) for i, m in enumerate(subject.markers)])
+    n_obs = float(seen[:, 0, :][:, w > 0].sum())
+
+    def rms(qs: NDArray, s_vals: NDArray, c_vals: NDArray) -> float:
+        total = 0.0
+        for k in range(n_k):
+            d = np.asarray(fk(qs[k], s_vals, c_vals)) - y[k]
+            total += float(np.nansum((d**2)[:, w > 0]))
+        return float(np.sqrt(total / max(n_obs, 1.0))) * 1e3
+
+    return JointFit(
+        model=subject, factors=factors, frames=tuple(int(f) for f in frames), q=q,
+        marker_rms_mm=rms(q, s_fit, offsets.T), start_marker_rms_mm=rms(np.asarray(start_q), s0, start_offsets),
+        iterations=int(stats.get("iter_count", 0)), status=str(stats.get("return_status")), groups=groups,
+    )

@@ -516,6 +516,8 @@ def test_joint_fit_recovers_scales_and_offsets_from_noise_free_frames(gait2354):
     markers at their scaled generic places) at 8 postures; the fit starts from the generic model
     (factors 1) and its IK postures, and recovers the subject: every factor within 0.5 %, every
     marker within 1 mm, the markers fitted within 0.1 mm."""
+    from dataclasses import replace
+
     from casmocap.calibration.joint_fit import JointFitSettings, _groups, fit_scales_and_offsets
     from casmocap.hierarchy import single_level
     from casmocap.reconstruct import TrialReconstructor
@@ -543,3 +545,11 @@ def test_joint_fit_recovers_scales_and_offsets_from_noise_free_frames(gait2354):
     recovered = {m.name: m.offset for m in fit.model.markers}
     for m in subject.markers:
         assert np.linalg.norm(recovered[m.name] - m.offset) < 1e-3, m.name
+    # holding some markers at their scaled generic places (true here) recovers the same subject
+    held_model = model.with_markers([replace(m, fixed=i % 3 == 0) for i, m in enumerate(model.markers)])
+    held = fit_scales_and_offsets(held_model, held_model, {}, data, np.asarray(start.q), range(8),
+                                  JointFitSettings(offset_prior=1e-2, scale_prior=1e-6, hold_fixed=True))
+    assert held.marker_rms_mm < 0.1
+    for g, bodies in groups.items():
+        if any(m.body in bodies for m in model.markers):
+            assert held.factors[bodies[0]][0] == pytest.approx(truth[g], rel=5e-3), g

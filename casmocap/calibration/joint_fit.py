@@ -14,7 +14,9 @@ with ``x_m`` the forward kinematics of the model scaled by ``s`` as :func:`scale
 (joint frames and translation functions by their body's, or parent's, factor), ``c_m`` the marker's
 offset in its scaled body, ``c0_m`` its generic offset. The offset prior fixes what the markers
 alone cannot (a cluster turned about a limb's axis with the joint turned back leaves every marker
-where it was); the scale prior keeps a body no marker measures at the start's scale. One factor per
+where it was); optionally, markers the generic model marks ``fixed`` (anatomical landmarks, which
+OpenSim's marker placer does not move) are held at their scaled generic places; the scale prior
+keeps a body no marker measures at the start's scale. One factor per
 body group (uniform on X, Y, Z); with ``symmetric``, a body and its mirror (``_r``/``_l``) share it.
 """
 
@@ -44,6 +46,13 @@ class JointFitSettings:
         offset_prior: weight of the offsets' pull toward their generic places [per m^2, against
             marker weights of 1 per m^2 on each frame].
         scale_prior: weight of the scales' pull toward the start's.
+        hold_fixed: markers the generic model marks ``fixed`` (anatomical landmarks, as OpenSim's
+            MarkerPlacer leaves them) are held at their scaled generic places (by ``fixed_prior``).
+            Off by default: on the Arnold2013 subjects, with one uniform factor per body, holding
+            their 34 fixed markers turned the forearms' pronation error from 16 to 8 deg but left
+            the markers 7.6 mm off and the pelvis 5 % narrow (uniformly scaled landmarks are not
+            the subject's).
+        fixed_prior: weight of that hold [per m^2].
         symmetric: mirror bodies (``_r``/``_l``) share a factor.
         max_iter: IPOPT iterations.
         tol: IPOPT's tolerance.
@@ -52,6 +61,8 @@ class JointFitSettings:
     frames: int = 12
     offset_prior: float = 1e-2
     scale_prior: float = 1e-3
+    hold_fixed: bool = False
+    fixed_prior: float = 1e3
     symmetric: bool = True
     max_iter: int = 300
     tol: float = 1e-9
@@ -170,7 +181,8 @@ def fit_scales_and_offsets(
     c0 = np.array([m.offset for m in generic.markers]).T  # (3, n_m)
     prior_c = ca.horzcat(*[S[body_group[m.body]] * ca.DM(c0[:, i]) if m.body != GROUND else ca.DM(c0[:, i])
                           for i, m in enumerate(generic.markers)])
-    objective += st.offset_prior * ca.sumsqr(C - prior_c)
+    alpha = ca.DM(np.array([[st.fixed_prior if (m.fixed and st.hold_fixed) else st.offset_prior for m in generic.markers]]))
+    objective += ca.sumsqr((C - prior_c) * ca.repmat(ca.sqrt(alpha), 3, 1))
     s0 = np.array([float(np.mean([np.mean(start_factors.get(b, np.ones(3))) for b in bodies])) for bodies in groups.values()])
     objective += st.scale_prior * ca.sumsqr(S - ca.DM(s0))
     x = ca.vertcat(ca.vec(Q), S, ca.vec(C))

@@ -237,7 +237,8 @@ def _cmd_calibrate_subject(args: argparse.Namespace) -> int:
 
     output = Path(args.output) if args.output else None
     report = Path(args.report) if args.report else (output.with_suffix(".report.json") if output else None)
-    result = calibrate_from_setup(args.setup, model_path=args.model, output=output, report=report)
+    result = calibrate_from_setup(args.setup, model_path=args.model, output=output, report=report,
+                                  refine_on=args.refine_on, refine_frames=args.refine_frames)
     if not args.quiet:
         for line in result.lines():
             print(line)
@@ -338,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="generic model (default: the setup's)")
     p.add_argument("-o", "--output", help="subject model .osim (default: the setup's output model)")
     p.add_argument("--report", help="report JSON (default: OUTPUT.report.json)")
+    p.add_argument("--refine-on", metavar="MOVE.trc",
+                   help="then fit scales, marker offsets and postures together on frames of this movement trial")
+    p.add_argument("--refine-frames", type=int, default=12, help="frames of --refine-on fitted (default 12)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_calibrate_subject)
 

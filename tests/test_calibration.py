@@ -553,3 +553,32 @@ def test_joint_fit_recovers_scales_and_offsets_from_noise_free_frames(gait2354):
     for g, bodies in groups.items():
         if any(m.body in bodies for m in model.markers):
             assert held.factors[bodies[0]][0] == pytest.approx(truth[g], rel=5e-3), g
+
+
+def test_calibrate_subject_refined_by_the_joint_fit_on_a_movement_trial(tmp_path, data_dir):
+    """`calibrate-subject --refine-on WALK.trc`: the Gait2354 setup's subject, refined by the
+    joint fit on 6 frames of the walk, fits those frames' markers closer than the ScaleTool model
+    did, and the model written reads back as fitted."""
+    import json
+
+    from casmocap.cli import main
+
+    folder = data_dir / "osim-gait2354-walk"
+    out = tmp_path / "refined.osim"
+    assert main(["calibrate-subject", "--setup", str(folder / "subject01_Setup_Scale.xml"), "-o", str(out),
+                 "--refine-on", str(folder / "subject01_walk1.trc"), "--refine-frames", "6", "--quiet"]) == 0
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    fit = report["joint_fit"]
+    assert len(fit["frames"]) == 6 and fit["status"] == "Solve_Succeeded"
+    assert fit["marker_rms_mm"]["fitted"] < 0.8 * fit["marker_rms_mm"]["start"]
+    written = load_osim(out)
+    factors = {b.name: fit["scale_factors"][b.name] for b in written.bodies}
+    generic = load_osim(folder / "gait2354_simbody.osim")
+    poses_w = Kinematics(written).body_poses(written.default_q())
+    # the written model's joint frames are the generic ones scaled by the fitted factors
+    setup = read_scale_setup(folder / "subject01_Setup_Scale.xml")
+    model = merge_markers(generic, read_marker_set(setup.marker_set_file, generic))
+    expected = scale_model(model, {b: [f] * 3 for b, f in factors.items()})
+    poses_e = Kinematics(expected).body_poses(expected.default_q())
+    for body in poses_w:
+        np.testing.assert_allclose(poses_w[body].translation, poses_e[body].translation, atol=1e-9, err_msg=body)

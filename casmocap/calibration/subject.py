@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from casmocap.calibration.joint_fit import JointFit
 from casmocap.calibration.osim_subject import write_subject_osim
 from casmocap.calibration.placement import MarkerPlacement, place_markers
 from casmocap.calibration.scaling import ScaleFactors, merge_markers, scale_factors, scale_model
@@ -37,6 +38,7 @@ class SubjectCalibration:
         model: the subject model (scaled, markers placed).
         factors: the scale factors and their measurements.
         placement: the marker placement, or None where the setup does not place markers.
+        fit: the joint fit that refined the model, or None.
         output: the subject model file written, or None.
         warnings: segments scaled beyond +-30 %, markers moved more than 30 mm, dropped measurements,
             what the scaling ignored.
@@ -48,6 +50,7 @@ class SubjectCalibration:
     placement: MarkerPlacement | None
     output: Path | None
     warnings: tuple[str, ...] = field(default=())
+    fit: JointFit | None = None
 
     def report(self) -> dict:
         """The report as JSON-able data."""
@@ -73,6 +76,11 @@ class SubjectCalibration:
                 "solve": {"success": bool(p.solve.records[0].success), "iterations": int(p.solve.records[0].iterations),
                           "flags": list(p.solve.records[0].flags)},
             },
+            "joint_fit": None if self.fit is None else {
+                "frames": list(self.fit.frames), "status": self.fit.status, "iterations": self.fit.iterations,
+                "marker_rms_mm": {"start": self.fit.start_marker_rms_mm, "fitted": self.fit.marker_rms_mm},
+                "scale_factors": {b: float(f[0]) for b, f in self.fit.factors.items()},
+            },
             "warnings": list(self.warnings),
         }
 
@@ -88,6 +96,9 @@ class SubjectCalibration:
             rms = float(np.sqrt(np.mean(np.square(list(p.residual_mm.values()))))) if p.residual_mm else 0.0
             out.append(f"  markers placed: {len(p.moved_mm)} moved (largest {moved[0][0]} {moved[0][1]:.1f} mm), "
                        f"static-pose marker RMS before the move {rms:.1f} mm" if moved else "  no marker moved")
+        if self.fit is not None:
+            out.append(f"  joint fit on {len(self.fit.frames)} frames: marker RMS {self.fit.start_marker_rms_mm:.2f} -> "
+                       f"{self.fit.marker_rms_mm:.2f} mm ({self.fit.status}, {self.fit.iterations} iterations)")
         out += [f"  warning: {w}" for w in self.warnings]
         if self.output is not None:
             out.append(f"wrote {self.output}")
@@ -120,11 +131,16 @@ def default_output(setup: ScaleSetup) -> Path | None:
 
 def calibrate_from_setup(
     setup_path: str | Path, *, model_path: str | Path | None = None, output: str | Path | None = None,
-    report: str | Path | None = None,
+    report: str | Path | None = None, refine_on: str | Path | None = None, refine_frames: int = 12,
 ) -> SubjectCalibration:
     """Do what OpenSim's ScaleTool does with a setup: scale the generic model (its ModelScaler),
     place the markers (its MarkerPlacer), write the subject model; ``model_path`` and ``output``
     override the setup's (else the placer's output model, else the scaler's).
+
+    With ``refine_on`` (a movement trial), the result then starts the joint fit of scales, marker
+    offsets and the postures of ``refine_frames`` frames spread over that trial
+    (:func:`casmocap.calibration.joint_fit.fit_scales_and_offsets`), and the fitted model is the one
+    written.
 
     Raises:
         FileFormatError: the setup names no model and none is given; a marker file is needed and
@@ -178,9 +194,28 @@ def calibrate_from_setup(
                             f"{len(placement.residual_mm)} markers over {FAR_POSE_MM:.0f} mm away at the static pose): "
                             "a wrong time range, or a trial that is not of this subject?")
     target = Path(output) if output is not None else default_output(setup)
+    fit = None
+    written_factors = factors.bodies
+    if refine_on is not None:
+        from casmocap.calibration.joint_fit import fit_scales_and_offsets
+        from casmocap.hierarchy import single_level
+        from casmocap.reconstruct import TrialReconstructor
+
+        movement = trial(Path(refine_on))
+        frames = np.unique(np.linspace(0, len(movement.times) - 1, max(refine_frames, 1)).round().astype(int))
+        chosen = MarkerTrajectories(movement.names, movement.times[frames], movement.positions[frames], source=movement.source)
+        tracked = tuple(m for m in subject.marker_names if m in movement.names)
+        if not tracked:
+            raise MarkerError(f"{refine_on}: none of its markers is on the subject model", markers=())
+        start_q = np.asarray(TrialReconstructor(subject, single_level(subject, tracked)).run(chosen).q)
+        fit = fit_scales_and_offsets(model, subject, factors.bodies, movement, start_q, frames.tolist())
+        subject, written_factors = fit.model, fit.factors
+        for body, f in fit.factors.items():
+            if np.any(np.abs(f - 1.0) > SCALE_WARNING):
+                warnings.append(f"joint fit: body '{body}' scaled by {f[0]:.3f} (beyond +-{SCALE_WARNING:.0%})")
     if target is not None:
-        write_subject_osim(generic_path, target, subject, factors.bodies, name=setup.name)
-    result = SubjectCalibration(setup, subject, factors, placement, target, tuple(warnings))
+        write_subject_osim(generic_path, target, subject, written_factors, name=setup.name)
+    result = SubjectCalibration(setup, subject, factors, placement, target, tuple(warnings), fit)
     if report is not None:
         write_text_atomic(report, json.dumps(result.report(), indent=1) + "\n")
     return result

@@ -20,6 +20,8 @@ pipeline calibrates a subject model and solves IK on the whole trial:
   settings) before the IK;
 - **OpenSim 4.6**: its ScaleTool on the same setup, then its IK tool (every marker at weight 1,
   accuracy 1e-6);
+- **casmocap from the walk alone** (no Scale setup: ``calibrate_from_trials``, the joint fit
+  started from the generic model);
 - **no calibration**: casmocap's IK on the generic model.
 
 Printed per subject and pipeline: coordinate RMS against the truth (mean and worst over the
@@ -42,7 +44,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from casmocap.calibration import calibrate_from_setup  # noqa: E402
+from casmocap.calibration import calibrate_from_setup, calibrate_from_trials  # noqa: E402
 from casmocap.calibration.joint_fit import fit_scales_and_offsets  # noqa: E402
 from casmocap.hierarchy import single_level  # noqa: E402
 from casmocap.io import read_markers, read_motion  # noqa: E402
@@ -188,6 +190,12 @@ def main() -> int:
                 q_os = np.array([[ik.motion.column(n)[k] for n in opensim_model.q_names] for k in range(ik.motion.n_frames)])
                 rows.append(("OpenSim 4.6: ScaleTool + IK", scores(q_os, opensim_model.q_names, truth, opensim_model, markers),
                              lengths_error(opensim_model), t_theirs))
+            t = time.perf_counter()
+            alone = calibrate_from_trials(generic_path, [trial], output=work / "alone.osim")
+            t_alone = time.perf_counter() - t
+            q_alone = casmocap_ik(alone.model, markers)
+            rows.append(("casmocap: calibrate-subject from the walk alone (joint fit from the generic model, 12 frames) + IK",
+                         scores(q_alone, alone.model.q_names, truth, alone.model, markers), lengths_error(alone.model), t_alone))
             q_generic = casmocap_ik(generic, markers)
             rows.append(("no calibration (casmocap IK on the generic model)",
                          scores(q_generic, generic.q_names, truth, generic, markers), lengths_error(generic), 0.0))

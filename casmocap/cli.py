@@ -233,12 +233,18 @@ def _cmd_scale_factors(args: argparse.Namespace) -> int:
 
 # -- calibrate-subject ------------------------------------------------------------------------
 def _cmd_calibrate_subject(args: argparse.Namespace) -> int:
-    from casmocap.calibration import calibrate_from_setup
+    from casmocap.calibration import calibrate_from_setup, calibrate_from_trials
 
     output = Path(args.output) if args.output else None
     report = Path(args.report) if args.report else (output.with_suffix(".report.json") if output else None)
-    result = calibrate_from_setup(args.setup, model_path=args.model, output=output, report=report,
-                                  refine_on=args.refine_on, refine_frames=args.refine_frames)
+    if args.setup:
+        result = calibrate_from_setup(args.setup, model_path=args.model, output=output, report=report,
+                                      refine_on=args.refine_on, refine_frames=args.refine_frames)
+    else:
+        if not (args.model and args.trial and output):
+            raise CasmocapError("without --setup, give --model GENERIC.osim, one or more --trial MOVE.trc and -o SUBJECT.osim")
+        result = calibrate_from_trials(args.model, args.trial, frames=args.refine_frames, mass=args.mass,
+                                       output=output, report=report)
     if not args.quiet:
         for line in result.lines():
             print(line)
@@ -335,13 +341,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_ik)
 
     p = sub.add_parser("calibrate-subject", help="a subject model from an OpenSim Scale setup (scale, place markers)")
-    p.add_argument("--setup", required=True, help="OpenSim ScaleTool setup XML")
+    p.add_argument("--setup", help="OpenSim ScaleTool setup XML (without it: --model, --trial and -o)")
     p.add_argument("--model", help="generic model (default: the setup's)")
+    p.add_argument("--trial", action="append", metavar="MOVE.trc",
+                   help="without --setup: movement trial(s) to fit scales, offsets and postures on (repeatable)")
+    p.add_argument("--mass", type=float, help="without --setup: the subject's mass [kg]")
     p.add_argument("-o", "--output", help="subject model .osim (default: the setup's output model)")
     p.add_argument("--report", help="report JSON (default: OUTPUT.report.json)")
     p.add_argument("--refine-on", metavar="MOVE.trc",
                    help="then fit scales, marker offsets and postures together on frames of this movement trial")
-    p.add_argument("--refine-frames", type=int, default=12, help="frames of --refine-on fitted (default 12)")
+    p.add_argument("--refine-frames", type=int, default=12,
+                   help="frames of --refine-on (or of each --trial) fitted (default 12)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_calibrate_subject)
 

@@ -582,3 +582,30 @@ def test_calibrate_subject_refined_by_the_joint_fit_on_a_movement_trial(tmp_path
     poses_e = Kinematics(expected).body_poses(expected.default_q())
     for body in poses_w:
         np.testing.assert_allclose(poses_w[body].translation, poses_e[body].translation, atol=1e-9, err_msg=body)
+
+
+def test_calibrate_subject_from_a_movement_trial_alone(tmp_path, data_dir):
+    """No Scale setup: the generic Arnold2013 model and subject01's walk, 6 frames fitted. The
+    markers of those frames are fitted within 1 mm (37 mm on the generic model) and the thighs
+    (hip to knee centre) come within 1 % of the subject's true model."""
+    import json
+
+    from casmocap.cli import main
+
+    base = data_dir / "nimble-arnold2013-synthetic"
+    out = tmp_path / "s01.osim"
+    assert main(["calibrate-subject", "--model", str(base / "unscaled_generic.osim"),
+                 "--trial", str(base / "subject01" / "trials" / "walk2" / "markers.trc"),
+                 "--refine-frames", "6", "--mass", "70", "-o", str(out), "--quiet"]) == 0
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["joint_fit"]["marker_rms_mm"]["fitted"] < 1.0 < report["joint_fit"]["marker_rms_mm"]["start"]
+    assert report["mass_kg"] == pytest.approx(70.0)
+    written, truth = load_osim(out), load_osim(base / "subject01" / "subject01.osim")
+
+    def thigh(model, side):
+        poses = Kinematics(model).body_poses(model.default_q())
+        return float(np.linalg.norm(poses[f"tibia_{side}"].translation - poses[f"femur_{side}"].translation))
+
+    for side in ("r", "l"):
+        assert thigh(written, side) == pytest.approx(thigh(truth, side), rel=0.01)
+    assert main(["calibrate-subject", "--model", str(base / "unscaled_generic.osim"), "--quiet"]) == 2

@@ -12,7 +12,11 @@ from casmocap.calibration.scaling import (
     scale_factors,
     scale_model,
 )
-from casmocap.calibration.subject import SubjectCalibration, calibrate_from_setup
+from casmocap.calibration.subject import (
+    SubjectCalibration,
+    calibrate_from_setup,
+    calibrate_from_trials,
+)
 
 __all__ = [
     "MarkerPlacement",
@@ -22,6 +26,7 @@ __all__ = [
     "SubjectCalibration",
     "average_static_frames",
     "calibrate_from_setup",
+    "calibrate_from_trials",
     "frame_range",
     "measurement_factors",
     "merge_markers",

@@ -196,7 +196,8 @@ def fit_scales_and_offsets(
     x0 = np.concatenate([np.asarray(start_q, dtype=float).T.ravel(order="F"), s0, start_offsets.ravel(order="F")])
     x0 = np.clip(x0, lbx, ubx)
     solver = ca.nlpsol("joint_fit", "ipopt", {"x": x, "f": objective},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": st.max_iter, "ipopt.tol": st.tol})
+                       {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.max_iter": st.max_iter,
+                        "ipopt.tol": st.tol})
     sol = solver(x0=x0, lbx=lbx, ubx=ubx)
     stats = solver.stats()
     if not stats.get("success", False) and stats.get("return_status") not in ("Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded"):

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from casmocap.calibration.joint_fit import JointFit
 from casmocap.calibration.osim_subject import write_subject_osim
@@ -34,7 +35,7 @@ class SubjectCalibration:
     """What :func:`calibrate_from_setup` did.
 
     Attributes:
-        setup: the setup.
+        setup: the setup, or None for a calibration from movement trials alone.
         model: the subject model (scaled, markers placed).
         factors: the scale factors and their measurements.
         placement: the marker placement, or None where the setup does not place markers.
@@ -44,7 +45,7 @@ class SubjectCalibration:
             what the scaling ignored.
     """
 
-    setup: ScaleSetup
+    setup: ScaleSetup | None
     model: Model
     factors: ScaleFactors
     placement: MarkerPlacement | None
@@ -56,7 +57,7 @@ class SubjectCalibration:
         """The report as JSON-able data."""
         p = self.placement
         return {
-            "setup": str(self.setup.source),
+            "setup": None if self.setup is None else str(self.setup.source),
             "subject": self.model.name,
             "mass_kg": float(sum(b.mass for b in self.model.bodies)),
             "output": None if self.output is None else str(self.output),
@@ -216,6 +217,68 @@ def calibrate_from_setup(
     if target is not None:
         write_subject_osim(generic_path, target, subject, written_factors, name=setup.name)
     result = SubjectCalibration(setup, subject, factors, placement, target, tuple(warnings), fit)
+    if report is not None:
+        write_text_atomic(report, json.dumps(result.report(), indent=1) + "\n")
+    return result
+
+
+def calibrate_from_trials(
+    model_path: str | Path, trials: Sequence[str | Path], *, frames: int = 12, mass: float | None = None,
+    name: str | None = None, output: str | Path | None = None, report: str | Path | None = None,
+) -> SubjectCalibration:
+    """A subject model from a generic model and movement trials alone, no Scale setup: the joint
+    fit of scales, marker offsets and the postures of ``frames`` frames spread over each trial,
+    started from the generic model (every factor 1, markers at their generic places, IK postures).
+
+    Raises:
+        MarkerError: no trial shares a marker with the model.
+        ValueError: no trial, or a mass that is not positive.
+    """
+    from casmocap.calibration.joint_fit import fit_scales_and_offsets
+    from casmocap.hierarchy import single_level
+    from casmocap.reconstruct import TrialReconstructor
+
+    if not trials:
+        raise ValueError("give at least one movement trial")
+    if mass is not None and not mass > 0:
+        raise ValueError(f"subject mass must be > 0 kg, got {mass}")
+    generic_path = Path(model_path)
+    generic = load_osim(generic_path)
+    names = generic.marker_names
+    blocks: list[NDArray] = []
+    times: list[NDArray] = []
+    for path in trials:
+        movement = read_markers(path)
+        common = [n for n in names if n in movement.names]
+        if not common:
+            raise MarkerError(f"{path}: none of its markers is on model '{generic.name}': is it this model's marker set?",
+                              markers=())
+        idx = np.unique(np.linspace(0, len(movement.times) - 1, max(frames, 1)).round().astype(int))
+        block = np.full((idx.size, len(names), 3), np.nan)
+        column = {n: i for i, n in enumerate(movement.names)}
+        for j, n in enumerate(names):
+            if n in column:
+                block[:, j] = movement.positions[idx, column[n]]
+        blocks.append(block)
+        times.append(movement.times[idx] + (times[-1][-1] + 1.0 if times else 0.0))
+    data = MarkerTrajectories(names, np.concatenate(times), np.concatenate(blocks))
+    tracked = tuple(n for n in names if np.isfinite(data.positions[:, names.index(n)]).all(axis=1).any())
+    start_q = np.asarray(TrialReconstructor(generic, single_level(generic, tracked)).run(data).q)
+    fit = fit_scales_and_offsets(generic, generic, {}, data, start_q, list(range(len(data.times))))
+    subject = fit.model
+    if mass is not None:
+        ratio = mass / max(sum(b.mass for b in subject.bodies), 1e-300)
+        subject = replace(subject, bodies=tuple(replace(b, mass=b.mass * ratio,
+                                                        inertia=None if b.inertia is None else b.inertia * ratio)
+                                                for b in subject.bodies))
+    subject = replace(subject, name=name or subject.name)
+    factors = ScaleFactors(fit.factors)
+    warnings = [f"body '{b}' scaled by {f[0]:.3f} (beyond +-{SCALE_WARNING:.0%})"
+                for b, f in fit.factors.items() if np.any(np.abs(f - 1.0) > SCALE_WARNING)]
+    target = Path(output) if output is not None else None
+    if target is not None:
+        write_subject_osim(generic_path, target, subject, fit.factors, name=name)
+    result = SubjectCalibration(None, subject, factors, None, target, tuple(warnings), fit)
     if report is not None:
         write_text_atomic(report, json.dumps(result.report(), indent=1) + "\n")
     return result

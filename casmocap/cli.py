@@ -180,18 +180,13 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 # -- scale-factors ----------------------------------------------------------------------------
 def _cmd_scale_factors(args: argparse.Namespace) -> int:
-    from casmocap.calibration import merge_markers, scale_factors
+    from casmocap.calibration import scale_factors
+    from casmocap.calibration.subject import generic_model, measurements_report
     from casmocap.io import read_markers
-    from casmocap.io.opensim_scale import read_marker_set, read_scale_setup, write_scale_set
-    from casmocap.model.loading import load_model
+    from casmocap.io.opensim_scale import read_scale_setup, write_scale_set
 
     setup = read_scale_setup(args.setup)
-    model_path = args.model or setup.model_file
-    if model_path is None:
-        raise FileFormatError(setup.source, "the setup names no model file: pass --model GENERIC.osim")
-    model = load_model(str(model_path))
-    if setup.marker_set_file is not None:
-        model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
+    model_path, model = generic_model(setup, args.model)
     marker_file = args.markers or setup.scaler.marker_file
     needs_markers = "measurements" in setup.scaler.scaling_order
     if needs_markers and marker_file is None:
@@ -208,12 +203,7 @@ def _cmd_scale_factors(args: argparse.Namespace) -> int:
                 "model": str(model_path),
                 "frames": list(factors.frames),
                 "bodies": {b: [float(x) for x in f] for b, f in factors.bodies.items()},
-                "measurements": [
-                    {"name": m.name, "factor": None if m.dropped else m.factor, "dropped": m.dropped,
-                     "pairs": [{"markers": [p.first, p.second], "model_m": p.model_length,
-                                "experimental_m": p.experimental_length, "frames": p.frames} for p in m.pairs]}
-                    for m in factors.measurements
-                ],
+                "measurements": measurements_report(factors),
                 "notes": list(factors.notes),
             }
             write_text_atomic(out, json.dumps(payload, indent=1) + "\n")

@@ -29,10 +29,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.calibration.scaling import scale_model, scaled_translation_axes
 from casmocap.errors import SolverError
 from casmocap.kinematics import _compose, joint_transform
-from casmocap.model.elements import GROUND, AxisKind
-from casmocap.model.functions import Linear, Scaled
+from casmocap.model.elements import GROUND
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
 
@@ -93,10 +93,6 @@ def _groups(model: Model, symmetric: bool) -> dict[str, tuple[str, ...]]:
     return {k: tuple(v) for k, v in out.items()}
 
 
-def _is_identity(function: object) -> bool:
-    return function is None or (isinstance(function, Linear) and function.slope == 1.0 and function.intercept == 0.0)
-
-
 def scaled_marker_function(model: Model, groups: Mapping[str, Sequence[str]]) -> ca.Function:
     """(q (n_q,), s (n_groups,), c (3, n_markers)) -> marker positions (3, n_markers) of ``model``
     scaled by group factors ``s`` (see :func:`casmocap.calibration.scale_model`), each marker at
@@ -115,13 +111,7 @@ def scaled_marker_function(model: Model, groups: Mapping[str, Sequence[str]]) ->
     poses = {GROUND: (ca.SX.eye(3), ca.SX.zeros(3, 1))}
     for joint in model.joints_in_order:
         parent_s = factor(joint.parent)
-        axes = []
-        for ax in joint.axes:
-            if ax.kind is AxisKind.TRANSLATION and not _is_identity(ax.function):
-                k = ca.dot(ca.DM(np.abs(ax.axis)), parent_s)
-                ax = replace(ax, function=Scaled(ax.function, k))  # type: ignore[arg-type]
-            axes.append(ax)
-        scaled = replace(joint, axes=tuple(axes))
+        scaled = replace(joint, axes=scaled_translation_axes(joint, parent_s))
         r_pf = ca.SX(ca.DM(joint.frame_in_parent.rotation))
         x_pf = (r_pf, ca.SX(ca.DM(joint.frame_in_parent.translation.reshape(3, 1))) * parent_s)
         r_cf = ca.SX(ca.DM(joint.frame_in_child.rotation))
@@ -207,8 +197,6 @@ def fit_scales_and_offsets(
     s_fit = xs[n_q * n_k: n_q * n_k + n_g]
     offsets = xs[n_q * n_k + n_g:].reshape(n_m, 3)
     factors = {b: np.full(3, s_fit[i]) for i, bodies in enumerate(groups.values()) for b in bodies}
-    from casmocap.calibration.scaling import scale_model
-
     subject = scale_model(generic, factors, mass=sum(b.mass for b in start.bodies) or None, name=start.name)
     subject = subject.with_markers([replace(m, offset=offsets[i]) for i, m in enumerate(subject.markers)])
     n_obs = float(seen[:, 0, :][:, w > 0].sum())

@@ -35,7 +35,7 @@ from casmocap.io.atomic import write_text_atomic
 from casmocap.model.elements import GROUND
 from casmocap.model.model import Model
 from casmocap.model.osim_frames import FrameResolver
-from casmocap.model.osim_xml import child_text, read_xml
+from casmocap.model.osim_xml import child_text, floats, read_xml
 
 
 def _fmt(values: ArrayLike) -> str:
@@ -47,11 +47,6 @@ def _set_floats(element: ET.Element, tag: str, values: ArrayLike) -> None:
     if child is None:
         child = ET.SubElement(element, tag)
     child.text = _fmt(values)
-
-
-def _floats(element: ET.Element, tag: str, default: tuple[float, ...]) -> NDArray[np.float64]:
-    text = child_text(element, tag)
-    return np.array([float(t) for t in text.split()], dtype=float) if text else np.array(default, dtype=float)
 
 
 def write_subject_osim(
@@ -70,6 +65,9 @@ def write_subject_osim(
         raise ModelError(f"{doc.path}: no <Model> element", source=doc.path)
     resolver = FrameResolver(doc, model_el)
     ones = np.ones(3)
+
+    def _floats(element: ET.Element, tag: str, default: tuple[float, ...]) -> NDArray[np.float64]:
+        return floats(doc, element, tag, default=default)
 
     def s(body: str) -> NDArray[np.float64]:
         return ones if body == GROUND else np.asarray(factors.get(body, ones), dtype=float)

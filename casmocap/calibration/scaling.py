@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from casmocap.errors import MarkerError
 from casmocap.io.opensim_scale import ModelScalerSetup
 from casmocap.kinematics import Kinematics
-from casmocap.model.elements import GROUND, AxisKind, Marker
+from casmocap.model.elements import GROUND, AxisKind, Joint, Marker, TransformAxis
 from casmocap.model.functions import Linear, Scaled
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
@@ -219,6 +220,21 @@ def _is_identity(function: object) -> bool:
     return function is None or (isinstance(function, Linear) and function.slope == 1.0 and function.intercept == 0.0)
 
 
+def scaled_translation_axes(joint: Joint, parent_factors: Any) -> tuple[TransformAxis, ...]:
+    """``joint``'s axes with each translation that is not a degree of freedom multiplied by
+    ``|axis| . parent_factors`` (OpenSim's ``SpatialTransform::scale``), the factors of the joint's
+    parent body: numbers, or CasADi symbols where the scales are unknowns."""
+    axes = []
+    for ax in joint.axes:
+        if ax.kind is AxisKind.TRANSLATION and not _is_identity(ax.function):
+            k = sum(float(abs(a)) * parent_factors[i] for i, a in enumerate(ax.axis))
+            inner = ax.function
+            assert inner is not None
+            ax = replace(ax, function=Scaled(inner.inner, inner.scale * k) if isinstance(inner, Scaled) else Scaled(inner, k))
+        axes.append(ax)
+    return tuple(axes)
+
+
 def scale_model(
     model: Model,
     factors: Mapping[str, ArrayLike],
@@ -259,19 +275,11 @@ def scale_model(
     def moved(transform: Transform, body: str) -> Transform:
         return Transform(transform.rotation, transform.translation * s[body])
 
-    joints = []
-    for j in model.joints:
-        axes = []
-        for ax in j.axes:
-            if ax.kind is AxisKind.TRANSLATION and not _is_identity(ax.function):
-                factor = float(np.abs(ax.axis) @ s[j.parent])
-                inner = ax.function
-                assert inner is not None
-                function = Scaled(inner.inner, inner.scale * factor) if isinstance(inner, Scaled) else Scaled(inner, factor)
-                ax = replace(ax, function=function)
-            axes.append(ax)
-        joints.append(replace(j, axes=tuple(axes), frame_in_parent=moved(j.frame_in_parent, j.parent),
-                              frame_in_child=moved(j.frame_in_child, j.child)))
+    joints = [
+        replace(j, axes=scaled_translation_axes(j, s[j.parent]), frame_in_parent=moved(j.frame_in_parent, j.parent),
+                frame_in_child=moved(j.frame_in_child, j.child))
+        for j in model.joints
+    ]
     masses = np.array([b.mass * (1.0 if preserve_mass_distribution else float(np.prod(s[b.name]))) for b in model.bodies])
     total = float(masses.sum())
     if mass is not None and total > 0:

@@ -62,12 +62,7 @@ class SubjectCalibration:
             "mass_kg": float(sum(b.mass for b in self.model.bodies)),
             "output": None if self.output is None else str(self.output),
             "scale_factors": {b: [float(x) for x in f] for b, f in self.factors.bodies.items()},
-            "measurements": [
-                {"name": m.name, "factor": None if m.dropped else m.factor, "dropped": m.dropped,
-                 "pairs": [{"markers": [q.first, q.second], "model_m": q.model_length,
-                            "experimental_m": q.experimental_length, "frames": q.frames} for q in m.pairs]}
-                for m in self.factors.measurements
-            ],
+            "measurements": measurements_report(self.factors),
             "placement": None if p is None else {
                 "frames": list(p.frames),
                 "static_pose": dict(zip(self.model.q_names, (float(v) for v in p.q))),
@@ -122,6 +117,33 @@ def _check_marker_set(setup: ScaleSetup, model: Model, trial: Callable[[Path], M
             )
 
 
+def generic_model(setup: ScaleSetup, model_path: str | Path | None = None) -> tuple[Path, Model]:
+    """(path, model) of a setup's generic model (``model_path`` overriding the setup's), with the
+    setup's marker set merged onto it.
+
+    Raises:
+        FileFormatError: the setup names no model and none is given.
+    """
+    path = Path(model_path) if model_path is not None else setup.model_file
+    if path is None:
+        raise FileFormatError(setup.source, "the setup names no model file: pass the generic model (--model)")
+    model = load_osim(path)
+    if setup.marker_set_file is not None:
+        model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
+    return path, model
+
+
+def measurements_report(factors: ScaleFactors) -> list[dict]:
+    """Every measurement of ``factors`` as JSON-able data: its factor or why it was dropped, and its
+    marker pairs' lengths."""
+    return [
+        {"name": m.name, "factor": None if m.dropped else m.factor, "dropped": m.dropped,
+         "pairs": [{"markers": [q.first, q.second], "model_m": q.model_length,
+                    "experimental_m": q.experimental_length, "frames": q.frames} for q in m.pairs]}
+        for m in factors.measurements
+    ]
+
+
 def default_output(setup: ScaleSetup) -> Path | None:
     """Where OpenSim writes the subject model of ``setup``: its marker placer's output model where
     it places markers, else its scaler's."""
@@ -148,13 +170,7 @@ def calibrate_from_setup(
             absent.
     """
     setup = read_scale_setup(setup_path)
-    generic_path = Path(model_path) if model_path is not None else setup.model_file
-    if generic_path is None:
-        raise FileFormatError(setup.source, "the setup names no model file: pass the generic model")
-    generic = load_osim(generic_path)
-    model = generic
-    if setup.marker_set_file is not None:
-        model = merge_markers(model, read_marker_set(setup.marker_set_file, model))
+    generic_path, model = generic_model(setup, model_path)
     scaler, placer = setup.scaler, setup.placer
     trials: dict[Path, MarkerTrajectories] = {}
 

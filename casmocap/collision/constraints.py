@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -304,11 +305,20 @@ class Contacts:
         Offsets of a kilometre park rows that are not in use; ``planes`` is not in the rows (see
         :meth:`relinearise`).
         """
-        points = self._proxy_points(kin, q)
+        ends = kin.points_function([(p.body, x) for p in self.proxies for x in (p.a, p.b)])(q)
+        return self._rows_function(ends, params)
+
+    @cached_property
+    def _rows_function(self) -> ca.Function:
+        """(proxy ends (3, 2 n_proxies): a, b of each in turn, params) -> the linearised rows (see
+        :meth:`_linearised_rows`): the one expression of the rows, for the NLP and for what
+        they give at a posture (:meth:`_seen`)."""
+        ends = ca.SX.sym("ends", 3, 2 * len(self.proxies))
+        params = ca.SX.sym("p", PAIR_PARAMS * len(self._lin_pairs))
         rows = []
         eps = 1e-24
         for k, (i, _) in enumerate(self._lin_pairs):
-            a, b = points[i]
+            a, b = ends[:, 2 * i], ends[:, 2 * i + 1]
             r = self.proxies[i].radius
             base = PAIR_PARAMS * k
             y, n, plane_offset = params[base: base + 3], params[base + 3: base + 6], params[base + 6]
@@ -327,7 +337,7 @@ class Contacts:
                 ca.sqrt(ca.sumsqr(ca.cross(az, d)) + eps) / ca.sqrt(ca.dot(d, d) + eps),
             ]
             rows.append(w[0] * terms[0] + w[1] * terms[1] + w[2] * terms[2] - r - feature_offset)
-        return ca.vertcat(*rows)
+        return ca.Function("linearised_rows", [ends, params], [ca.vertcat(*rows)])
 
     # -- numeric ----------------------------------------------------------------------------------
     def proxy_ends(self, q: NDArray) -> tuple[NDArray, NDArray]:
@@ -410,30 +420,12 @@ class Contacts:
         return params, settled
 
     def _seen(self, a: NDArray, b: NDArray, params: NDArray) -> NDArray:
-        """Per linearised pair, the clearance its rows give at ends a, b [m] (the smallest row;
-        NumPy's copy of :meth:`_linearised_rows`)."""
-        table = params.reshape(-1, PAIR_PARAMS)
-        i = np.array([i for i, _ in self._lin_pairs], dtype=int)
-        r = self.radii[i]
-        y, n, plane_offset = table[:, 0:3], table[:, 3:6], table[:, 6]
-        s_, z, u, w, feature_offset = table[:, 7], table[:, 8:11], table[:, 11:14], table[:, 14:17], table[:, 17]
-        aa, bb = a[i], b[i]
-        sphere = np.array([self.proxies[j].is_sphere for j in i], dtype=bool)
-        plane_a = np.einsum("ij,ij->i", n, aa - y) - r - plane_offset
-        plane_b = np.where(sphere, np.inf, np.einsum("ij,ij->i", n, bb - y) - r - plane_offset)
-        d = bb - aa
-        v = aa + s_[:, None] * d - z
-        uv = np.einsum("ij,ij->i", u, v)
-        az = aa - z
-        du = np.cross(d, u)
-        eps = 1e-24
-        terms = np.stack([
-            np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - uv**2, 0.0) + eps),
-            np.sqrt(np.einsum("ij,ij->i", az, du) ** 2 + eps) / np.sqrt(np.einsum("ij,ij->i", du, du) + eps),
-            np.sqrt(np.sum(np.cross(az, d) ** 2, axis=1) + eps) / np.sqrt(np.einsum("ij,ij->i", d, d) + eps),
-        ], axis=1)
-        feature = np.einsum("ij,ij->i", w, terms) - r - feature_offset
-        return np.minimum(np.minimum(plane_a, plane_b), feature)
+        """Per linearised pair, the clearance its rows give at ends a, b [m] (the smallest row)."""
+        ends = np.empty((3, 2 * len(self.proxies)))
+        ends[:, 0::2], ends[:, 1::2] = a.T, b.T
+        rows = np.asarray(self._rows_function(ends, params)).ravel()
+        sizes = [2 if self.proxies[i].is_sphere else 3 for i, _ in self._lin_pairs]
+        return np.minimum.reduceat(rows, np.cumsum([0, *sizes[:-1]])) if sizes else np.zeros(0)
 
     def closest_features(self, q: NDArray, band: float) -> list[tuple[int, float, float, NDArray]]:
         """The pairs whose clearance at posture q is below ``margin + band`` [m], each as

@@ -231,10 +231,13 @@ def _cmd_calibrate_subject(args: argparse.Namespace) -> int:
         result = calibrate_from_setup(args.setup, model_path=args.model, output=output, report=report,
                                       refine_on=args.refine_on, refine_frames=args.refine_frames)
     else:
-        if not (args.model and args.trial and output):
-            raise CasmocapError("without --setup, give --model GENERIC.osim, one or more --trial MOVE.trc and -o SUBJECT.osim")
-        result = calibrate_from_trials(args.model, args.trial, frames=args.refine_frames, mass=args.mass,
-                                       output=output, report=report)
+        if not (args.model and (args.trial or args.static) and output):
+            raise CasmocapError("without --setup, give --model GENERIC.osim, one or more --trial MOVE.trc "
+                                "(or --static STATIC.trc) and -o SUBJECT.osim")
+        result = calibrate_from_trials(args.model, args.trial or [], frames=args.refine_frames, mass=args.mass,
+                                       output=output, report=report, static=args.static,
+                                       functional=args.functional or (), functional_method=args.functional_method,
+                                       per_axis=args.scaling == "per-axis")
     if not args.quiet:
         for line in result.lines():
             print(line)
@@ -335,6 +338,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="generic model (default: the setup's)")
     p.add_argument("--trial", action="append", metavar="MOVE.trc",
                    help="without --setup: movement trial(s) to fit scales, offsets and postures on (repeatable)")
+    p.add_argument("--static", metavar="STATIC.trc", help="without --setup: a static trial whose frames join the fit")
+    p.add_argument("--functional", action="append", metavar="JOINT",
+                   help="without --setup: find this joint's centre functionally (SCoRE) on the trials and fit the "
+                        "model's joint centre to it (repeatable, e.g. --functional hip_r --functional hip_l)")
+    p.add_argument("--functional-method", choices=["score", "sphere"], default="score",
+                   help="functional centre method (default score)")
+    p.add_argument("--scaling", choices=["per-axis", "uniform"], default="per-axis",
+                   help="without --setup: one scale factor per axis of each body (default) or one per body")
     p.add_argument("--mass", type=float, help="without --setup: the subject's mass [kg]")
     p.add_argument("-o", "--output", help="subject model .osim (default: the setup's output model)")
     p.add_argument("--report", help="report JSON (default: OUTPUT.report.json)")

@@ -508,7 +508,14 @@ def test_scaled_forward_kinematics_of_the_joint_fit_equal_the_scaled_model(data_
         scaled = scale_model(model, factors)
         scaled = scaled.with_markers([type(m)(m.name, m.body, offsets[i], m.fixed) for i, m in enumerate(scaled.markers)])
         q = model.default_q() + rng.normal(0.0, 0.3, model.n_q)
-        np.testing.assert_allclose(np.asarray(fk(q, s, offsets.T)).T, Kinematics(scaled).markers(q), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(fk(q, np.tile(s, (3, 1)), offsets.T)).T, Kinematics(scaled).markers(q), atol=1e-12)
+    # per axis: each body's X, Y, Z scaled by its own factor
+    s3 = rng.uniform(0.8, 1.25, (3, len(groups)))
+    factors = {b: s3[:, i] for i, bodies in enumerate(groups.values()) for b in bodies}
+    scaled = scale_model(model, factors)
+    q = model.default_q() + rng.normal(0.0, 0.3, model.n_q)
+    offsets = np.array([m.offset * factors.get(m.body, np.ones(3)) for m in model.markers])
+    np.testing.assert_allclose(np.asarray(fk(q, s3, offsets.T)).T, Kinematics(scaled).markers(q), atol=1e-12)
 
 
 def test_joint_fit_recovers_scales_and_offsets_from_noise_free_frames(gait2354):
@@ -578,7 +585,7 @@ def test_calibrate_subject_refined_by_the_joint_fit_on_a_movement_trial(tmp_path
     # the written model's joint frames are the generic ones scaled by the fitted factors
     setup = read_scale_setup(folder / "subject01_Setup_Scale.xml")
     model = merge_markers(generic, read_marker_set(setup.marker_set_file, generic))
-    expected = scale_model(model, {b: [f] * 3 for b, f in factors.items()})
+    expected = scale_model(model, factors)
     poses_e = Kinematics(expected).body_poses(expected.default_q())
     for body in poses_w:
         np.testing.assert_allclose(poses_w[body].translation, poses_e[body].translation, atol=1e-9, err_msg=body)
@@ -609,3 +616,94 @@ def test_calibrate_subject_from_a_movement_trial_alone(tmp_path, data_dir):
     for side in ("r", "l"):
         assert thigh(written, side) == pytest.approx(thigh(truth, side), rel=0.01)
     assert main(["calibrate-subject", "--model", str(base / "unscaled_generic.osim"), "--quiet"]) == 2
+
+
+def _without_joint_centres(data_dir, tmp_path):
+    """subject01's walk without its joint-centre markers (*JC), as real data comes."""
+    from casmocap.io import write_markers
+
+    base = data_dir / "nimble-arnold2013-synthetic"
+    walk = read_markers(base / "subject01" / "trials" / "walk2" / "markers.trc")
+    path = tmp_path / "walk_no_jc.trc"
+    write_markers(path, walk.select([n for n in walk.names if not n.endswith("JC")]))
+    return base, path
+
+
+def test_functional_hip_centres_in_the_fit(tmp_path, data_dir):
+    """Without joint-centre markers in the data, the hip centres found functionally (SCoRE on the
+    walk) are held in the joint fit: the fitted model puts its hips within 1 mm of them, and the
+    pelvis (distance between the hip centres) comes closer to the subject's true model than the
+    same fit without them. The written model has no virtual marker."""
+    import json
+
+    from casmocap.cli import main
+
+    base, walk = _without_joint_centres(data_dir, tmp_path)
+    truth = load_osim(base / "subject01" / "subject01.osim")
+
+    def hip_width(model):
+        poses = Kinematics(model).body_poses(model.default_q())
+        return float(np.linalg.norm(poses["femur_r"].translation - poses["femur_l"].translation))
+
+    errors = {}
+    for label, extra in (("plain", []), ("functional", ["--functional", "hip_r", "--functional", "hip_l"])):
+        out = tmp_path / f"{label}.osim"
+        assert main(["calibrate-subject", "--model", str(base / "unscaled_generic.osim"), "--trial", str(walk),
+                     "--refine-frames", "6", "-o", str(out), "--quiet", *extra]) == 0
+        written = load_osim(out)
+        assert not any(m.name.endswith("_functional_centre") for m in written.markers)
+        errors[label] = abs(hip_width(written) - hip_width(truth))
+        report = json.loads(out.with_suffix(".report.json").read_text())
+        if label == "functional":
+            centres = report["functional_centres"]
+            assert [c["joint"] for c in centres] == ["hip_r", "hip_l"]
+            assert all(c["frames"] == 223 and c["model_distance_mm"] < 1.0 for c in centres)
+        else:
+            assert report["functional_centres"] == []
+    assert errors["functional"] < errors["plain"]
+
+
+def test_functional_centre_of_a_hinge_or_unknown_joint_is_refused(tmp_path, data_dir, capsys):
+    """A knee (a hinge that rolls a little) has no functional centre: the error says the centre
+    slides along the axis; an unknown joint names the model's joints."""
+    from casmocap.cli import main
+
+    base, walk = _without_joint_centres(data_dir, tmp_path)
+    args = ["calibrate-subject", "--model", str(base / "unscaled_generic.osim"), "--trial", str(walk),
+            "--refine-frames", "3", "-o", str(tmp_path / "x.osim"), "--quiet"]
+    assert main([*args, "--functional", "walker_knee_r"]) == 2
+    err = capsys.readouterr().err
+    assert "walker_knee_r" in err and "slide along" in err
+    assert main([*args, "--functional", "knee_r"]) == 2
+    assert "no joint 'knee_r'" in capsys.readouterr().err
+    assert not (tmp_path / "x.osim").exists()
+
+
+def test_per_axis_scaling_recovers_a_subject_scaled_per_axis(gait2354):
+    """Markers generated from the Gait2354 generic model scaled by different factors on X, Y and
+    Z of its pelvis and thighs: the per-axis fit recovers every factor within 1 %; the uniform
+    fit cannot (one of them off by more than 3 %)."""
+    from casmocap.calibration.joint_fit import JointFitSettings, fit_scales_and_offsets
+    from casmocap.hierarchy import single_level
+    from casmocap.reconstruct import TrialReconstructor
+
+    _, _, model = gait2354
+    true = {b.name: np.ones(3) for b in model.bodies}
+    true["pelvis"] = np.array([1.08, 0.95, 1.12])
+    true["femur_r"] = true["femur_l"] = np.array([0.94, 1.07, 1.0])
+    subject = scale_model(model, true)
+    kin = Kinematics(subject)
+    rng = np.random.default_rng(11)
+    q_true = np.array([subject.default_q() + np.clip(rng.normal(0.0, 0.35, subject.n_q), -0.6, 0.6) for _ in range(8)])
+    trans = np.array([not c.is_rotational for c in subject.coordinates if c.name in subject.q_names])
+    q_true[:, trans] = subject.default_q()[trans] + rng.normal(0.0, 0.05, (8, int(trans.sum())))
+    data = MarkerTrajectories(subject.marker_names, np.arange(8) / 100.0, np.array([kin.markers(q) for q in q_true]))
+    start = TrialReconstructor(model, single_level(model, model.marker_names)).run(data)
+    for per_axis in (True, ()):
+        fit = fit_scales_and_offsets(model, model, {}, data, np.asarray(start.q), range(8),
+                                     JointFitSettings(per_axis=per_axis, scale_prior=1e-6))
+        worst = max(float(np.max(np.abs(fit.factors[b] / true[b] - 1))) for b in ("pelvis", "femur_r", "femur_l"))
+        if per_axis:
+            assert fit.marker_rms_mm < 0.1 and worst < 0.01, worst
+        else:
+            assert worst > 0.03, worst

@@ -53,7 +53,13 @@ class JointFitSettings:
             the markers 7.6 mm off and the pelvis 5 % narrow (uniformly scaled landmarks are not
             the subject's).
         fixed_prior: weight of that hold [per m^2].
+        held: markers held at their scaled generic places (by ``fixed_prior``) whatever
+            ``hold_fixed`` says: e.g. the virtual markers of functional joint centres
+            (:mod:`casmocap.calibration.functional`), or landmarks a user trusts.
         symmetric: mirror bodies (``_r``/``_l``) share a factor.
+        per_axis: body groups (a body's name, or ``<name>_rl`` for a mirrored pair when
+            ``symmetric``) scaled by one factor per axis of the body's frame instead of one
+            uniform factor; True: every group.
         max_iter: IPOPT iterations.
         tol: IPOPT's tolerance.
     """
@@ -63,7 +69,9 @@ class JointFitSettings:
     scale_prior: float = 1e-3
     hold_fixed: bool = False
     fixed_prior: float = 1e3
+    held: tuple[str, ...] = ()
     symmetric: bool = True
+    per_axis: tuple[str, ...] | bool = ()
     max_iter: int = 300
     tol: float = 1e-9
 
@@ -94,16 +102,16 @@ def _groups(model: Model, symmetric: bool) -> dict[str, tuple[str, ...]]:
 
 
 def scaled_marker_function(model: Model, groups: Mapping[str, Sequence[str]]) -> ca.Function:
-    """(q (n_q,), s (n_groups,), c (3, n_markers)) -> marker positions (3, n_markers) of ``model``
-    scaled by group factors ``s`` (see :func:`casmocap.calibration.scale_model`), each marker at
-    offset ``c`` in its (scaled) body."""
+    """(q (n_q,), s (3, n_groups), c (3, n_markers)) -> marker positions (3, n_markers) of
+    ``model`` scaled by group factors ``s`` (per axis X, Y, Z of the bodies' frames; see
+    :func:`casmocap.calibration.scale_model`), each marker at offset ``c`` in its (scaled) body."""
     q = ca.SX.sym("q", model.n_q)
-    s = ca.SX.sym("s", len(groups))
+    s = ca.SX.sym("s", 3, len(groups))
     c = ca.SX.sym("c", 3, len(model.markers))
     index = {body: i for i, bodies in enumerate(groups.values()) for body in bodies}
 
     def factor(body: str) -> ca.SX:
-        return ca.SX.ones(3, 1) if body == GROUND else s[index[body]] * ca.SX.ones(3, 1)
+        return ca.SX.ones(3, 1) if body == GROUND else s[:, index[body]]
 
     values: dict[str, ca.SX] = {name: q[i] for i, name in enumerate(model.q_names)}
     for cp in model.couplers:
@@ -158,30 +166,43 @@ def fit_scales_and_offsets(
             y[:, :, j] = trajectories.positions[list(frames), column[n]]
     w = np.array([0.0 if np.isnan(y[:, 0, j]).all() else (weights or {}).get(n, 1.0) for j, n in enumerate(names)])
     seen = np.isfinite(y)
-    n_q, n_g, n_m, n_k = generic.n_q, len(groups), len(names), len(frames)
+    n_q, n_m, n_k = generic.n_q, len(names), len(frames)
     Q = ca.SX.sym("Q", n_q, n_k)
-    S = ca.SX.sym("S", n_g)
+    unknown = ({k: st.per_axis is True or k in tuple(st.per_axis or ()) for k in groups})
+    bad = [k for k in (() if isinstance(st.per_axis, bool) else st.per_axis) if k not in groups]
+    if bad:
+        raise ValueError(f"per_axis: no body group {bad} (groups: {', '.join(groups)})")
+    S = ca.SX.sym("S", sum(3 if unknown[k] else 1 for k in groups))  # the factors' unknowns
+    columns, at = [], 0
+    for key in groups:
+        columns.append(S[at: at + 3] if unknown[key] else ca.repmat(S[at], 3, 1))
+        at += 3 if unknown[key] else 1
+    S3 = ca.horzcat(*columns)  # (3, n_g)
     C = ca.SX.sym("C", 3, n_m)
     objective = ca.SX(0)
     for k in range(n_k):
-        diff = fk(Q[:, k], S, C) - ca.DM(np.nan_to_num(y[k]))
+        diff = fk(Q[:, k], S3, C) - ca.DM(np.nan_to_num(y[k]))
         mask = ca.DM((seen[k] * w[None, :]).astype(float))
         objective += ca.sumsqr(diff * ca.sqrt(mask))
     body_group = {b: i for i, bodies in enumerate(groups.values()) for b in bodies}
     c0 = np.array([m.offset for m in generic.markers]).T  # (3, n_m)
-    prior_c = ca.horzcat(*[S[body_group[m.body]] * ca.DM(c0[:, i]) if m.body != GROUND else ca.DM(c0[:, i])
+    prior_c = ca.horzcat(*[S3[:, body_group[m.body]] * ca.DM(c0[:, i]) if m.body != GROUND else ca.DM(c0[:, i])
                           for i, m in enumerate(generic.markers)])
-    alpha = ca.DM(np.array([[st.fixed_prior if (m.fixed and st.hold_fixed) else st.offset_prior for m in generic.markers]]))
+    held = set(st.held)
+    alpha = ca.DM(np.array([[st.fixed_prior if ((m.fixed and st.hold_fixed) or m.name in held) else st.offset_prior
+                             for m in generic.markers]]))
     objective += ca.sumsqr((C - prior_c) * ca.repmat(ca.sqrt(alpha), 3, 1))
-    s0 = np.array([float(np.mean([np.mean(start_factors.get(b, np.ones(3))) for b in bodies])) for bodies in groups.values()])
+    s0_3 = np.array([np.mean([np.asarray(start_factors.get(b, np.ones(3)), dtype=float) * np.ones(3) for b in bodies], axis=0)
+                     for bodies in groups.values()]).T  # (3, n_g)
+    s0 = np.concatenate([s0_3[:, i] if unknown[k] else [float(np.mean(s0_3[:, i]))] for i, k in enumerate(groups)])
     objective += st.scale_prior * ca.sumsqr(S - ca.DM(s0))
     x = ca.vertcat(ca.vec(Q), S, ca.vec(C))
     by_name = {c.name: c for c in generic.coordinates}
     independent = [by_name[n] for n in generic.q_names]
     lb_q = np.array([c.default if c.locked else (c.range[0] if c.clamped else -np.inf) for c in independent])
     ub_q = np.array([c.default if c.locked else (c.range[1] if c.clamped else np.inf) for c in independent])
-    lbx = np.concatenate([np.tile(lb_q, n_k), np.full(n_g, 0.5), np.full(3 * n_m, -np.inf)])
-    ubx = np.concatenate([np.tile(ub_q, n_k), np.full(n_g, 2.0), np.full(3 * n_m, np.inf)])
+    lbx = np.concatenate([np.tile(lb_q, n_k), np.full(S.shape[0], 0.5), np.full(3 * n_m, -np.inf)])
+    ubx = np.concatenate([np.tile(ub_q, n_k), np.full(S.shape[0], 2.0), np.full(3 * n_m, np.inf)])
     start_offsets = np.array([{m.name: m for m in start.markers}[n].offset for n in names]).T
     x0 = np.concatenate([np.asarray(start_q, dtype=float).T.ravel(order="F"), s0, start_offsets.ravel(order="F")])
     x0 = np.clip(x0, lbx, ubx)
@@ -194,9 +215,10 @@ def fit_scales_and_offsets(
         raise SolverError(f"subject fit: IPOPT {stats.get('return_status')}")
     xs = np.asarray(sol["x"]).ravel()
     q = xs[: n_q * n_k].reshape(n_k, n_q)
-    s_fit = xs[n_q * n_k: n_q * n_k + n_g]
-    offsets = xs[n_q * n_k + n_g:].reshape(n_m, 3)
-    factors = {b: np.full(3, s_fit[i]) for i, bodies in enumerate(groups.values()) for b in bodies}
+    n_s = S.shape[0]
+    s_fit = np.asarray(ca.Function("s3", [S], [S3])(xs[n_q * n_k: n_q * n_k + n_s]))  # (3, n_g)
+    offsets = xs[n_q * n_k + n_s:].reshape(n_m, 3)
+    factors = {b: s_fit[:, i].copy() for i, bodies in enumerate(groups.values()) for b in bodies}
     subject = scale_model(generic, factors, mass=sum(b.mass for b in start.bodies) or None, name=start.name)
     subject = subject.with_markers([replace(m, offset=offsets[i]) for i, m in enumerate(subject.markers)])
     n_obs = float(seen[:, 0, :][:, w > 0].sum())
@@ -210,6 +232,6 @@ def fit_scales_and_offsets(
 
     return JointFit(
         model=subject, factors=factors, frames=tuple(int(f) for f in frames), q=q,
-        marker_rms_mm=rms(q, s_fit, offsets.T), start_marker_rms_mm=rms(np.asarray(start_q), s0, start_offsets),
+        marker_rms_mm=rms(q, s_fit, offsets.T), start_marker_rms_mm=rms(np.asarray(start_q), s0_3, start_offsets),
         iterations=int(stats.get("iter_count", 0)), status=str(stats.get("return_status")), groups=groups,
     )

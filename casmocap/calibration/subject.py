@@ -40,6 +40,8 @@ class SubjectCalibration:
         factors: the scale factors and their measurements.
         placement: the marker placement, or None where the setup does not place markers.
         fit: the joint fit that refined the model, or None.
+        functional: the functional joint centres used (per trial and joint: method, frames, the
+            centre fit's residual, the fitted model's distance from them [mm]).
         output: the subject model file written, or None.
         warnings: segments scaled beyond +-30 %, markers moved more than 30 mm, dropped measurements,
             what the scaling ignored.
@@ -52,6 +54,7 @@ class SubjectCalibration:
     output: Path | None
     warnings: tuple[str, ...] = field(default=())
     fit: JointFit | None = None
+    functional: tuple[dict, ...] = ()
 
     def report(self) -> dict:
         """The report as JSON-able data."""
@@ -75,8 +78,9 @@ class SubjectCalibration:
             "joint_fit": None if self.fit is None else {
                 "frames": list(self.fit.frames), "status": self.fit.status, "iterations": self.fit.iterations,
                 "marker_rms_mm": {"start": self.fit.start_marker_rms_mm, "fitted": self.fit.marker_rms_mm},
-                "scale_factors": {b: float(f[0]) for b, f in self.fit.factors.items()},
+                "scale_factors": {b: [float(x) for x in f] for b, f in self.fit.factors.items()},
             },
+            "functional_centres": list(self.functional),
             "warnings": list(self.warnings),
         }
 
@@ -95,6 +99,10 @@ class SubjectCalibration:
         if self.fit is not None:
             out.append(f"  joint fit on {len(self.fit.frames)} frames: marker RMS {self.fit.start_marker_rms_mm:.2f} -> "
                        f"{self.fit.marker_rms_mm:.2f} mm ({self.fit.status}, {self.fit.iterations} iterations)")
+        for c in self.functional:
+            dist = c.get("model_distance_mm")
+            out.append(f"  functional centre of {c['joint']} ({c['method']}) on {Path(c['trial']).name}: {c['frames']} frames, "
+                       f"fit residual {c['fit_rms_mm']:.2f} mm" + ("" if dist is None else f", fitted model {dist:.2f} mm from it"))
         out += [f"  warning: {w}" for w in self.warnings]
         if self.output is not None:
             out.append(f"wrote {self.output}")
@@ -229,7 +237,7 @@ def calibrate_from_setup(
         subject, written_factors = fit.model, fit.factors
         for body, f in fit.factors.items():
             if np.any(np.abs(f - 1.0) > SCALE_WARNING):
-                warnings.append(f"joint fit: body '{body}' scaled by {f[0]:.3f} (beyond +-{SCALE_WARNING:.0%})")
+                warnings.append(f"joint fit: body '{body}' scaled by {', '.join(f'{x:.3f}' for x in np.unique(f))} (beyond +-{SCALE_WARNING:.0%})")
     if target is not None:
         write_subject_osim(generic_path, target, subject, written_factors, name=setup.name)
     result = SubjectCalibration(setup, subject, factors, placement, target, tuple(warnings), fit)
@@ -241,47 +249,104 @@ def calibrate_from_setup(
 def calibrate_from_trials(
     model_path: str | Path, trials: Sequence[str | Path], *, frames: int = 12, mass: float | None = None,
     name: str | None = None, output: str | Path | None = None, report: str | Path | None = None,
+    static: str | Path | None = None, functional: Sequence[str] = (), functional_method: str = "score",
+    per_axis: Sequence[str] | bool = True,
 ) -> SubjectCalibration:
     """A subject model from a generic model and movement trials alone, no Scale setup: the joint
     fit of scales, marker offsets and the postures of ``frames`` frames spread over each trial,
     started from the generic model (every factor 1, markers at their generic places, IK postures).
 
+    Args:
+        static: a static trial whose frames (3 of them, spread) join the fit.
+        functional: joints (e.g. ``hip_r``) whose centres are found functionally
+            (:mod:`casmocap.calibration.functional`) on every trial that moves them enough, and
+            held in the fit: the model's joint centre is fitted to them like a marker held at
+            the joint (``JointFitSettings.held``). A trial that does not determine a centre is
+            skipped for it (a warning); no trial determining it is an error.
+        functional_method: ``score`` or ``sphere``.
+        per_axis: body groups scaled per axis (``JointFitSettings.per_axis``; True, the default:
+            all; ``()``: one uniform factor per body). Per axis measured better on the Arnold2013
+            subjects: coordinates 1.6-2.1 deg RMS against 2.5-2.7 deg uniform, segment lengths
+            within 1 % against 2.4-4.5 % (BENCHMARKS.md section 8).
+
     Raises:
-        MarkerError: no trial shares a marker with the model.
+        MarkerError: no trial shares a marker with the model; a functional joint's body has
+            fewer than 3 markers in the data.
+        FunctionalJointError: no trial determines a functional centre.
         ValueError: no trial, or a mass that is not positive.
     """
-    from casmocap.calibration.joint_fit import fit_scales_and_offsets
+    from casmocap.calibration.functional import (
+        CENTRE_SUFFIX,
+        FunctionalJointError,
+        centre_marker,
+        model_joint_centre,
+        with_centre,
+    )
+    from casmocap.calibration.joint_fit import JointFitSettings, fit_scales_and_offsets
     from casmocap.hierarchy import single_level
+    from casmocap.kinematics import Kinematics
     from casmocap.reconstruct import TrialReconstructor
 
-    if not trials:
-        raise ValueError("give at least one movement trial")
+    if not trials and static is None:
+        raise ValueError("give at least one movement trial or a static trial")
     if mass is not None and not mass > 0:
         raise ValueError(f"subject mass must be > 0 kg, got {mass}")
     generic_path = Path(model_path)
     generic = load_osim(generic_path)
-    names = generic.marker_names
+    fitted = merge_markers(generic, tuple(centre_marker(generic, j) for j in functional)) if functional else generic
+    names = fitted.marker_names
     blocks: list[NDArray] = []
     times: list[NDArray] = []
-    for path in trials:
+    warnings: list[str] = []
+    centres: list[dict] = []
+    determined: dict[str, list[str]] = {j: [] for j in functional}
+    sources = [(Path(p), frames) for p in trials] + ([(Path(static), min(frames, 3))] if static is not None else [])
+    for path, n_frames in sources:
         movement = read_markers(path)
         common = [n for n in names if n in movement.names]
         if not common:
             raise MarkerError(f"{path}: none of its markers is on model '{generic.name}': is it this model's marker set?",
                               markers=())
-        idx = np.unique(np.linspace(0, len(movement.times) - 1, max(frames, 1)).round().astype(int))
+        for joint in functional:
+            try:
+                centre = model_joint_centre(generic, movement, joint, method=functional_method)
+            except FunctionalJointError as exc:
+                warnings.append(f"{path.name}: no functional centre of '{joint}': {exc}")
+                determined[joint].append(f"{path.name}: {exc}")
+                continue
+            movement = with_centre(movement, centre)
+            centres.append({"trial": str(path), "joint": joint, "method": centre.method, "frames": centre.frames,
+                            "fit_rms_mm": centre.rms_mm, "condition": centre.condition})
+        idx = np.unique(np.linspace(0, len(movement.times) - 1, max(n_frames, 1)).round().astype(int))
         block = np.full((idx.size, len(names), 3), np.nan)
         column = {n: i for i, n in enumerate(movement.names)}
         for j, n in enumerate(names):
             if n in column:
                 block[:, j] = movement.positions[idx, column[n]]
         blocks.append(block)
-        times.append(movement.times[idx] + (times[-1][-1] + 1.0 if times else 0.0))
+        times.append(movement.times[idx] - movement.times[0] + (times[-1][-1] + 1.0 if times else 0.0))
+    undetermined = [j for j in functional if not any(c["joint"] == j for c in centres)]
+    if undetermined:
+        reasons = "; ".join(r for j in undetermined for r in determined[j])
+        raise FunctionalJointError(f"no trial determines the functional centre of {', '.join(undetermined)}: {reasons}",
+                                   joint=undetermined[0])
     data = MarkerTrajectories(names, np.concatenate(times), np.concatenate(blocks))
     tracked = tuple(n for n in names if np.isfinite(data.positions[:, names.index(n)]).all(axis=1).any())
-    start_q = np.asarray(TrialReconstructor(generic, single_level(generic, tracked)).run(data).q)
-    fit = fit_scales_and_offsets(generic, generic, {}, data, start_q, list(range(len(data.times))))
-    subject = fit.model
+    start_q = np.asarray(TrialReconstructor(fitted, single_level(fitted, tracked)).run(data).q)
+    virtual = tuple(n for n in names if n.endswith(CENTRE_SUFFIX))
+    fit = fit_scales_and_offsets(fitted, fitted, {}, data, start_q, list(range(len(data.times))),
+                                 settings=JointFitSettings(held=virtual, per_axis=per_axis if isinstance(per_axis, bool)
+                                                           else tuple(per_axis)))
+    if virtual:  # how far the fitted model's joint centres are from the functional ones
+        kin = Kinematics(fit.model)
+        rows = [fit.model.marker_names.index(n) for n in virtual]
+        for n, row in zip(virtual, rows):
+            d = [np.linalg.norm(kin.markers(q)[row] - data.positions[k, names.index(n)]) for k, q in enumerate(fit.q)]
+            d = [x for x in d if np.isfinite(x)]
+            for c in centres:
+                if c["joint"] + CENTRE_SUFFIX == n:
+                    c["model_distance_mm"] = float(np.sqrt(np.mean(np.square(d)))) * 1e3 if d else None
+    subject = fit.model.with_markers([m for m in fit.model.markers if m.name not in virtual])
     if mass is not None:
         ratio = mass / max(sum(b.mass for b in subject.bodies), 1e-300)
         subject = replace(subject, bodies=tuple(replace(b, mass=b.mass * ratio,
@@ -289,12 +354,12 @@ def calibrate_from_trials(
                                                 for b in subject.bodies))
     subject = replace(subject, name=name or subject.name)
     factors = ScaleFactors(fit.factors)
-    warnings = [f"body '{b}' scaled by {f[0]:.3f} (beyond +-{SCALE_WARNING:.0%})"
-                for b, f in fit.factors.items() if np.any(np.abs(f - 1.0) > SCALE_WARNING)]
+    warnings += [f"body '{b}' scaled by {', '.join(f'{x:.3f}' for x in np.unique(f))} (beyond +-{SCALE_WARNING:.0%})"
+                 for b, f in fit.factors.items() if np.any(np.abs(f - 1.0) > SCALE_WARNING)]
     target = Path(output) if output is not None else None
     if target is not None:
         write_subject_osim(generic_path, target, subject, fit.factors, name=name)
-    result = SubjectCalibration(None, subject, factors, None, target, tuple(warnings), fit)
+    result = SubjectCalibration(None, subject, factors, None, target, tuple(warnings), fit, tuple(centres))
     if report is not None:
         write_text_atomic(report, json.dumps(result.report(), indent=1) + "\n")
     return result

@@ -21,11 +21,16 @@ pipeline calibrates a subject model and solves IK on the whole trial:
 - **OpenSim 4.6**: its ScaleTool on the same setup, then its IK tool (every marker at weight 1,
   accuracy 1e-6);
 - **casmocap from the walk alone** (no Scale setup: ``calibrate_from_trials``, the joint fit
-  started from the generic model);
+  started from the generic model), per-axis scale factors (the default) and uniform ones;
+- the same **without the joint-centre markers** (the walk's ``*JC`` markers removed, as real data
+  comes), with and without the hip centres found functionally on the walk (SCoRE,
+  ``--functional hip_r --functional hip_l``) and held in the fit;
 - **no calibration**: casmocap's IK on the generic model.
 
 Printed per subject and pipeline: coordinate RMS against the truth (mean and worst over the
-coordinates) [deg], pelvis translation RMS [mm], marker RMS [mm], segment lengths (distances
+coordinates) [deg], the mean without the forearms' pronation (``pro_sup_r/l``: turning the three
+forearm markers about the pronation axis and the coordinate back leaves every marker where it was,
+so no marker data determines it; only the generic marker places do), pelvis translation RMS [mm], marker RMS [mm], segment lengths (distances
 between joint centres at the default posture: pelvis width, thighs, shanks, upper arms) against the
 true model's, worst relative error [%], and the calibration's time.
 """
@@ -47,7 +52,7 @@ sys.path.insert(0, str(ROOT))
 from casmocap.calibration import calibrate_from_setup, calibrate_from_trials  # noqa: E402
 from casmocap.calibration.joint_fit import fit_scales_and_offsets  # noqa: E402
 from casmocap.hierarchy import single_level  # noqa: E402
-from casmocap.io import read_markers, read_motion  # noqa: E402
+from casmocap.io import read_markers, read_motion, write_markers  # noqa: E402
 from casmocap.kinematics import Kinematics  # noqa: E402
 from casmocap.model.osim import load_osim  # noqa: E402
 from casmocap.motion import MarkerTrajectories  # noqa: E402
@@ -113,9 +118,14 @@ def segment_lengths(model) -> dict[str, float]:
     return {name: float(np.linalg.norm(poses[a].translation - poses[b].translation)) for name, a, b in SEGMENTS}
 
 
-def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tuple[float, float, float, float]:
-    """(mean coordinate RMS [deg], worst [deg], pelvis translation RMS [mm], marker RMS [mm])."""
-    rms_deg, trans_mm = [], []
+#: coordinates no marker of this set determines (see the module docstring)
+GAUGE = ("pro_sup_r", "pro_sup_l")
+
+
+def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tuple[float, float, float, float, float]:
+    """(mean coordinate RMS [deg], worst [deg], pelvis translation RMS [mm], marker RMS [mm],
+    mean without the GAUGE coordinates [deg])."""
+    rms_deg, trans_mm, observed = [], [], []
     for i, n in enumerate(names):
         if n not in truth.names:
             continue
@@ -124,10 +134,12 @@ def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tupl
             trans_mm.append(float(np.sqrt(np.mean(err**2))) * 1e3)
         else:
             rms_deg.append(float(np.degrees(np.sqrt(np.mean(err**2)))))
+            if n not in GAUGE:
+                observed.append(rms_deg[-1])
     kin = Kinematics(model)
     data = markers.select(model.marker_names).positions
     marker = float(np.sqrt(np.nanmean(np.sum((np.array([kin.markers(qk) for qk in q]) - data) ** 2, axis=2)))) * 1e3
-    return float(np.mean(rms_deg)), float(np.max(rms_deg)), float(np.mean(trans_mm)), marker
+    return float(np.mean(rms_deg)), float(np.max(rms_deg)), float(np.mean(trans_mm)), marker, float(np.mean(observed))
 
 
 def casmocap_ik(model, markers) -> np.ndarray:
@@ -144,9 +156,9 @@ def main() -> int:
     generic_path = base / "unscaled_generic.osim"
     generic = load_osim(generic_path)
     python = find_opensim_python()
-    print("| subject | pipeline | coordinate RMS mean / worst [deg] | pelvis translation RMS [mm] | marker RMS [mm] "
-          "| segment lengths, worst error [%] | calibration [s] |")
-    print("|---|---|---|---|---|---|---|")
+    print("| subject | pipeline | coordinate RMS mean / worst [deg] | mean without pro_sup [deg] "
+          "| pelvis translation RMS [mm] | marker RMS [mm] | segment lengths, worst error [%] | calibration [s] |")
+    print("|---|---|---|---|---|---|---|---|")
     for subject in args.subjects:
         trial = base / subject / "trials" / "walk2" / "markers.trc"
         markers = read_markers(trial)
@@ -190,19 +202,27 @@ def main() -> int:
                 q_os = np.array([[ik.motion.column(n)[k] for n in opensim_model.q_names] for k in range(ik.motion.n_frames)])
                 rows.append(("OpenSim 4.6: ScaleTool + IK", scores(q_os, opensim_model.q_names, truth, opensim_model, markers),
                              lengths_error(opensim_model), t_theirs))
-            t = time.perf_counter()
-            alone = calibrate_from_trials(generic_path, [trial], output=work / "alone.osim")
-            t_alone = time.perf_counter() - t
-            q_alone = casmocap_ik(alone.model, markers)
-            rows.append(("casmocap: calibrate-subject from the walk alone (joint fit from the generic model, 12 frames) + IK",
-                         scores(q_alone, alone.model.q_names, truth, alone.model, markers), lengths_error(alone.model), t_alone))
+            no_jc = markers.select([n for n in markers.names if not n.endswith("JC")])
+            write_markers(work / "no_jc.trc", no_jc)
+            for label, source, data, options in (
+                ("walk alone (joint fit from the generic model, 12 frames, per-axis factors)", trial, markers, {}),
+                ("walk alone, uniform factors", trial, markers, {"per_axis": ()}),
+                ("walk alone without the *JC markers", work / "no_jc.trc", no_jc, {}),
+                ("walk alone without the *JC markers, functional hip centres", work / "no_jc.trc", no_jc,
+                 {"functional": ("hip_r", "hip_l")}),
+            ):
+                t = time.perf_counter()
+                alone = calibrate_from_trials(generic_path, [source], output=work / "alone.osim", **options)
+                t_alone = time.perf_counter() - t
+                q_alone = casmocap_ik(alone.model, data)
+                rows.append((f"casmocap: calibrate-subject from the {label} + IK",
+                             scores(q_alone, alone.model.q_names, truth, alone.model, data), lengths_error(alone.model), t_alone))
             q_generic = casmocap_ik(generic, markers)
             rows.append(("no calibration (casmocap IK on the generic model)",
                          scores(q_generic, generic.q_names, truth, generic, markers), lengths_error(generic), 0.0))
-        for label, (mean_deg, worst_deg, trans, marker), seg, seconds in rows:
-            print(f"| {subject} | {label} | {mean_deg:.3f} / {worst_deg:.2f} | {trans:.1f} | {marker:.2f} | {seg:.2f} "
-                  f"| {seconds:.2f} |" if seconds else
-                  f"| {subject} | {label} | {mean_deg:.3f} / {worst_deg:.2f} | {trans:.1f} | {marker:.2f} | {seg:.2f} | - |")
+        for label, (mean_deg, worst_deg, trans, marker, observed), seg, seconds in rows:
+            print(f"| {subject} | {label} | {mean_deg:.3f} / {worst_deg:.2f} | {observed:.3f} | {trans:.1f} | {marker:.2f} "
+                  f"| {seg:.2f} | " + (f"{seconds:.2f} |" if seconds else "- |"))
     return 0
 
 

@@ -1,0 +1,154 @@
+"""Calibrated cameras: OpenCV's pinhole model with distortion (or its fisheye model), in one world frame.
+
+A camera maps a world point ``X`` [m] to the camera frame by ``x_c = R X + t`` (``R`` from the
+Rodrigues vector ``rvec``: world to camera, as OpenCV's ``projectPoints``, anipose and Pose2Sim
+store it), then to pixels by the intrinsic matrix ``K`` and the distortion coefficients
+(``k1, k2, p1, p2[, k3[, k4, k5, k6]]`` for the pinhole model, ``k1..k4`` for the fisheye model):
+https://docs.opencv.org/4.x/d9/d0c/group__calib3d.html . Projection and undistortion are
+OpenCV's (``cv2.projectPoints``, ``cv2.undistortPoints`` with an iteration criterion, and their
+``cv2.fisheye`` forms).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from casmocap.errors import FileFormatError
+
+#: undistortion iterations stop at this change [normalised image units] or after this many
+UNDISTORT_EPS = 1e-12
+UNDISTORT_ITER = 50
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One calibrated camera.
+
+    Attributes:
+        name: as in the calibration file (often a number such as "10").
+        size: (width, height) of its images [px].
+        matrix: (3, 3) intrinsic matrix ``K`` [px].
+        distortion: OpenCV distortion coefficients (pinhole: 4, 5, 8, 12 or 14; fisheye: 4).
+        rvec: (3,) Rodrigues vector of the world-to-camera rotation.
+        tvec: (3,) world-to-camera translation [m].
+        fisheye: OpenCV's fisheye model instead of the pinhole one.
+    """
+
+    name: str
+    size: tuple[int, int]
+    matrix: NDArray[np.float64]
+    distortion: NDArray[np.float64]
+    rvec: NDArray[np.float64]
+    tvec: NDArray[np.float64]
+    fisheye: bool = False
+    rotation: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "matrix", np.array(self.matrix, dtype=float).reshape(3, 3))
+        object.__setattr__(self, "distortion", np.array(self.distortion, dtype=float).reshape(-1))
+        object.__setattr__(self, "rvec", np.array(self.rvec, dtype=float).reshape(3))
+        object.__setattr__(self, "tvec", np.array(self.tvec, dtype=float).reshape(3))
+        object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
+        object.__setattr__(self, "rotation", cv2.Rodrigues(self.rvec)[0])
+
+    @property
+    def centre(self) -> NDArray[np.float64]:
+        """The optical centre in the world [m]."""
+        return np.asarray(-self.rotation.T @ self.tvec)
+
+    @property
+    def pose(self) -> NDArray[np.float64]:
+        """(3, 4) ``[R | t]``: world to camera (the projection matrix in normalised coordinates)."""
+        return np.hstack([self.rotation, self.tvec[:, None]])
+
+    def to_camera(self, points: ArrayLike) -> NDArray[np.float64]:
+        """(n, 3) world points -> (n, 3) in the camera frame."""
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        return np.asarray(p @ self.rotation.T + self.tvec)
+
+    def project(self, points: ArrayLike) -> NDArray[np.float64]:
+        """(n, 3) world points [m] -> (n, 2) pixels (NaN in, NaN out)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        out = np.full((len(p), 2), np.nan)
+        ok = np.isfinite(p).all(axis=1)
+        if ok.any():
+            obj = p[ok].reshape(-1, 1, 3)
+            if self.fisheye:
+                img, _ = cv2.fisheye.projectPoints(obj, self.rvec, self.tvec, self.matrix, self.distortion[:4])
+            else:
+                img, _ = cv2.projectPoints(obj, self.rvec, self.tvec, self.matrix, self.distortion)
+            out[ok] = img.reshape(-1, 2)
+        return out
+
+    def undistort(self, pixels: ArrayLike) -> NDArray[np.float64]:
+        """(n, 2) pixels -> (n, 2) normalised image coordinates ``(x/z, y/z)`` of their rays."""
+        px = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        out = np.full_like(px, np.nan)
+        ok = np.isfinite(px).all(axis=1)
+        if ok.any():
+            src = px[ok].reshape(-1, 1, 2)
+            criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, UNDISTORT_ITER, UNDISTORT_EPS)
+            if self.fisheye:
+                und = cv2.fisheye.undistortPoints(src, self.matrix, self.distortion[:4], criteria=criteria)
+            else:
+                und = cv2.undistortPoints(src, self.matrix, self.distortion, criteria=criteria)
+            out[ok] = np.asarray(und).reshape(-1, 2)
+        return out
+
+
+@dataclass(frozen=True)
+class Rig:
+    """Cameras registered in one world frame.
+
+    Attributes:
+        cameras: the cameras, in the file's order.
+        source: the calibration file, if any.
+        notes: what reading it assumed (e.g. the length unit when the file has none).
+    """
+
+    cameras: tuple[Camera, ...]
+    source: str | None = None
+    notes: tuple[str, ...] = ()
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.cameras)
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+    def index(self, key: str | int) -> int:
+        """The camera named ``key`` (by name first: names are often numbers); else an integer
+        that names no camera is an index.
+
+        Raises:
+            FileFormatError: no such camera (the message lists the rig's cameras).
+        """
+        names = self.names
+        text = str(key).strip()
+        if text in names:
+            return names.index(text)
+        norm = [_normalised(n) for n in names]
+        if norm.count(_normalised(text)) == 1:
+            return norm.index(_normalised(text))
+        try:
+            i = int(text)
+        except ValueError:
+            i = -1
+        if 0 <= i < len(names):
+            return i
+        raise FileFormatError(self.source or "calibration",
+                              f"no camera '{key}' in the calibration (cameras: {', '.join(names)})")
+
+
+def _normalised(name: str) -> str:
+    """Name compared loosely: lower case, letters and digits only, leading zeros of numbers
+    dropped ("cam_01" ~ "cam01" ~ "Cam1")."""
+    import re
+
+    text = "".join(ch for ch in name.lower() if ch.isalnum())
+    return re.sub(r"0+(\d)", r"\1", text)

@@ -1,0 +1,365 @@
+"""Triangulation of labelled 2D observations from calibrated cameras, robust to outliers.
+
+For every point (a marker on a frame) seen in several cameras:
+
+1. each detection is undistorted with its camera's model (:meth:`Camera.undistort`) to the
+   normalised coordinates of its ray;
+2. **DLT**: the homogeneous least-squares point of the rays (Hartley & Zisserman, *Multiple View
+   Geometry*, 2nd ed., sec. 12.2), each camera's two rows weighted by its detection's confidence
+   and focal length (so that residuals are about pixels), solved for all points at once (a
+   batched SVD);
+3. **robustness** (``robust="ransac"``): every pair of cameras that sees the point proposes it;
+   the proposal with the most cameras within ``max_reprojection_px`` (then the smallest error)
+   wins, and the point is re-solved from those cameras; then the worst camera is dropped while
+   any is beyond the threshold (``robust="exclusion"`` does only this, from all cameras);
+4. **refinement**: Gauss-Newton on the reprojection error of the inlier cameras (a few
+   iterations from the DLT point, again for all points at once).
+
+A point is NaN, never a guess, when fewer than ``min_cameras`` cameras agree, when it lies
+behind one of them, or when its rays are nearly parallel (the depth along them is then
+undetermined); the record says which. Written by hand (numpy): OpenCV's ``triangulatePoints``
+takes two cameras and no weights, and the robust loop is this module's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from casmocap.cameras.model import Rig
+from casmocap.errors import FileFormatError
+
+#: reasons a point is not reconstructed
+TOO_FEW = "fewer cameras than min_cameras see it"
+NO_AGREEMENT = "no min_cameras cameras agree within max_reprojection_px"
+MINORITY = "fewer than min_agreement of the cameras that see it agree"
+BEHIND = "behind a camera"
+PARALLEL = "rays nearly parallel"
+#: points per block times cameras (bounds the memory of a call; larger blocks are faster)
+BLOCK_VALUES = 1 << 20
+
+
+@dataclass(frozen=True)
+class TriangulationSettings:
+    """Settings of :func:`triangulate`.
+
+    Attributes:
+        min_cameras: cameras that must agree on a point (at least 2).
+        max_reprojection_px: a camera whose reprojection error exceeds this is an outlier [px]
+            (15 px is Pose2Sim's default for markerless keypoints; passive-marker systems
+            detect to a fraction of a pixel and can use 1-3 px).
+        min_confidence: detections with a lower confidence are ignored.
+        min_ray_angle_deg: a point whose rays meet at less than this is refused [deg].
+        min_agreement: fraction of the cameras that see a point that must agree on it: a point
+            that most of its cameras contradict is not trusted (two outliers that happen to agree
+            with each other, two cameras along an epipolar line), it is NaN.
+        robust: ``ransac`` (pairs propose, the largest agreeing set wins), ``exclusion`` (drop
+            the worst camera until all agree), or ``none`` (every camera that sees it).
+        criterion: what must be within ``max_reprojection_px``: ``each`` camera's error (the
+            default: one camera off by more is an outlier), or the point's ``rms`` over its
+            cameras (Pose2Sim's rule, which keeps a camera that disagrees moderately when the
+            others agree).
+        refine: Gauss-Newton refinement of the reprojection error after the DLT.
+        iterations: refinement iterations (at most).
+    """
+
+    min_cameras: int = 2
+    max_reprojection_px: float = 15.0
+    min_confidence: float = 0.0
+    min_ray_angle_deg: float = 1.0
+    min_agreement: float = 0.5
+    robust: str = "ransac"
+    criterion: str = "each"
+    refine: bool = True
+    iterations: int = 10
+
+    def __post_init__(self) -> None:
+        if self.min_cameras < 2:
+            raise ValueError(f"min_cameras must be at least 2, got {self.min_cameras}")
+        if not self.max_reprojection_px > 0:
+            raise ValueError(f"max_reprojection_px must be > 0, got {self.max_reprojection_px}")
+        if self.criterion not in ("each", "rms"):
+            raise ValueError(f"criterion must be each or rms, got {self.criterion!r}")
+        if self.robust not in ("ransac", "exclusion", "none"):
+            raise ValueError(f"robust must be ransac, exclusion or none, got {self.robust!r}")
+
+
+@dataclass(frozen=True)
+class Triangulation:
+    """Triangulated points and what each one rests on.
+
+    Attributes:
+        points: (..., 3) world points [m], NaN where not reconstructed.
+        error_px: (...,) RMS reprojection error over the cameras used [px].
+        used: (..., n_cameras) the cameras each point was solved from.
+        seen: (..., n_cameras) the cameras that had a usable detection.
+        reason: (...,) why a point is NaN ("" where it is not).
+    """
+
+    points: NDArray[np.float64]
+    error_px: NDArray[np.float64]
+    used: NDArray[np.bool_]
+    seen: NDArray[np.bool_]
+    reason: NDArray[np.str_]
+
+    @property
+    def n_cameras(self) -> NDArray[np.int_]:
+        return np.asarray(self.used.sum(axis=-1))
+
+
+def _dlt(poses: NDArray, xy: NDArray, w: NDArray) -> NDArray:
+    """Weighted DLT: poses (c, 3, 4), xy (n, c, 2) normalised, w (n, c) -> (n, 3) (NaN where the
+    system is degenerate).
+
+    Each ray gives two rows ``a = u P_3 - P_1``, ``v P_3 - P_2`` with ``a . [X; 1] = 0``; for finite
+    points (every point in front of the cameras) the homogeneous solution is the inhomogeneous
+    least-squares one, ``sum a' a X = -sum a' a_4`` over the rows: 3x3 normal equations, formed
+    and solved in closed form (Cramer's rule) for all points at once, elementwise.
+    """
+    # (c, n) layout: numpy's inner loops then run over the points, not over 4 coefficients
+    u = np.nan_to_num(xy[..., 0]).T
+    v = np.nan_to_num(xy[..., 1]).T
+    w2 = (w * w).T
+    p = poses[:, :, :, None]  # (c, 3, 4, 1)
+    ru = [u * p[:, 2, k] - p[:, 0, k] for k in range(4)]  # each (c, n)
+    rv = [v * p[:, 2, k] - p[:, 1, k] for k in range(4)]
+
+    def m(i: int, j: int) -> NDArray:
+        return np.sum((ru[i] * ru[j] + rv[i] * rv[j]) * w2, axis=0)
+
+    return _solve3(m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2), -m(0, 3), -m(1, 3), -m(2, 3))
+
+
+def _solve3(a00: NDArray, a01: NDArray, a02: NDArray, a11: NDArray, a12: NDArray, a22: NDArray,
+            b0: NDArray, b1: NDArray, b2: NDArray) -> NDArray:
+    """Symmetric 3x3 systems solved elementwise by Cramer's rule -> (n, 3); NaN where singular
+    (determinant negligible against the trace cubed)."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    scale = a00 + a11 + a22
+    ok = (scale > 0) & (np.abs(det) > 1e-18 * np.maximum(scale, 1e-300) ** 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(ok, 1.0 / det, np.nan)
+        return np.stack([(c00 * b0 + c01 * b1 + c02 * b2) * inv,
+                         (c01 * b0 + c11 * b1 + c12 * b2) * inv,
+                         (c02 * b0 + c12 * b1 + c22 * b2) * inv], axis=1)
+
+
+def _refine(poses: NDArray, xy: NDArray, w: NDArray, x: NDArray, iterations: int, tol: float = 1e-10) -> NDArray:
+    """Gauss-Newton on sum_c w_c^2 |proj_c(x) - xy_c|^2 for all points at once ((c, n) layout,
+    3x3 normal equations by Cramer's rule); stops when no point moves by more than ``tol`` [m]."""
+    r = poses[:, :, :3]
+    t = poses[:, :, 3]
+    u_obs = np.nan_to_num(xy[..., 0]).T  # (c, n)
+    v_obs = np.nan_to_num(xy[..., 1]).T
+    w2 = (w * w).T
+    for _ in range(iterations):
+        xc = np.tensordot(r, x.T, axes=(2, 0)) + t[:, :, None]  # (c, 3, n)
+        z = xc[:, 2]
+        z = np.where(np.abs(z) > 1e-12, z, 1e-12)
+        u, v = xc[:, 0] / z, xc[:, 1] / z
+        ru, rv = u - u_obs, v - v_obs
+        ju = [(r[:, 0, j, None] - u * r[:, 2, j, None]) / z for j in range(3)]  # each (c, n)
+        jv = [(r[:, 1, j, None] - v * r[:, 2, j, None]) / z for j in range(3)]
+
+        def s(a: NDArray, b: NDArray, c: NDArray, d: NDArray) -> NDArray:
+            return np.sum((a * b + c * d) * w2, axis=0)
+
+        step = -_solve3(s(ju[0], ju[0], jv[0], jv[0]), s(ju[0], ju[1], jv[0], jv[1]), s(ju[0], ju[2], jv[0], jv[2]),
+                        s(ju[1], ju[1], jv[1], jv[1]), s(ju[1], ju[2], jv[1], jv[2]), s(ju[2], ju[2], jv[2], jv[2]),
+                        s(ju[0], ru, jv[0], rv), s(ju[1], ru, jv[1], rv), s(ju[2], ru, jv[2], rv))
+        step = np.nan_to_num(step)
+        x = x + step
+        if np.max(np.abs(step), initial=0.0) < tol:
+            break
+    return x
+
+
+def _to_cameras(poses: NDArray, x: NDArray) -> NDArray:
+    """(n, 3) world points -> (n, c, 3) in every camera's frame."""
+    c = poses.shape[0]
+    return (x @ poses[:, :, :3].reshape(3 * c, 3).T).reshape(-1, c, 3) + poses[None, :, :, 3]
+
+
+def _residuals(poses: NDArray, xy: NDArray, x: NDArray) -> tuple[NDArray, NDArray]:
+    """Normalised residuals (n, c, 2) of points x (n, 3) and their depths (n, c)."""
+    xc = _to_cameras(poses, x)
+    z = xc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = xc[..., :2] / z[..., None]
+    return proj - xy, z
+
+
+def _errors_px(poses: NDArray, xy: NDArray, focal: NDArray, x: NDArray) -> tuple[NDArray, NDArray]:
+    """Approximate pixel errors (n, c) from normalised residuals, and depths (n, c)."""
+    res, z = _residuals(poses, xy, x)
+    return np.linalg.norm(res, axis=-1) * focal[None, :], z
+
+
+def triangulate(
+    rig: Rig, pixels: ArrayLike, confidence: ArrayLike | None = None, settings: TriangulationSettings | None = None,
+) -> Triangulation:
+    """Triangulate labelled detections.
+
+    Args:
+        rig: the calibrated cameras.
+        pixels: (..., n_cameras, 2) detections [px], NaN where a camera does not see the point.
+        confidence: (..., n_cameras) detection confidences (weights; below ``min_confidence``
+            ignored), or None (all 1).
+        settings: see :class:`TriangulationSettings`.
+
+    Raises:
+        FileFormatError: ``pixels`` does not have one column per camera of the rig.
+    """
+    st = settings or TriangulationSettings()
+    px = np.asarray(pixels, dtype=float)
+    n_c = len(rig)
+    if px.ndim < 2 or px.shape[-2:] != (n_c, 2):
+        raise FileFormatError(rig.source or "calibration",
+                              f"detections of shape {px.shape}, expected (..., {n_c}, 2) for cameras {', '.join(rig.names)}")
+    lead = px.shape[:-2]
+    px = px.reshape(-1, n_c, 2)
+    n = px.shape[0]
+    conf = np.ones((n, n_c)) if confidence is None else np.asarray(confidence, dtype=float).reshape(n, n_c)
+    block = max(256, BLOCK_VALUES // n_c)
+    parts = [_block(rig, px[a: a + block], conf[a: a + block], st) for a in range(0, n, block)] or [
+        _block(rig, px, conf, st)]
+    x, rms, used, seen, reason = (np.concatenate([p[i] for p in parts]) for i in range(5))
+    return Triangulation(
+        x.reshape(*lead, 3), rms.reshape(lead), used.reshape(*lead, n_c), seen.reshape(*lead, n_c),
+        reason.astype(str).reshape(lead),
+    )
+
+
+def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> tuple[NDArray, ...]:
+    """:func:`triangulate` on one block of points."""
+    n_c = len(rig)
+    n = px.shape[0]
+    seen = np.isfinite(px).all(axis=-1) & np.isfinite(conf) & (conf >= st.min_confidence) & (conf > 0)
+    xy = np.full((n, n_c, 2), np.nan)
+    for c, cam in enumerate(rig.cameras):
+        rows = seen[:, c]
+        if rows.any():
+            xy[rows, c] = cam.undistort(px[rows, c])
+    seen &= np.isfinite(xy).all(axis=-1)
+    poses = np.array([cam.pose for cam in rig.cameras])  # (c, 3, 4)
+    focal = np.array([0.5 * (cam.matrix[0, 0] + cam.matrix[1, 1]) for cam in rig.cameras])
+    weight = np.where(seen, np.nan_to_num(conf) * focal[None, :], 0.0)
+    thr = st.max_reprojection_px
+    count = seen.sum(axis=1)
+    enough = count >= st.min_cameras
+    used = seen & enough[:, None]
+    x = np.full((n, 3), np.nan)
+
+    if st.robust == "ransac" and n_c > 2:
+        # points on which every camera that sees them agrees need no search
+        first = _dlt(poses, xy, np.where(used, weight, 0.0))
+        err0, z0 = _errors_px(poses, xy, focal, first)
+        if st.criterion == "rms":
+            rms0 = np.sqrt(np.where(seen, err0, 0.0) ** 2 @ np.ones(n_c) / np.maximum(count, 1))
+            clean = enough & np.isfinite(first).all(axis=1) & (rms0 < thr) & np.all(~seen | (z0 > 0), axis=1)
+        else:
+            clean = enough & np.isfinite(first).all(axis=1) & np.all(~seen | ((err0 < thr) & (z0 > 0)), axis=1)
+        search = enough & ~clean
+        best_n = np.zeros(n, dtype=int)
+        best_err = np.full(n, np.inf)
+        used[search] = False
+        for i, j in combinations(range(n_c), 2):
+            rows = np.flatnonzero(seen[:, i] & seen[:, j] & search)
+            if rows.size == 0:
+                continue
+            cand = _dlt(poses[[i, j]], xy[rows][:, [i, j]], weight[rows][:, [i, j]])
+            err, z = _errors_px(poses, xy[rows], focal, cand)
+            agree = seen[rows] & (err < thr) & (z > 0)
+            # local optimisation (Chum, Matas & Kittler, LO-RANSAC, 2003): re-solve from the
+            # cameras that agree and let those that now agree join (a two-camera proposal
+            # carries its own error, which can put a true inlier past the threshold)
+            grown = agree.sum(axis=1) >= 2
+            if grown.any():
+                again = _dlt(poses, xy[rows[grown]], np.where(agree[grown], weight[rows[grown]], 0.0))
+                err2, z2 = _errors_px(poses, xy[rows[grown]], focal, again)
+                agree2 = seen[rows[grown]] & (err2 < thr) & (z2 > 0)
+                keep = agree2.sum(axis=1) >= agree[grown].sum(axis=1)
+                idx = np.flatnonzero(grown)[keep]
+                cand[idx], err[idx], agree[idx] = again[keep], err2[keep], agree2[keep]
+            n_agree = agree.sum(axis=1)
+            total = np.where(agree, err, 0.0).sum(axis=1)
+            better = (n_agree > best_n[rows]) | ((n_agree == best_n[rows]) & (total < best_err[rows]))
+            better &= np.isfinite(cand).all(axis=1)
+            take = rows[better]
+            best_n[take] = n_agree[better]
+            best_err[take] = total[better]
+            used[take] = agree[better]
+    w_used = np.where(used, weight, 0.0)
+    solvable = used.sum(axis=1) >= st.min_cameras
+    if solvable.any():
+        x[solvable] = _dlt(poses, xy[solvable], w_used[solvable])
+    # drop the worst camera while one is beyond the threshold (and enough remain)
+    if st.robust in ("ransac", "exclusion"):
+        for _ in range(n_c):
+            err, z = _errors_px(poses, xy, focal, x)
+            err = np.where(used, err, -np.inf)
+            bad_depth = used & (z <= 0)
+            worst = np.argmax(np.where(bad_depth, np.inf, err), axis=1)
+            worst_err = np.take_along_axis(np.where(bad_depth, np.inf, err), worst[:, None], axis=1)[:, 0]
+            if st.criterion == "rms":
+                finite = np.where(used & np.isfinite(err), err, 0.0)
+                point_err = np.sqrt((finite**2).sum(axis=1) / np.maximum(used.sum(axis=1), 1))
+                point_err = np.where(bad_depth.any(axis=1), np.inf, point_err)
+            else:
+                point_err = worst_err
+            rows = np.flatnonzero(np.isfinite(x).all(axis=1) & (point_err >= thr))
+            if rows.size == 0:
+                break
+            used[rows, worst[rows]] = False
+            again = rows[used[rows].sum(axis=1) >= st.min_cameras]
+            x[rows] = np.nan
+            if again.size:
+                x[again] = _dlt(poses, xy[again], np.where(used[again], weight[again], 0.0))
+    if st.refine:
+        ok = np.isfinite(x).all(axis=1)
+        if ok.any():
+            x[ok] = _refine(poses, xy[ok], np.where(used[ok], weight[ok], 0.0), x[ok], st.iterations)
+    reason = np.full(n, "", dtype=object)
+    reason[~enough] = TOO_FEW
+    reason[enough & ~np.isfinite(x).all(axis=1)] = NO_AGREEMENT
+    minority = np.isfinite(x).all(axis=1) & (used.sum(axis=1) < st.min_agreement * seen.sum(axis=1) - 1e-9)
+    x[minority] = np.nan
+    reason[minority] = MINORITY
+    # checks on the solved points: in front of every camera used, rays not parallel
+    _, z = _residuals(poses, xy, np.nan_to_num(x))
+    behind = np.isfinite(x).all(axis=1) & np.any(used & (z <= 0), axis=1)
+    x[behind] = np.nan
+    reason[behind] = BEHIND
+    centres = np.array([cam.centre for cam in rig.cameras])
+    ok = np.isfinite(x).all(axis=1)
+    if ok.any():
+        rays = x[ok][:, None, :] - centres[None, :, :]
+        rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+        cos = np.abs(np.einsum("nci,ndi->ncd", rays, rays))  # lines: opposite rays are parallel too
+        pair_used = used[ok][:, :, None] & used[ok][:, None, :]
+        min_cos = np.where(pair_used, cos, 1.0).min(axis=(1, 2))
+        parallel = min_cos > np.cos(np.radians(st.min_ray_angle_deg))
+        idx = np.flatnonzero(ok)[parallel]
+        x[idx] = np.nan
+        reason[idx] = PARALLEL
+    # reprojection error with each camera's full model (distortion included)
+    err_px = np.full((n, n_c), np.nan)
+    ok = np.isfinite(x).all(axis=1)
+    for c, cam in enumerate(rig.cameras):
+        rows = ok & used[:, c]
+        if rows.any():
+            err_px[rows, c] = np.linalg.norm(cam.project(x[rows]) - px[rows, c], axis=1)
+    sq = np.where(used & ok[:, None], err_px**2, 0.0)
+    n_used = (used & ok[:, None]).sum(axis=1)
+    rms = np.sqrt(sq.sum(axis=1) / np.maximum(n_used, 1))
+    used &= ok[:, None]
+    return x, np.where(ok, rms, np.nan), used, seen, reason

@@ -1,4 +1,4 @@
-"""The ``casmocap`` command line: info, fk, ik, demo.
+"""The ``casmocap`` command line: info, fk, ik, calibrate-subject, triangulate, demo, ....
 
 Every command reports a typed casmocap error as one line on stderr and exits with status 2; an
 unexpected exception is not hidden.
@@ -246,6 +246,48 @@ def _cmd_calibrate_subject(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- triangulate ------------------------------------------------------------------------------
+def _cmd_triangulate(args: argparse.Namespace) -> int:
+    from casmocap.cameras.pipeline import triangulate_trial
+    from casmocap.cameras.triangulation import TriangulationSettings
+    from casmocap.io import write_markers
+    from casmocap.io.axes import AxisMap
+    from casmocap.io.records import write_rows_csv
+
+    output = Path(args.output)
+    if output.suffix.lower() not in MARKER_SUFFIXES:
+        raise FileFormatError(output, "the output must be a .trc or .c3d marker file")
+    if not output.parent.is_dir():
+        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    axes = AxisMap.parse(args.axes) if args.axes else None  # checked before any work
+    try:
+        settings = TriangulationSettings(
+            min_cameras=args.min_cameras, max_reprojection_px=args.max_reprojection, min_confidence=args.min_confidence,
+            robust=args.robust, criterion=args.criterion)
+    except ValueError as exc:
+        raise CasmocapError(str(exc)) from exc
+    if not args.rate > 0:
+        raise CasmocapError(f"--rate must be > 0 Hz, got {args.rate}")
+    trial = triangulate_trial(args.calibration, args.points2d, units=args.units, rate=args.rate,
+                              keypoints=args.keypoints, person=args.person, settings=settings)
+    records = output.with_name(output.name + ".points.csv")
+    write_rows_csv(records, trial.rows(axes))
+    options: dict[str, Any] = {} if axes is None else {"axes": axes}
+    write_markers(output, trial.markers, **options)
+    summary = trial.summary()
+    if not args.quiet:
+        print(f"triangulated {summary['frames']} frames x {summary['markers']} markers from {len(trial.rig)} cameras: "
+              f"{summary['points_reconstructed']} of {summary['points_seen']} points seen "
+              f"({summary['reconstructed_fraction_of_seen']:.1%}), reprojection median "
+              f"{summary['reprojection_px_median'] or float('nan'):.2f} px, p95 {summary['reprojection_px_p95'] or float('nan'):.2f} px")
+        for reason, count in summary["not_reconstructed"].items():
+            print(f"  not reconstructed: {count} points: {reason}")
+        for note in summary["notes"]:
+            print(f"  note: {note}")
+        print(f"wrote {output} and {records}")
+    return 0
+
+
 # -- demo -------------------------------------------------------------------------------------
 def _cmd_demo(args: argparse.Namespace) -> int:
     from casmocap.demo import run_demo
@@ -363,6 +405,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="write the factors: .xml (an OpenSim ScaleSet) or .json (with the measurements)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_scale_factors)
+
+    p = sub.add_parser("triangulate", help="markers from calibrated cameras and 2D observations")
+    p.add_argument("--calibration", required=True, help="calibration .toml (anipose/Pose2Sim/casmocap) or OpenCV .yml/.xml")
+    p.add_argument("--points2d", required=True, nargs="+", metavar="OBS",
+                   help="a CSV (frame,camera,marker,x,y[,confidence][,time]) or OpenPose JSON folders (DIR or CAMERA=DIR)")
+    p.add_argument("--units", choices=["m", "mm", "cm"],
+                   help="the calibration's length unit when the file has no 'units' key (default m)")
+    p.add_argument("--keypoints", help="with OpenPose folders: body_25, body_25b or coco_17")
+    p.add_argument("--person", type=int, default=0, help="with OpenPose folders: which person (default 0)")
+    p.add_argument("--rate", type=float, default=100.0, help="frame rate [Hz]: time = frame / rate (default 100)")
+    p.add_argument("--min-cameras", type=int, default=2)
+    p.add_argument("--max-reprojection", type=float, default=15.0, metavar="PX",
+                   help="a camera (or, with --criterion rms, a point) beyond this is an outlier [px] (default 15)")
+    p.add_argument("--min-confidence", type=float, default=0.0, help="ignore detections below this confidence")
+    p.add_argument("--robust", choices=["ransac", "exclusion", "none"], default="ransac")
+    p.add_argument("--criterion", choices=["each", "rms"], default="each",
+                   help="each camera within --max-reprojection (default), or the point's RMS (Pose2Sim's rule)")
+    p.add_argument("--axes", help="re-express the output axes, e.g. 'ZXY' for Pose2Sim's Y-up TRC (see casmocap.io.axes)")
+    p.add_argument("-o", "--output", required=True, help="output .trc or .c3d (and OUTPUT.points.csv)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_triangulate)
 
     sub.add_parser("compare", help="run problems x solvers, write tables and plots (see compare --help)")
 

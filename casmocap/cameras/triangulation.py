@@ -303,6 +303,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     if solvable.any():
         x[solvable] = _dlt(poses, xy[solvable], w_used[solvable])
     # drop the worst camera while one is beyond the threshold (and enough remain)
+    behind_seen = np.zeros(n, dtype=bool)  # points that had a camera dropped for lying behind it
     if st.robust in ("ransac", "exclusion"):
         for _ in range(n_c):
             err, z = _errors_px(poses, xy, focal, x)
@@ -319,6 +320,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
             rows = np.flatnonzero(np.isfinite(x).all(axis=1) & (point_err >= thr))
             if rows.size == 0:
                 break
+            behind_seen[rows] |= bad_depth[rows].any(axis=1)
             used[rows, worst[rows]] = False
             again = rows[used[rows].sum(axis=1) >= st.min_cameras]
             x[rows] = np.nan
@@ -331,6 +333,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     reason = np.full(n, "", dtype=object)
     reason[~enough] = TOO_FEW
     reason[enough & ~np.isfinite(x).all(axis=1)] = NO_AGREEMENT
+    reason[enough & ~np.isfinite(x).all(axis=1) & behind_seen] = BEHIND
     minority = np.isfinite(x).all(axis=1) & (used.sum(axis=1) < st.min_agreement * seen.sum(axis=1) - 1e-9)
     x[minority] = np.nan
     reason[minority] = MINORITY

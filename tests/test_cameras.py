@@ -1,0 +1,302 @@
+"""Cameras: calibration files, projection, triangulation (exact, noisy, with outliers), refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from casmocap.cameras import Camera, Rig, TriangulationSettings, read_calibration, triangulate, write_calibration
+from casmocap.cameras.synthetic import look_at, ring_rig
+from casmocap.cameras.triangulation import BEHIND, MINORITY, PARALLEL, TOO_FEW
+from casmocap.errors import FileFormatError, UnitsError
+
+POSE2SIM_CALIB = ("pose2sim-demo", "S00_Demo_Session", "S00_Calibration", "Calib_qualisys.toml")
+
+
+def _points(rng, n):
+    return rng.uniform([-0.8, 0.1, -0.8], [0.8, 1.9, 0.8], (n, 3))
+
+
+def _views(rig, x):
+    return np.stack([c.project(x) for c in rig.cameras], axis=1)
+
+
+# -- calibration files ------------------------------------------------------------------------
+def test_pose2sim_calibration_reads_and_round_trips(data_dir, tmp_path):
+    rig = read_calibration(data_dir.joinpath(*POSE2SIM_CALIB))
+    assert rig.names == ("cam_01", "cam_02", "cam_03", "cam_04")
+    assert any("metres" in n for n in rig.notes)  # no units key: said, not silently assumed
+    cam = rig.cameras[0]
+    assert cam.size == (1088, 1920)
+    assert cam.matrix[0, 0] == pytest.approx(1681.244873046875)
+    np.testing.assert_allclose(cam.tvec, [0.3211048899999996, 0.9563320600000009, 2.8907130499999996])
+    # written in mm, read back: the same rig in metres, and no note (the unit is in the file)
+    write_calibration(tmp_path / "c.toml", rig, units="mm")
+    assert 'units = "mm"' in (tmp_path / "c.toml").read_text()
+    back = read_calibration(tmp_path / "c.toml")
+    assert back.notes == ()
+    for a, b in zip(rig.cameras, back.cameras):
+        assert a.name == b.name and a.size == b.size
+        np.testing.assert_allclose(b.tvec, a.tvec, rtol=1e-15, atol=1e-15)
+        np.testing.assert_array_equal(b.rvec, a.rvec)
+        np.testing.assert_array_equal(b.matrix, a.matrix)
+    with pytest.raises(UnitsError, match="declares units"):
+        read_calibration(tmp_path / "c.toml", units="m")
+    assert read_calibration(data_dir.joinpath(*POSE2SIM_CALIB), units="mm").cameras[0].tvec[2] == pytest.approx(2.89e-3, rel=1e-3)
+
+
+def _toml(tmp_path, body: str):
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    return path
+
+
+GOOD = """[cam_1]
+name = "10"
+size = [640, 480]
+matrix = [[500, 0, 320], [0, 500, 240], [0, 0, 1]]
+distortions = [0.0, 0.0, 0.0, 0.0]
+rotation = [0.0, 0.0, 0.0]
+translation = [0.0, 0.0, 2.0]
+"""
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.replace('translation = [0.0, 0.0, 2.0]\n', ""), "camera '10'.*lacks 'translation'"),
+    (lambda s: s.replace("[0.0, 0.0, 2.0]", "[0.0, nan, 2.0]"), "camera '10'.*non-finite"),
+    (lambda s: s.replace("rotation = [0.0, 0.0, 0.0]", "rotation = [[1, 0, 0], [0, 1, 0], [0, 0, 2]]"), "not a rotation"),
+    (lambda s: s.replace("[0, 0, 1]]", "[0, 1, 1]]"), "not an intrinsic matrix"),
+    (lambda s: s.replace("distortions = [0.0, 0.0, 0.0, 0.0]", "distortions = [0.0, 0.0, 0.0]"), "3 distortion"),
+    (lambda s: "units = \"km\"\n" + s, "units"),
+    (lambda s: s.replace("[cam_1]", "[metadata]"), "no camera table"),
+    (lambda s: s.replace("[0.0, 0.0, 2.0]", "[0.0, 0.0, 2000.0]"), "unit right"),
+])
+def test_bad_calibration_files_are_refused_naming_the_camera(tmp_path, edit, message):
+    read_calibration(_toml(tmp_path, GOOD))  # the good one reads
+    with pytest.raises(FileFormatError, match=message):
+        read_calibration(_toml(tmp_path, edit(GOOD)))
+
+
+def test_camera_names_that_are_numbers_match_by_name_first(tmp_path):
+    body = GOOD + GOOD.replace("[cam_1]", "[cam_2]").replace('name = "10"', 'name = "0"')
+    rig = read_calibration(_toml(tmp_path, body))
+    assert rig.index("10") == 0 and rig.index("0") == 1  # "0" is a name here, not an index
+    assert rig.index(1) == 1  # an integer that names no camera is an index
+    with pytest.raises(FileFormatError, match="no camera 'cam7'"):
+        rig.index("cam7")
+
+
+def test_opencv_yaml_calibrations(data_dir):
+    folder = data_dir / "opencv-samples-calib"
+    rig = read_calibration(folder / "left_intrinsics.yml")
+    cam = rig.cameras[0]
+    assert cam.size == (640, 480)
+    assert cam.matrix[0, 0] == pytest.approx(535.91573396163199)
+    assert cam.distortion.size == 5
+    stereo = read_calibration(folder / "intrinsics.yml")
+    assert stereo.names == ("1", "2") and any("origin" in n for n in stereo.notes)
+
+
+# -- projection and undistortion --------------------------------------------------------------
+@pytest.mark.parametrize("fisheye", [False, True])
+def test_undistortion_inverts_projection(fisheye):
+    rvec, tvec = look_at(np.array([3.0, 1.5, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    dist = [-0.25, 0.08, 1e-3, -5e-4] if fisheye else [-0.25, 0.08, 1e-3, -5e-4, -0.02]
+    cam = Camera("c", (1920, 1080), [[1400, 0, 960], [0, 1400, 540], [0, 0, 1]], dist, rvec, tvec, fisheye)
+    x = _points(np.random.default_rng(0), 500)
+    xc = cam.to_camera(x)
+    np.testing.assert_allclose(cam.undistort(cam.project(x)), xc[:, :2] / xc[:, 2:], atol=1e-12)
+
+
+# -- triangulation ----------------------------------------------------------------------------
+@settings(max_examples=15, deadline=None)
+@given(n_cameras=st.integers(2, 10), seed=st.integers(0, 10_000))
+def test_projection_then_triangulation_round_trips(n_cameras, seed):
+    """Noise-free projections triangulate back to their points to 1e-9 m, whatever the rig."""
+    rng = np.random.default_rng(seed)
+    rig = ring_rig(n_cameras, rng=rng)
+    x = _points(rng, 200)
+    res = triangulate(rig, _views(rig, x))
+    assert np.all(res.reason == "")
+    assert np.max(np.linalg.norm(res.points - x, axis=1)) < 1e-9
+    assert np.max(res.error_px) < 1e-6
+    assert np.all(res.n_cameras == n_cameras)
+
+
+def test_outliers_are_rejected_and_inliers_refined():
+    """8 cameras, 1 px noise, 20 % of the detections replaced by gross outliers (up to 200 px):
+    at least 95 % of the points are reconstructed, none grossly wrong, with a median error no
+    worse than a DLT told which detections are inliers."""
+    rng = np.random.default_rng(7)
+    rig = ring_rig(8, rng=rng)
+    x = _points(rng, 3000)
+    px = _views(rig, x) + rng.normal(0.0, 1.0, (3000, 8, 2))
+    outlier = rng.random((3000, 8)) < 0.2
+    px[outlier] += rng.uniform(-200, 200, (int(outlier.sum()), 2))
+    res = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=6.0))
+    err = np.linalg.norm(res.points - x, axis=1)
+    assert np.isfinite(err).mean() >= 0.95
+    assert np.nanmax(err) < 0.03  # no gross error accepted
+    oracle = triangulate(rig, px, (~outlier).astype(float),
+                         TriangulationSettings(robust="none", refine=False, min_confidence=0.5))
+    assert np.nanmedian(err) <= np.nanmedian(np.linalg.norm(oracle.points - x, axis=1))
+    # the inlier sets found are the true ones on almost every point
+    done = np.isfinite(err)
+    assert np.mean(np.all(res.used[done] == ~outlier[done], axis=1)) > 0.9
+    # without robustness the outliers spoil the points
+    plain = triangulate(rig, px, settings=TriangulationSettings(robust="none"))
+    assert np.nanmedian(np.linalg.norm(plain.points - x, axis=1)) > 10 * np.nanmedian(err)
+
+
+def test_points_that_cannot_be_trusted_are_nan_with_a_reason():
+    rng = np.random.default_rng(1)
+    rig = ring_rig(4, rng=rng)
+    x = _points(rng, 4)
+    px = _views(rig, x)
+    px[0, 1:] = np.nan  # one camera only
+    px[1, 2:] = np.nan  # two cameras; then two gross outliers agree with each other? no: one of two is off
+    px[1, 1] += 80.0
+    res = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=3.0))
+    assert np.isnan(res.points[0]).all() and res.reason[0] == TOO_FEW
+    assert np.isnan(res.points[1]).all() and res.reason[1] != ""
+    assert res.reason[2] == "" and res.reason[3] == ""
+    # a majority of the cameras contradicting the agreeing two: not trusted
+    px2 = _views(rig, x[2:3]).copy()
+    px2[0, 2:] += np.array([[150.0, -90.0], [-120.0, 60.0]])
+    res2 = triangulate(rig, px2, settings=TriangulationSettings(max_reprojection_px=3.0, min_agreement=0.75))
+    assert res2.reason[0] == MINORITY
+
+
+def test_behind_camera_and_parallel_rays_are_refused():
+    k = [[800, 0, 320], [0, 800, 240], [0, 0, 1]]
+    # two cameras 1 mm apart looking the same way: rays to a point 3 m away meet at ~0.02 deg
+    near = Rig((Camera("a", (640, 480), k, [], [0, 0, 0], [0, 0, 0]), Camera("b", (640, 480), k, [], [0, 0, 0], [-1e-3, 0, 0])))
+    x = np.array([[0.1, 0.05, 3.0]])
+    res = triangulate(near, _views(near, x))
+    assert res.reason[0] == PARALLEL and np.isnan(res.points[0]).all()
+    # a point behind both cameras projects too (the pinhole flips it): refused
+    facing = Rig((Camera("a", (640, 480), k, [], [0, 0, 0], [0, 0, 0]), Camera("b", (640, 480), k, [], [0, 0, 0], [-0.5, 0, 0])))
+    behind = np.array([[0.1, 0.05, -3.0]])
+    xc = np.stack([c.to_camera(behind)[0] for c in facing.cameras])
+    px = np.array([[k[0][0] * xc[i, 0] / xc[i, 2] + 320, k[1][1] * xc[i, 1] / xc[i, 2] + 240] for i in range(2)])[None]
+    res = triangulate(facing, px)
+    assert res.reason[0] == BEHIND
+
+
+def test_confidence_weights_and_threshold():
+    rng = np.random.default_rng(3)
+    rig = ring_rig(6, rng=rng)
+    x = _points(rng, 100)
+    px = _views(rig, x) + rng.normal(0, 0.5, (100, 6, 2))
+    conf = np.full((100, 6), 0.9)
+    conf[:, 0] = 0.1  # below the threshold: camera 1 is ignored
+    res = triangulate(rig, px, conf, TriangulationSettings(min_confidence=0.3))
+    assert not res.used[:, 0].any() and res.seen[:, 1:].all()
+    with pytest.raises(FileFormatError, match="expected"):
+        triangulate(rig, px[:, :5])
+
+
+# -- files and the command line ---------------------------------------------------------------
+def _write_csv(path, rig, x, names, frames, drop=None):
+    px = _views(rig, x.reshape(-1, 3)).reshape(len(frames), len(names), len(rig), 2)
+    lines = ["frame,camera,marker,x,y,confidence"]
+    for i, f in enumerate(frames):
+        for j, m in enumerate(names):
+            for c, cam in enumerate(rig.cameras):
+                if drop is not None and drop[i, j, c]:
+                    continue
+                lines.append(f"{f},{cam.name},{m},{float(px[i, j, c, 0])!r},{float(px[i, j, c, 1])!r},0.9")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_triangulate_command_from_a_csv(tmp_path):
+    """Cameras named by numbers, frames from 5, one marker hidden from all but one camera on
+    one frame: the TRC has the points (1e-9 m), NaN there, and the record says why."""
+    from casmocap.cli import main
+    from casmocap.io import read_markers
+    from casmocap.io.records import read_rows_csv
+
+    rng = np.random.default_rng(2)
+    rig = ring_rig(5, rng=rng)
+    rig = Rig(tuple(Camera(str(10 + i), c.size, c.matrix, c.distortion, c.rvec, c.tvec) for i, c in enumerate(rig.cameras)))
+    write_calibration(tmp_path / "calib.toml", rig)
+    frames = np.arange(5, 25)
+    names = ["A", "B", "C"]
+    x = _points(rng, len(frames) * 3).reshape(len(frames), 3, 3)
+    drop = np.zeros((len(frames), 3, 5), dtype=bool)
+    drop[4, 1, 1:] = True
+    _write_csv(tmp_path / "obs.csv", rig, x, names, frames, drop)
+    out = tmp_path / "m.trc"
+    assert main(["triangulate", "--calibration", str(tmp_path / "calib.toml"), "--points2d", str(tmp_path / "obs.csv"),
+                 "--rate", "50", "-o", str(out), "--quiet"]) == 0
+    markers = read_markers(out)
+    assert markers.names == tuple(names)
+    np.testing.assert_allclose(markers.times, frames / 50.0)
+    got = markers.positions.copy()
+    assert np.isnan(got[4, 1]).all()
+    got[4, 1] = x[4, 1]
+    assert np.max(np.abs(got - x)) < 1e-9
+    rows = read_rows_csv(str(out) + ".points.csv")
+    hidden = next(r for r in rows if r["frame"] == "9" and r["marker"] == "B")
+    assert hidden["reason"] == TOO_FEW and hidden["seen_by"] == "10"
+    assert next(r for r in rows if r["frame"] == "9" and r["marker"] == "A")["cameras"] == "10+11+12+13+14"
+    # with an axes change the TRC and the records are in the new axes
+    assert main(["triangulate", "--calibration", str(tmp_path / "calib.toml"), "--points2d", str(tmp_path / "obs.csv"),
+                 "--axes", "ZXY", "-o", str(tmp_path / "y.trc"), "--quiet"]) == 0
+    np.testing.assert_allclose(read_markers(tmp_path / "y.trc", axes="ZXY").positions, markers.positions, atol=1e-12)
+
+
+def test_triangulate_command_refuses_bad_input(tmp_path, capsys):
+    from casmocap.cli import main
+
+    rig = ring_rig(3)
+    write_calibration(tmp_path / "calib.toml", rig)
+    base = ["triangulate", "--calibration", str(tmp_path / "calib.toml"), "--quiet"]
+    (tmp_path / "obs.csv").write_text("frame,camera,marker,x,y\n0,1,A,10,10\n0,7,A,10,10\n")
+    assert main([*base, "--points2d", str(tmp_path / "obs.csv"), "-o", str(tmp_path / "m.trc")]) == 2
+    err = capsys.readouterr().err
+    assert "camera '7'" in err and ":3" in err
+    (tmp_path / "obs.csv").write_text("frame,camera,marker,x,y\n0,1,A,10,10\n0,1,A,11,10\n")
+    assert main([*base, "--points2d", str(tmp_path / "obs.csv"), "-o", str(tmp_path / "m.trc")]) == 2
+    assert "given twice" in capsys.readouterr().err
+    (tmp_path / "obs.csv").write_text("frame,camera,x,y\n0,1,10,10\n")
+    assert main([*base, "--points2d", str(tmp_path / "obs.csv"), "-o", str(tmp_path / "m.trc")]) == 2
+    assert "marker" in capsys.readouterr().err
+    (tmp_path / "j").mkdir()
+    assert main([*base, "--points2d", str(tmp_path / "j"), "-o", str(tmp_path / "m.trc")]) == 2
+    assert "--keypoints" in capsys.readouterr().err
+    assert main([*base, "--points2d", str(tmp_path / "obs.csv"), "-o", str(tmp_path / "missing" / "m.trc")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "m.trc").exists()
+
+
+def test_pose2sim_balancing_trial_beside_pose2sim(data_dir, tmp_path):
+    """The Pose2Sim demo's balancing trial (4 cameras, OpenPose BODY_25B after person
+    association) with Pose2Sim's rule (likelihood >= 0.3, a point's RMS error within 15 px):
+    within 5 mm (median) of Pose2Sim's own triangulation, and with a lower reprojection error
+    than Pose2Sim's points have on the same cameras."""
+    from casmocap.cameras.pipeline import triangulate_trial
+    from casmocap.io import read_markers
+
+    base = data_dir / "pose2sim-demo" / "S00_Demo_Session"
+    trial = base / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial"
+    folders = sorted((trial / "pose-associated").glob("cam*_json"))
+    result = triangulate_trial(base / "S00_Calibration" / "Calib_qualisys.toml", folders, keypoints="body_25b", rate=60,
+                               settings=TriangulationSettings(min_confidence=0.3, criterion="rms"))
+    ref = read_markers(trial / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100.trc", axes="ZXY")  # its Y-up reordering
+    cols = [result.markers.names.index(n) for n in ref.names]
+    mine = result.markers.positions[:, cols]
+    dist = np.linalg.norm(mine - ref.positions, axis=2)
+    assert np.isfinite(dist).mean() > 0.99
+    assert np.nanmedian(dist) < 5e-3
+    # reprojection on the cameras each point was solved from: ours (refined) below Pose2Sim's
+    used = result.result.used[:, cols]
+    pix = result.observations.pixels[:, cols]
+    theirs = np.stack([np.linalg.norm(c.project(ref.positions.reshape(-1, 3)).reshape(pix.shape[:2] + (2,)) - pix[:, :, i],
+                                      axis=2) for i, c in enumerate(result.rig.cameras)], axis=2)
+    theirs_rms = np.sqrt(np.sum(np.where(used, theirs**2, 0.0), axis=2) / np.maximum(used.sum(axis=2), 1))
+    theirs_rms[used.sum(axis=2) == 0] = np.nan
+    ok = np.isfinite(result.result.error_px[:, cols]) & np.isfinite(theirs_rms)
+    assert np.median(result.result.error_px[:, cols][ok]) < np.median(theirs_rms[ok])

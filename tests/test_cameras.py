@@ -7,7 +7,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from casmocap.cameras import Camera, Rig, TriangulationSettings, read_calibration, triangulate, write_calibration
+from casmocap.cameras import (
+    Camera,
+    Rig,
+    TriangulationSettings,
+    read_calibration,
+    triangulate,
+    write_calibration,
+)
 from casmocap.cameras.synthetic import look_at, ring_rig
 from casmocap.cameras.triangulation import BEHIND, MINORITY, PARALLEL, TOO_FEW
 from casmocap.errors import FileFormatError, UnitsError
@@ -294,7 +301,7 @@ def test_pose2sim_balancing_trial_beside_pose2sim(data_dir, tmp_path):
     # reprojection on the cameras each point was solved from: ours (refined) below Pose2Sim's
     used = result.result.used[:, cols]
     pix = result.observations.pixels[:, cols]
-    theirs = np.stack([np.linalg.norm(c.project(ref.positions.reshape(-1, 3)).reshape(pix.shape[:2] + (2,)) - pix[:, :, i],
+    theirs = np.stack([np.linalg.norm(c.project(ref.positions.reshape(-1, 3)).reshape((*pix.shape[:2], 2)) - pix[:, :, i],
                                       axis=2) for i, c in enumerate(result.rig.cameras)], axis=2)
     theirs_rms = np.sqrt(np.sum(np.where(used, theirs**2, 0.0), axis=2) / np.maximum(used.sum(axis=2), 1))
     theirs_rms[used.sum(axis=2) == 0] = np.nan

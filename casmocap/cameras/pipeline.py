@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from casmocap.cameras.calibration_file import read_calibration
-from casmocap.cameras.observations import Observations, read_openpose, read_points_csv
 from casmocap.cameras.model import Rig
+from casmocap.cameras.observations import Observations, read_openpose, read_points_csv
 from casmocap.cameras.triangulation import Triangulation, TriangulationSettings, triangulate
 from casmocap.errors import FileFormatError
 from casmocap.io.axes import AxisMap

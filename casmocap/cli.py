@@ -288,6 +288,64 @@ def _cmd_triangulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- calibrate-cameras ------------------------------------------------------------------------
+def _cmd_calibrate_cameras(args: argparse.Namespace) -> int:
+    import glob
+
+    from casmocap.cameras.boards import BoardError
+    from casmocap.cameras.calibration_file import write_calibration
+    from casmocap.cameras.pipeline import calibrate_from_images, refine_calibration
+    from casmocap.io.atomic import write_text_atomic
+
+    output = Path(args.output)
+    if not output.parent.is_dir():
+        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    report_path = Path(args.report) if args.report else output.with_suffix(".report.json")
+    units = args.units or "m"
+    if args.refine:
+        if args.images or args.board:
+            raise CasmocapError("--refine adjusts an existing calibration on --points2d: give no --board/--images")
+        if not args.points2d:
+            raise CasmocapError("--refine CALIB.toml needs --points2d OBS.csv (or OpenPose folders)")
+        rig, report = refine_calibration(args.refine, args.points2d, units=args.units, rate=args.rate,
+                                         keypoints=args.keypoints, intrinsics=args.intrinsics)
+        summary = (f"bundle adjustment on {report['observations']} observations of {report['points']} points: "
+                   f"median reprojection {report['median_px']['before']:.2f} -> {report['median_px']['after']:.2f} px")
+    else:
+        if not (args.board and args.images):
+            raise CasmocapError("give --board SPEC and --images CAM=GLOB (one per camera), or --refine CALIB --points2d OBS")
+        images: dict[str, list[str]] = {}
+        for item in args.images:
+            cam, sep, pattern = item.partition("=")
+            if not sep or not cam or not pattern:
+                raise CasmocapError(f"--images {item!r}: expected CAM=GLOB, e.g. left='data/left*.jpg'")
+            files = sorted(glob.glob(pattern))
+            if not files:
+                raise FileFormatError(pattern, f"no image matches the pattern of camera '{cam}'")
+            if cam in images:
+                raise CasmocapError(f"camera '{cam}' is given twice")
+            images[cam] = files
+        try:
+            rig, report = calibrate_from_images(images, args.board, units=units, fisheye=args.fisheye,
+                                                fix_aspect=args.fix_aspect, world_view=args.world_view)
+        except BoardError as exc:
+            raise CasmocapError(str(exc)) from exc
+        parts = [f"{c['camera']}: RMS {c['rms_px']:.3f} px on {sum(v['used'] for v in c['views'])} of "
+                 f"{len(c['views'])} images" for c in report["cameras"]]
+        ba = report.get("bundle_adjustment")
+        summary = "; ".join(parts) + ("" if ba is None else f"; bundle adjustment median {ba['median_px']['after']:.3f} px")
+    write_calibration(output, rig, units=units)
+    write_text_atomic(report_path, json.dumps(report, indent=1, default=float) + "\n")
+    if not args.quiet:
+        print(summary)
+        for cam in report.get("cameras", []):
+            for v in cam.get("views", []) if isinstance(cam, dict) else []:
+                if v.get("reason"):
+                    print(f"  {cam['camera']}: {v['image']}: {v['reason']}")
+        print(f"wrote {output} and {report_path}")
+    return 0
+
+
 # -- demo -------------------------------------------------------------------------------------
 def _cmd_demo(args: argparse.Namespace) -> int:
     from casmocap.demo import run_demo
@@ -405,6 +463,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="write the factors: .xml (an OpenSim ScaleSet) or .json (with the measurements)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_scale_factors)
+
+    p = sub.add_parser("calibrate-cameras", help="camera intrinsics and extrinsics from board images, or bundle "
+                       "adjustment of a calibration on 2D correspondences")
+    p.add_argument("--board", help="chessboard:COLSxROWS:SQUARE (inner corners) or charuco:COLSxROWS:SQUARE:MARKER:DICT")
+    p.add_argument("--images", action="append", metavar="CAM=GLOB",
+                   help="one camera's board images (repeatable; the i-th images of all cameras are simultaneous)")
+    p.add_argument("--refine", metavar="CALIB.toml", help="adjust this calibration on --points2d correspondences")
+    p.add_argument("--points2d", nargs="+", metavar="OBS", help="with --refine: a CSV or OpenPose folders")
+    p.add_argument("--keypoints", help="with OpenPose folders: body_25, body_25b or coco_17")
+    p.add_argument("--rate", type=float, default=100.0)
+    p.add_argument("--intrinsics", action="store_true", help="with --refine: adjust the intrinsics too")
+    p.add_argument("--units", choices=["m", "mm", "cm"],
+                   help="unit of the board's lengths and of the calibration written (default m); with --refine, "
+                        "of the calibration read when it has no 'units' key")
+    p.add_argument("--fisheye", action="store_true", help="OpenCV's fisheye model")
+    p.add_argument("--fix-aspect", action="store_true", help="fx = fy (OpenCV's CALIB_FIX_ASPECT_RATIO)")
+    p.add_argument("--world-view", type=int, metavar="I",
+                   help="the board in simultaneous view I (0-based) is the world frame (default: the first camera's)")
+    p.add_argument("-o", "--output", required=True, help="calibration TOML written")
+    p.add_argument("--report", help="report JSON (default: OUTPUT.report.json)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_calibrate_cameras)
 
     p = sub.add_parser("triangulate", help="markers from calibrated cameras and 2D observations")
     p.add_argument("--calibration", required=True, help="calibration .toml (anipose/Pose2Sim/casmocap) or OpenCV .yml/.xml")

@@ -8,13 +8,15 @@ the cameras used and, where it is NaN, why.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
+from numpy.typing import NDArray
 
-from casmocap.cameras.calibration_file import read_calibration
+from casmocap.cameras.calibration_file import UNITS, read_calibration
 from casmocap.cameras.model import Rig
 from casmocap.cameras.observations import Observations, read_openpose, read_points_csv
 from casmocap.cameras.triangulation import Triangulation, TriangulationSettings, triangulate
@@ -112,3 +114,64 @@ def triangulate_trial(
     res = triangulate(rig, obs.pixels, obs.confidence, settings)
     markers = MarkerTrajectories(obs.markers, obs.times, res.points, None, rate)
     return TriangulatedTrial(markers, res, obs, rig)
+
+
+def _scaled(rig: Rig, factor: float) -> Rig:
+    """The rig with its translations times ``factor`` (a length unit to metres)."""
+    return Rig(tuple(replace(c, tvec=c.tvec * factor) for c in rig.cameras), rig.source, rig.notes)
+
+
+def calibrate_from_images(
+    images: Mapping[str, Sequence[str | Path]], board: str, *, units: str = "m", fisheye: bool = False,
+    fix_aspect: bool = False, world_view: int | None = None,
+) -> tuple[Rig, dict]:
+    """Cameras from board images (:func:`casmocap.cameras.calibrate.calibrate_rig`); the board's
+    lengths are in ``units``; the rig is returned in metres, with its report.
+
+    Raises:
+        BoardError (a ValueError): the board description.
+        CalibrationError, FileFormatError: see calibrate_rig.
+    """
+    from casmocap.cameras.boards import Board
+    from casmocap.cameras.calibrate import calibrate_rig
+
+    if units not in UNITS:
+        raise FileFormatError("--units", f"unknown unit {units!r}: expected one of {sorted(UNITS)}")
+    result = calibrate_rig(images, Board.parse(board), fisheye=fisheye, fix_aspect=fix_aspect, world_view=world_view)
+    report = result.report()
+    report["board"] = board
+    report["units"] = units
+    return _scaled(result.rig, UNITS[units]), report
+
+
+def refine_calibration(
+    calibration: str | Path, points2d: Sequence[str | Path], *, units: str | None = None, rate: float = 100.0,
+    keypoints: str | None = None, settings: TriangulationSettings | None = None, intrinsics: bool = False,
+) -> tuple[Rig, dict]:
+    """Bundle adjustment of a calibration on 2D correspondences: the points are triangulated
+    (robustly: only the observations the triangulation keeps as inliers are adjusted on), then
+    cameras and points refined together (:func:`casmocap.cameras.bundle.adjust_points`)."""
+    from casmocap.cameras.bundle import adjust_points
+
+    rig = read_calibration(calibration, units)
+    obs = read_observations(points2d, rig, rate=rate, keypoints=keypoints)
+    res = triangulate(rig, obs.pixels, obs.confidence, settings)
+    points = res.points.reshape(-1, 3)
+    used = res.used.reshape(-1, len(rig))
+    ok: NDArray[np.bool_] = np.asarray(np.isfinite(points).all(axis=1))
+    index = -np.ones(len(points), dtype=int)
+    index[ok] = np.arange(int(ok.sum()))
+    point, camera = np.nonzero(used & ok[:, None])
+    if point.size == 0:
+        raise FileFormatError(points2d[0], "no point triangulated from these observations: nothing to adjust on")
+    pixels = obs.pixels.reshape(-1, len(rig), 2)[point, camera]
+    adj = adjust_points(rig, camera, index[point], pixels, points[ok], intrinsics=intrinsics)
+    report = {"calibration": str(calibration), "observations": adj.observations, "points": int(ok.sum()),
+              "median_px": {"before": adj.before_px, "after": adj.after_px},
+              "rms_px": {"before": adj.rms_before_px, "after": adj.rms_after_px},
+              "intrinsics_adjusted": intrinsics, "status": adj.status, "evaluations": adj.evaluations,
+              "held": "the first camera's pose and its distance to the second (the scale)",
+              "cameras": [{"name": a.name, "moved_m": float(np.linalg.norm(a.centre - b.centre)),
+                           "turned_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(a.rotation @ b.rotation.T)[0])))}
+                          for a, b in zip(adj.rig.cameras, rig.cameras)]}
+    return adj.rig, report

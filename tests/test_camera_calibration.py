@@ -1,0 +1,164 @@
+"""Camera calibration from board images (OpenCV's sample images and rendered ChArUco views), and
+bundle adjustment of a perturbed rig."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from casmocap.cameras import Camera, Rig, TriangulationSettings, read_calibration, triangulate
+from casmocap.cameras.boards import Board, BoardError, Detection, detect
+from casmocap.cameras.bundle import adjust_points
+from casmocap.cameras.calibrate import (
+    CalibrationError,
+    calibrate_from_detections,
+    calibrate_intrinsics,
+    calibrate_rig,
+)
+from casmocap.cameras.synthetic import ring_rig
+
+BOARD = "chessboard:9x6:0.025"  # OpenCV's samples: 9 x 6 inner corners, 25 mm squares
+
+
+def _images(data_dir, side):
+    return sorted((data_dir / "opencv-samples-calib").glob(f"{side}[0-9][0-9].jpg"))
+
+
+def test_left_intrinsics_equal_opencvs_reference(data_dir):
+    """The 13 left images with OpenCV's sample flags (fixed aspect ratio) give OpenCV's own
+    reference intrinsics within 0.5 % (fx, fy, cx, cy)."""
+    ref = read_calibration(data_dir / "opencv-samples-calib" / "left_intrinsics.yml").cameras[0]
+    cal = calibrate_intrinsics(_images(data_dir, "left"), Board.parse(BOARD), name="left", fix_aspect=True)
+    assert all(v.used for v in cal.views) and len(cal.views) == 13
+    for (i, j) in ((0, 0), (1, 1), (0, 2), (1, 2)):
+        assert cal.camera.matrix[i, j] == pytest.approx(ref.matrix[i, j], rel=5e-3)
+    assert cal.rms_px < 0.5
+    assert cal.camera.size == (640, 480)
+
+
+def test_stereo_pair_equals_opencvs_stereo_calibration(data_dir):
+    """The stereo pairs: the right camera's pose from casmocap (board poses + bundle adjustment)
+    equals OpenCV's stereoCalibrate on the same corners with the same intrinsics (within 1 mm
+    and 0.2 deg), and the board's squares triangulate to 25 mm (median within 0.5 %)."""
+    board = Board.parse(BOARD)
+    rc = calibrate_rig({"left": _images(data_dir, "left"), "right": _images(data_dir, "right")}, board)
+    left, right = rc.rig.cameras
+    np.testing.assert_array_equal(left.rvec, 0) and np.testing.assert_array_equal(left.tvec, 0)
+    common = sorted(set(rc.cameras[0].detections) & set(rc.cameras[1].detections))
+    obj = board.object_points().astype(np.float32)
+    dl = [rc.cameras[0].detections[i] for i in common]
+    dr = [rc.cameras[1].detections[i] for i in common]
+    out = cv2.stereoCalibrate([obj.reshape(-1, 1, 3)] * len(common), [d.pixels.astype(np.float32).reshape(-1, 1, 2) for d in dl],
+                              [d.pixels.astype(np.float32).reshape(-1, 1, 2) for d in dr], left.matrix, left.distortion,
+                              right.matrix, right.distortion, left.size, flags=cv2.CALIB_FIX_INTRINSIC)
+    r_cv, t_cv = out[5], out[6].reshape(3)
+    assert np.linalg.norm(right.tvec - t_cv) < 1e-3
+    angle = np.degrees(np.linalg.norm(cv2.Rodrigues(right.rotation @ r_cv.T)[0]))
+    assert angle < 0.2
+    assert rc.adjustment is not None and rc.adjustment.after_px <= rc.adjustment.before_px
+    spacing = []
+    for a, b in zip(dl, dr):
+        x = triangulate(rc.rig, np.stack([a.pixels, b.pixels], axis=1)).points.reshape(6, 9, 3)
+        spacing += list(np.linalg.norm(np.diff(x, axis=1), axis=2).ravel())
+    assert np.median(spacing) == pytest.approx(0.025, rel=5e-3)
+
+
+def test_a_bad_view_is_rejected_with_its_reason(data_dir):
+    board = Board.parse(BOARD)
+    images = _images(data_dir, "left")
+    dets = [detect(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), board) for p in images]
+    rng = np.random.default_rng(0)
+    bad = dets[4]
+    dets[4] = Detection(bad.ids, bad.pixels + rng.normal(0.0, 6.0, bad.pixels.shape), bad.size)  # a smeared view
+    cal = calibrate_from_detections(dets, board, [p.name for p in images], name="left")
+    view = cal.views[4]
+    assert view.found and not view.used and "reprojection" in view.reason
+    assert sum(v.used for v in cal.views) == 12
+    with pytest.raises(CalibrationError, match="found in 2 of"):
+        calibrate_from_detections(dets[:2] + [None] * 5, board)
+
+
+def _render(board: Board, k: np.ndarray, rvec, tvec, size=(960, 720)) -> np.ndarray:
+    """An image of a ChArUco board seen by a pinhole camera (K, no distortion) at (rvec, tvec)."""
+    ppm = 2000.0  # board image pixels per unit
+    cb = board.charuco()
+    w, h = int(board.cols * board.square * ppm), int(board.rows * board.square * ppm)
+    flat = cb.generateImage((w, h), marginSize=0)
+    r = cv2.Rodrigues(np.asarray(rvec, dtype=float))[0]
+    # board pixel (u, v) -> board point (u / ppm, v / ppm, 0) (OpenCV's board frame: y down the image)
+    s = np.array([[1 / ppm, 0, 0], [0, 1 / ppm, 0], [0, 0, 1]])
+    h_mat = k @ np.column_stack([r[:, 0], r[:, 1], np.asarray(tvec, dtype=float)]) @ s
+    return cv2.warpPerspective(flat, h_mat, size, borderValue=255)
+
+
+def test_charuco_intrinsics_from_rendered_views():
+    """A ChArUco board rendered by a known camera from 8 poses: its intrinsics come back within
+    1 % (focal length) and 2 px (principal point)."""
+    board = Board.parse("charuco:7x5:0.04:0.03:DICT_4X4_50")
+    k = np.array([[900.0, 0, 470.0], [0, 900.0, 365.0], [0, 0, 1]])
+    rng = np.random.default_rng(4)
+    centre = np.array([board.cols * board.square / 2, board.rows * board.square / 2, 0])
+    dets = []
+    for _ in range(8):
+        rvec = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3)])
+        r = cv2.Rodrigues(rvec)[0]
+        tvec = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.45, 0.6)]) - r @ centre
+        dets.append(detect(_render(board, k, rvec, tvec), board))
+    assert sum(d is not None for d in dets) >= 6
+    cal = calibrate_from_detections(dets, board, name="charuco")
+    assert cal.camera.matrix[0, 0] == pytest.approx(900.0, rel=0.01)
+    assert cal.camera.matrix[1, 1] == pytest.approx(900.0, rel=0.01)
+    assert abs(cal.camera.matrix[0, 2] - 470.0) < 2.0 and abs(cal.camera.matrix[1, 2] - 365.0) < 2.0
+
+
+@pytest.mark.parametrize("text", ["chessboard:9x6", "chessboard:9-6:0.02", "charuco:5x7:0.04:0.05:DICT_4X4_50",
+                                  "charuco:5x7:0.04:0.03:DICT_NOPE", "circles:4x11:0.02", "chessboard:1x6:0.02"])
+def test_bad_board_descriptions(text):
+    with pytest.raises(BoardError):
+        Board.parse(text)
+
+
+def _perturbed(truth, rng):
+    """The rig with every camera but the first turned by 1-3 deg and all but the first two moved
+    by 2-5 cm (the second keeps its distance to the first: that distance is the scale)."""
+    cams = [truth.cameras[0]]
+    for i, c in enumerate(truth.cameras[1:], start=1):
+        axis = rng.normal(size=3)
+        dr = cv2.Rodrigues(axis / np.linalg.norm(axis) * np.radians(rng.uniform(1, 3)))[0]
+        step = rng.normal(size=3)
+        centre = c.centre + (0.0 if i == 1 else 1.0) * step / np.linalg.norm(step) * rng.uniform(0.02, 0.05)
+        r = dr @ c.rotation
+        cams.append(Camera(c.name, c.size, c.matrix, c.distortion, cv2.Rodrigues(r)[0].reshape(3), -r @ centre))
+    return Rig(tuple(cams))
+
+
+def _errors(rig, truth):
+    return (np.array([np.linalg.norm(a.centre - b.centre) for a, b in zip(rig.cameras, truth.cameras)]),
+            np.array([np.degrees(np.linalg.norm(cv2.Rodrigues(a.rotation @ b.rotation.T)[0]))
+                      for a, b in zip(rig.cameras, truth.cameras)]))
+
+
+@pytest.mark.parametrize("noise_px", [0.0, 1.0])
+def test_bundle_adjustment_recovers_a_perturbed_rig(noise_px):
+    """An 8-camera rig perturbed by 1-3 deg and 2-5 cm per camera is adjusted on the
+    correspondences of 400 points (started from their triangulation with the perturbed rig, every
+    camera used). Noise-free: the rig comes back exactly (1e-6 m, 1e-6 deg). With 1 px noise: the
+    median reprojection error drops from tens of pixels to the noise's, the cameras come 3x or
+    more closer to the truth (the rest is what 1 px noise leaves)."""
+    rng = np.random.default_rng(5)
+    truth = ring_rig(8, rng=rng)
+    x = rng.uniform([-0.8, 0.1, -0.8], [0.8, 1.9, 0.8], (400, 3))
+    views = np.stack([c.project(x) for c in truth.cameras], axis=1) + rng.normal(0, noise_px, (400, 8, 2))
+    start = _perturbed(truth, rng)
+    guess = triangulate(start, views, settings=TriangulationSettings(robust="none")).points
+    point, camera = np.nonzero(np.ones((400, 8), dtype=bool))
+    adj = adjust_points(start, camera, point, views[point, camera], guess)
+    moved0, turned0 = _errors(start, truth)
+    moved, turned = _errors(adj.rig, truth)
+    assert adj.before_px > 5.0
+    if noise_px == 0.0:
+        assert adj.after_px < 1e-6 and moved.max() < 1e-6 and turned.max() < 1e-6
+    else:
+        assert adj.after_px < 1.5 * noise_px
+        assert moved.max() < moved0.max() / 3 and turned.max() < turned0.max() / 3

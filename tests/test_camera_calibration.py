@@ -162,3 +162,66 @@ def test_bundle_adjustment_recovers_a_perturbed_rig(noise_px):
     else:
         assert adj.after_px < 1.5 * noise_px
         assert moved.max() < moved0.max() / 3 and turned.max() < turned0.max() / 3
+
+
+def test_calibrate_cameras_command(data_dir, tmp_path, capsys):
+    """The stereo images through the command line, the board in millimetres: the calibration is
+    written in mm (and reads back in metres), with a report per camera and view; a bad board and
+    a camera without images are refused."""
+    import json
+
+    from casmocap.cli import main
+
+    folder = data_dir / "opencv-samples-calib"
+    out = tmp_path / "stereo.toml"
+    assert main(["calibrate-cameras", "--board", "chessboard:9x6:25", "--units", "mm",
+                 "--images", f"left={folder}/left*.jpg", "--images", f"right={folder}/right*.jpg",
+                 "-o", str(out), "--quiet"]) == 0
+    assert 'units = "mm"' in out.read_text()
+    rig = read_calibration(out)
+    assert rig.names == ("left", "right")
+    baseline = np.linalg.norm(rig.cameras[1].centre)
+    assert 0.05 < baseline < 0.12  # the sample's stereo head, in metres
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert [len(c["views"]) for c in report["cameras"]] == [13, 13]
+    assert report["bundle_adjustment"]["median_px"]["after"] < 0.5
+    assert main(["calibrate-cameras", "--board", "chessboard:9x6", "--images", f"left={folder}/left*.jpg",
+                 "-o", str(tmp_path / "x.toml"), "--quiet"]) == 2
+    assert "board" in capsys.readouterr().err
+    assert main(["calibrate-cameras", "--board", "chessboard:9x6:0.025", "--images", f"left={folder}/nothing*.jpg",
+                 "-o", str(tmp_path / "x.toml"), "--quiet"]) == 2
+    assert "no image matches" in capsys.readouterr().err
+    assert main(["calibrate-cameras", "--board", "chessboard:7x4:0.025", "--images", f"left={folder}/left*.jpg",
+                 "-o", str(tmp_path / "x.toml"), "--quiet"]) == 2
+    assert "found in 0 of 13" in capsys.readouterr().err
+    assert not (tmp_path / "x.toml").exists()
+
+
+def test_refine_command_on_correspondences(tmp_path):
+    """--refine on a CSV of correspondences of a perturbed rig: the written calibration's median
+    reprojection error on them is the noise's, the report says before and after."""
+    import json
+
+    from casmocap.cameras import write_calibration
+    from casmocap.cli import main
+
+    rng = np.random.default_rng(8)
+    truth = ring_rig(6, rng=rng)
+    start = _perturbed(truth, rng)
+    write_calibration(tmp_path / "start.toml", start)
+    x = rng.uniform([-0.8, 0.1, -0.8], [0.8, 1.9, 0.8], (300, 3))
+    views = np.stack([c.project(x) for c in truth.cameras], axis=1) + rng.normal(0, 0.5, (300, 6, 2))
+    lines = ["frame,camera,marker,x,y"]
+    for k in range(300):
+        for c, cam in enumerate(truth.cameras):
+            lines.append(f"{k // 10},{cam.name},m{k % 10},{float(views[k, c, 0])!r},{float(views[k, c, 1])!r}")
+    (tmp_path / "obs.csv").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "refined.toml"
+    assert main(["calibrate-cameras", "--refine", str(tmp_path / "start.toml"), "--points2d", str(tmp_path / "obs.csv"),
+                 "-o", str(out), "--quiet"]) == 0
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["median_px"]["after"] < 1.0 < report["median_px"]["before"]
+    refined = read_calibration(out)
+    moved, _ = _errors(refined, truth)
+    moved0, _ = _errors(start, truth)
+    assert moved.max() < moved0.max() / 3

@@ -4,11 +4,10 @@ A range-of-motion trial moves a joint through its range while markers on both se
 tracked. Nothing in it depends on a model: the joint's centre (a ball joint such as the hip) or
 axis (a hinge such as the knee) is the point, or line, that stays fixed in both segments' frames.
 
-Segment poses come from marker clusters: each segment's markers form a rigid shape whose local
-coordinates are the average of the trial's frames after aligning them (generalised Procrustes);
-a frame's pose is the least-squares rotation and translation of that shape onto its visible
-markers (Kabsch's solution, as :meth:`scipy.spatial.transform.Rotation.align_vectors` computes
-it; Söderkvist & Wedin, J. Biomech. 1993 for its use on marker clusters).
+Segment poses come from marker clusters (:mod:`casmocap.rigid`): each segment's markers form a
+rigid shape whose local coordinates are the average of the trial's frames after aligning them
+(generalised Procrustes); a frame's pose is the least-squares rotation and translation of that
+shape onto its visible markers (Kabsch; Söderkvist & Wedin, J. Biomech. 1993 for marker clusters).
 
 Three methods:
 
@@ -36,12 +35,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from casmocap.errors import MarkerError, ModelError, SolverError
 from casmocap.model.elements import Joint, Marker
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
+from casmocap.rigid import RigidBody
 
 #: smallest ratio of the system's smallest to largest singular value for a determined centre
 #: (SCoRE, sphere) or axis (SARA, the second smallest). The largest singular value is about
@@ -99,62 +98,19 @@ class SegmentPoses:
         return np.einsum("kij,j->ki", self.rotations, local) + self.translations
 
 
-def _align(reference: NDArray, points: NDArray) -> tuple[NDArray, NDArray, float]:
-    """Rotation and translation moving ``reference`` onto ``points`` (rows), and the RMS residual."""
-    rc, pc = reference.mean(axis=0), points.mean(axis=0)
-    if len(points) == 1:
-        return np.eye(3), pc - rc, 0.0
-    rot, _ = Rotation.align_vectors(points - pc, reference - rc)
-    r = rot.as_matrix()
-    t = pc - r @ rc
-    resid = points - (reference @ r.T + t)
-    return r, t, float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))
-
-
-def _collinear(points: NDArray, tol_m: float = 1e-3) -> bool:
-    s = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
-    return s.size < 2 or s[1] < tol_m
-
-
 def segment_poses(trajectories: MarkerTrajectories, markers: Sequence[str], *, iterations: int = 3) -> SegmentPoses:
-    """Poses of the cluster of ``markers`` on every frame (see the module docstring).
+    """Poses of the cluster of ``markers`` on every frame (see the module docstring; the shape
+    and the poses are :class:`casmocap.rigid.RigidBody`'s).
 
     Raises:
         MarkerError: fewer than 3 of the markers are in the data, or no frame sees 3 of them
             off one line.
     """
-    names = tuple(markers)
-    missing = [m for m in names if m not in trajectories.names]
-    if missing:
-        raise MarkerError(f"{trajectories.source or 'marker data'}: markers {missing} are not in the data", markers=tuple(missing))
-    if len(names) < 3:
-        raise MarkerError(f"a segment needs at least 3 markers for its pose, got {list(names)}", markers=names)
-    pos = trajectories.positions[:, [trajectories.names.index(m) for m in names]]
-    seen: NDArray[np.bool_] = np.asarray(np.isfinite(pos).all(axis=2))
-    complete = np.flatnonzero(seen.all(axis=1))
-    if complete.size == 0:
-        raise MarkerError(f"no frame sees all of {list(names)} together: their shape cannot be measured", markers=names)
-    shape = pos[complete[0]] - pos[complete[0]].mean(axis=0)
-    if _collinear(shape):
-        raise MarkerError(f"markers {list(names)} lie on one line: they do not give a segment's orientation", markers=names)
-    for _ in range(iterations):  # generalised Procrustes: the mean shape of the complete frames
-        aligned = []
-        for k in complete:
-            r, t, _ = _align(shape, pos[k])
-            aligned.append((pos[k] - t) @ r)
-        shape = np.mean(aligned, axis=0)
-        shape = shape - shape.mean(axis=0)
-    n = pos.shape[0]
-    rotations = np.full((n, 3, 3), np.nan)
-    translations = np.full((n, 3), np.nan)
-    rms = np.full(n, np.nan)
-    for frame in range(n):
-        s = seen[frame]
-        if s.sum() < 3 or _collinear(pos[frame, s]):
-            continue
-        rotations[frame], translations[frame], err = _align(shape[s], pos[frame, s])
-        rms[frame] = err * 1e3
-    return SegmentPoses(names, shape, rotations, translations, rms)
+    body = RigidBody.from_trajectories(trajectories, markers, iterations=iterations)
+    poses = body.poses(trajectories)
+    shape = body.shape - body.shape.mean(axis=0)  # the cluster frame's origin at the centroid
+    translations = poses.translations + np.einsum("kij,j->ki", poses.rotations, body.shape.mean(axis=0))
+    return SegmentPoses(body.markers, shape, poses.rotations, translations, poses.rms_mm)
 
 
 @dataclass(frozen=True)

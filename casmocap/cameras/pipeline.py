@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -148,30 +149,41 @@ def refine_calibration(
     calibration: str | Path, points2d: Sequence[str | Path], *, units: str | None = None, rate: float = 100.0,
     keypoints: str | None = None, settings: TriangulationSettings | None = None, intrinsics: bool = False,
 ) -> tuple[Rig, dict]:
-    """Bundle adjustment of a calibration on 2D correspondences: the points are triangulated
-    (robustly: only the observations the triangulation keeps as inliers are adjusted on), then
-    cameras and points refined together (:func:`casmocap.cameras.bundle.adjust_points`)."""
+    """Bundle adjustment of a calibration on 2D correspondences, in two rounds: first on every
+    detection (points triangulated from all the cameras that see them; the robust loss limits
+    what outliers do), then, with the points triangulated robustly by the adjusted rig (``settings``),
+    on the inlier detections only (:func:`casmocap.cameras.bundle.adjust_points`). A calibration
+    too far off for its own inliers to be found is thus brought close first."""
     from casmocap.cameras.bundle import adjust_points
 
+    st = settings or TriangulationSettings()
     rig = read_calibration(calibration, units)
     obs = read_observations(points2d, rig, rate=rate, keypoints=keypoints)
-    res = triangulate(rig, obs.pixels, obs.confidence, settings)
-    points = res.points.reshape(-1, 3)
-    used = res.used.reshape(-1, len(rig))
-    ok: NDArray[np.bool_] = np.asarray(np.isfinite(points).all(axis=1))
-    index = -np.ones(len(points), dtype=int)
-    index[ok] = np.arange(int(ok.sum()))
-    point, camera = np.nonzero(used & ok[:, None])
-    if point.size == 0:
-        raise FileFormatError(points2d[0], "no point triangulated from these observations: nothing to adjust on")
-    pixels = obs.pixels.reshape(-1, len(rig), 2)[point, camera]
-    adj = adjust_points(rig, camera, index[point], pixels, points[ok], intrinsics=intrinsics)
-    report = {"calibration": str(calibration), "observations": adj.observations, "points": int(ok.sum()),
-              "median_px": {"before": adj.before_px, "after": adj.after_px},
-              "rms_px": {"before": adj.rms_before_px, "after": adj.rms_after_px},
-              "intrinsics_adjusted": intrinsics, "status": adj.status, "evaluations": adj.evaluations,
+    rounds: list[dict[str, Any]] = []
+    current = rig
+    for robust in ("none", st.robust):
+        res = triangulate(current, obs.pixels, obs.confidence, replace(st, robust=robust))
+        points = res.points.reshape(-1, 3)
+        used = res.used.reshape(-1, len(rig))
+        ok: NDArray[np.bool_] = np.asarray(np.isfinite(points).all(axis=1))
+        index = -np.ones(len(points), dtype=int)
+        index[ok] = np.arange(int(ok.sum()))
+        point, camera = np.nonzero(used & ok[:, None])
+        if point.size == 0:
+            raise FileFormatError(points2d[0], "no point triangulated from these observations: nothing to adjust on")
+        pixels = obs.pixels.reshape(-1, len(rig), 2)[point, camera]
+        adj = adjust_points(current, camera, index[point], pixels, points[ok], intrinsics=intrinsics)
+        rounds.append({"detections": "all" if robust == "none" else "inliers", "observations": adj.observations,
+                       "points": int(ok.sum()), "median_px": {"before": adj.before_px, "after": adj.after_px},
+                       "rms_px": {"before": adj.rms_before_px, "after": adj.rms_after_px}, "status": adj.status,
+                       "evaluations": adj.evaluations})
+        current = adj.rig
+    report = {"calibration": str(calibration), "rounds": rounds,
+              "median_px": {"before": rounds[0]["median_px"]["before"], "after": rounds[-1]["median_px"]["after"]},
+              "observations": rounds[-1]["observations"], "points": rounds[-1]["points"],
+              "intrinsics_adjusted": intrinsics,
               "held": "the first camera's pose and its distance to the second (the scale)",
               "cameras": [{"name": a.name, "moved_m": float(np.linalg.norm(a.centre - b.centre)),
                            "turned_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(a.rotation @ b.rotation.T)[0])))}
-                          for a, b in zip(adj.rig.cameras, rig.cameras)]}
-    return adj.rig, report
+                          for a, b in zip(current.cameras, rig.cameras)]}
+    return current, report

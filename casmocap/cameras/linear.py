@@ -1,0 +1,166 @@
+"""Linear (1D) sensors, as in PhaseSpace-like systems: each sensor measures one coordinate.
+
+A linear sensor behind a cylindrical lens reads one image coordinate ``u`` of a marker: with its
+(2, 4) projection matrix ``P = [p1; p2]``, ``u = p1 . X~ / p2 . X~`` (``X~`` homogeneous). A reading
+therefore puts the marker on the plane ``(p1 - u p2) . X~ = 0`` through the sensor's lens axis; a
+marker seen by three sensors or more is the least-squares intersection of their planes; a
+sensor whose reading disagrees by more than ``max_residual`` is excluded (the worst first). A rig of such
+sensors is calibrated from markers at known positions (a calibration object): the linear
+solution of ``u p2 . X~ - p1 . X~ = 0`` (7 unknowns up to scale, at least 7 points, on normalised
+coordinates as Hartley recommends for the DLT), then refined on the reading error with
+:func:`scipy.optimize.least_squares`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+
+from casmocap.cameras.triangulation import _solve3
+
+#: reasons a marker is not reconstructed
+TOO_FEW_SENSORS = "fewer than min_sensors sensors read it"
+NO_AGREEMENT = "no min_sensors sensors agree within max_residual"
+
+
+@dataclass(frozen=True)
+class LinearSensor:
+    """One linear sensor.
+
+    Attributes:
+        name: its name.
+        matrix: (2, 4) projection ``[p1; p2]``: reading ``u = p1 . X~ / p2 . X~`` [sensor units, e.g. px].
+    """
+
+    name: str
+    matrix: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        m = np.array(self.matrix, dtype=float).reshape(2, 4)
+        object.__setattr__(self, "matrix", m / np.linalg.norm(m[1, :3]))  # p2's direction of unit length
+
+    def read(self, points: ArrayLike) -> NDArray[np.float64]:
+        """(n, 3) world points -> (n,) readings (NaN behind the sensor)."""
+        x = np.asarray(points, dtype=float).reshape(-1, 3)
+        num = x @ self.matrix[0, :3] + self.matrix[0, 3]
+        den = x @ self.matrix[1, :3] + self.matrix[1, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(den > 0, num / den, np.nan)
+
+
+def triangulate_linear(
+    sensors: tuple[LinearSensor, ...] | list[LinearSensor], readings: ArrayLike, *, min_sensors: int = 3,
+    max_residual: float = 5.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.str_]]:
+    """Markers from linear-sensor readings.
+
+    Args:
+        readings: (n, n_sensors) [sensor units], NaN where a sensor does not read the marker.
+        min_sensors: at least 3 (three planes meet in a point).
+        max_residual: a sensor whose reading is off by more is excluded (the worst first) [units].
+
+    Returns:
+        (points (n, 3), RMS residual (n,), sensors used (n, n_sensors), reason (n,)).
+    """
+    if min_sensors < 3:
+        raise ValueError(f"min_sensors must be at least 3 (three planes meet in a point), got {min_sensors}")
+    u = np.asarray(readings, dtype=float)
+    n, s = u.shape
+    if s != len(sensors):
+        raise ValueError(f"readings for {s} sensors, but {len(sensors)} sensors given")
+    p1 = np.array([c.matrix[0] for c in sensors])  # (s, 4)
+    p2 = np.array([c.matrix[1] for c in sensors])
+    used = np.isfinite(u)
+    enough = used.sum(axis=1) >= min_sensors
+    used &= enough[:, None]
+    x = np.full((n, 3), np.nan)
+    for _ in range(s + 1):
+        rows = np.flatnonzero(used.sum(axis=1) >= min_sensors)
+        planes = (np.nan_to_num(u[rows])[..., None] * p2[None] - p1[None]) * used[rows][..., None]  # (k, s, 4)
+        # a plane's residual is the reading error times the marker's depth along the sensor
+        # (p2 . X~, alike for the sensors of one rig): plain least squares on the planes
+        a = planes[..., :3]
+        b = -planes[..., 3]
+
+        def m(i: int, j: int, a: NDArray = a) -> NDArray:
+            return np.sum(a[..., i] * a[..., j], axis=1)
+
+        sol = _solve3(m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2),
+                      np.sum(a[..., 0] * b, axis=1), np.sum(a[..., 1] * b, axis=1), np.sum(a[..., 2] * b, axis=1))
+        x[:] = np.nan
+        x[rows] = sol
+        err = np.abs(np.stack([c.read(x) for c in sensors], axis=1) - u)
+        err = np.where(used, err, -np.inf)
+        worst = np.argmax(np.where(np.isnan(err), np.inf, err), axis=1)
+        worst_err = np.take_along_axis(np.where(np.isnan(err), np.inf, err), worst[:, None], axis=1)[:, 0]
+        bad = np.flatnonzero(np.isfinite(x).all(axis=1) & (worst_err > max_residual))
+        if bad.size == 0:
+            break
+        used[bad, worst[bad]] = False
+    ok = np.isfinite(x).all(axis=1) & (used.sum(axis=1) >= min_sensors)
+    x[~ok] = np.nan
+    err = np.abs(np.stack([c.read(x) for c in sensors], axis=1) - u)
+    rms = np.sqrt(np.sum(np.where(used & ok[:, None], err**2, 0.0), axis=1) / np.maximum(used.sum(axis=1), 1))
+    rms[~ok] = np.nan
+    reason = np.full(n, "", dtype=object)
+    reason[~enough] = TOO_FEW_SENSORS
+    reason[enough & ~ok] = NO_AGREEMENT
+    used &= ok[:, None]
+    return x, rms, used, reason.astype(str)
+
+
+def calibrate_linear_sensor(points: ArrayLike, readings: ArrayLike, name: str = "sensor") -> tuple[LinearSensor, float]:
+    """A linear sensor from readings of known points (at least 7, not on one plane).
+
+    Returns:
+        (the sensor, RMS reading error on the points [sensor units]).
+
+    Raises:
+        ValueError: fewer than 7 usable points, or points that do not determine the sensor.
+    """
+    x = np.asarray(points, dtype=float).reshape(-1, 3)
+    u = np.asarray(readings, dtype=float).reshape(-1)
+    ok = np.isfinite(x).all(axis=1) & np.isfinite(u)
+    x, u = x[ok], u[ok]
+    if len(x) < 7:
+        raise ValueError(f"{len(x)} known points read by sensor '{name}': a linear sensor needs at least 7")
+    # normalise (Hartley): points to zero mean and unit RMS distance, readings likewise
+    xm, xs = x.mean(axis=0), np.sqrt(np.mean(np.sum((x - x.mean(axis=0)) ** 2, axis=1)))
+    um, us = u.mean(), max(float(np.std(u)), 1e-12)
+    xn, un = (x - xm) / xs, (u - um) / us
+    xh = np.hstack([xn, np.ones((len(xn), 1))])
+    design = np.hstack([-xh, un[:, None] * xh])  # [-X~, u X~] . [p1; p2] = 0
+    _, sv, vt = np.linalg.svd(design)
+    if sv[-2] < 1e-9 * sv[0]:
+        raise ValueError(f"the known points do not determine sensor '{name}' (coplanar, or too few distinct)")
+    pn = vt[-1].reshape(2, 4)
+    t_x = np.block([[np.eye(3) / xs, -xm[:, None] / xs], [np.zeros((1, 3)), np.ones((1, 1))]])
+    t_u_inv = np.array([[us, um], [0.0, 1.0]])
+    p = t_u_inv @ pn @ t_x  # back to world coordinates and sensor units
+    if np.median(np.hstack([x, np.ones((len(x), 1))]) @ p[1]) < 0:
+        p = -p  # the points in front of the sensor
+
+    def resid(v: NDArray) -> NDArray:
+        return LinearSensor(name, v.reshape(2, 4)).read(x) - u
+
+    fit = least_squares(resid, p.reshape(-1), method="lm", xtol=1e-14, ftol=1e-14)
+    sensor = LinearSensor(name, fit.x.reshape(2, 4))
+    return sensor, float(np.sqrt(np.mean((sensor.read(x) - u) ** 2)))
+
+
+def linear_rig(n_stations: int = 4, radius: float = 4.0, height: float = 2.0, focal: float = 1500.0,
+               rng: np.random.Generator | None = None) -> list[LinearSensor]:
+    """A simulated rig: ``n_stations`` stations on a ring looking at the volume's centre, each
+    with two linear sensors, one reading the horizontal and one the vertical image coordinate."""
+    from casmocap.cameras.synthetic import ring_rig
+
+    rig = ring_rig(n_stations, radius=radius, height=height, focal=focal, distortion=(0.0, 0.0, 0.0, 0.0), rng=rng)
+    sensors = []
+    for cam in rig.cameras:
+        p = cam.matrix @ cam.pose
+        sensors.append(LinearSensor(f"{cam.name}h", np.vstack([p[0], p[2]])))
+        sensors.append(LinearSensor(f"{cam.name}v", np.vstack([p[1], p[2]])))
+    return sensors

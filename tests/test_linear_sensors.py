@@ -1,0 +1,65 @@
+"""Linear (1D) sensors: triangulation from three or more planes, calibration from known points."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from casmocap.cameras.linear import (
+    TOO_FEW_SENSORS,
+    calibrate_linear_sensor,
+    linear_rig,
+    triangulate_linear,
+)
+
+
+def _points(rng, n):
+    return rng.uniform([-0.8, 0.1, -0.8], [0.8, 1.9, 0.8], (n, 3))
+
+
+def test_round_trip_and_noise():
+    rng = np.random.default_rng(0)
+    sensors = linear_rig(4, rng=rng)
+    x = _points(rng, 500)
+    u = np.stack([s.read(x) for s in sensors], axis=1)
+    got, rms, used, reason = triangulate_linear(sensors, u)
+    assert np.max(np.linalg.norm(got - x, axis=1)) < 1e-9 and np.all(reason == "") and used.all()
+    noisy = u + rng.normal(0, 0.5, u.shape)
+    got, rms, _, _ = triangulate_linear(sensors, noisy)
+    err = np.linalg.norm(got - x, axis=1)
+    assert np.median(err) < 2e-3 and 0.2 < np.median(rms) < 1.0
+
+
+def test_three_sensors_are_needed_and_outliers_excluded():
+    rng = np.random.default_rng(1)
+    sensors = linear_rig(4, rng=rng)
+    x = _points(rng, 200)
+    u = np.stack([s.read(x) for s in sensors], axis=1)
+    u[0, 2:] = np.nan  # two readings: a line, not a point
+    u[1, 3:] = np.nan  # three readings: a point
+    u[2, 5] += 300.0  # one gross outlier among eight
+    got, _, used, reason = triangulate_linear(sensors, u)
+    assert np.isnan(got[0]).all() and reason[0] == TOO_FEW_SENSORS
+    assert np.linalg.norm(got[1] - x[1]) < 1e-9
+    assert not used[2, 5] and np.linalg.norm(got[2] - x[2]) < 1e-9
+    with pytest.raises(ValueError, match="at least 3"):
+        triangulate_linear(sensors, u, min_sensors=2)
+
+
+def test_sensors_calibrated_from_known_points():
+    """Every sensor of a simulated rig calibrated from 40 known points (0.2 px noise): the
+    calibrated rig triangulates new markers within a millimetre or two."""
+    rng = np.random.default_rng(2)
+    sensors = linear_rig(3, rng=rng)
+    known = _points(rng, 40)
+    calibrated = []
+    for s in sensors:
+        c, rms = calibrate_linear_sensor(known, s.read(known) + rng.normal(0, 0.2, 40), s.name)
+        assert rms < 0.5
+        calibrated.append(c)
+    x = _points(rng, 300)
+    u = np.stack([s.read(x) for s in sensors], axis=1)
+    got, _, _, _ = triangulate_linear(calibrated, u)
+    assert np.median(np.linalg.norm(got - x, axis=1)) < 2e-3
+    with pytest.raises(ValueError, match="at least 7"):
+        calibrate_linear_sensor(known[:6], sensors[0].read(known[:6]))

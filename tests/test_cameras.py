@@ -126,10 +126,12 @@ def test_projection_then_triangulation_round_trips(n_cameras, seed):
     rig = ring_rig(n_cameras, rng=rng)
     x = _points(rng, 200)
     res = triangulate(rig, _views(rig, x))
-    assert np.all(res.reason == "")
-    assert np.max(np.linalg.norm(res.points - x, axis=1)) < 1e-9
-    assert np.max(res.error_px) < 1e-6
-    assert np.all(res.n_cameras == n_cameras)
+    ok = res.reason == ""
+    # two cameras facing each other see some points along nearly one line: those are refused
+    assert set(res.reason[~ok]) <= {PARALLEL} and (n_cameras == 2 or ok.all())
+    assert np.max(np.linalg.norm(res.points[ok] - x[ok], axis=1)) < 1e-9
+    assert np.max(res.error_px[ok]) < 1e-6
+    assert np.all(res.n_cameras[ok] == n_cameras)
 
 
 def test_outliers_are_rejected_and_inliers_refined():

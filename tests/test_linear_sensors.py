@@ -7,6 +7,7 @@ import pytest
 
 from casmocap.cameras.linear import (
     TOO_FEW_SENSORS,
+    UNCHECKED,
     calibrate_linear_sensor,
     linear_rig,
     triangulate_linear,
@@ -36,12 +37,14 @@ def test_three_sensors_are_needed_and_outliers_excluded():
     x = _points(rng, 200)
     u = np.stack([s.read(x) for s in sensors], axis=1)
     u[0, 2:] = np.nan  # two readings: a line, not a point
-    u[1, 3:] = np.nan  # three readings: a point
+    u[1, 3:] = np.nan  # three readings: a point, but no reading checks another
     u[2, 5] += 300.0  # one gross outlier among eight
     got, _, used, reason = triangulate_linear(sensors, u)
     assert np.isnan(got[0]).all() and reason[0] == TOO_FEW_SENSORS
-    assert np.linalg.norm(got[1] - x[1]) < 1e-9
+    assert np.isnan(got[1]).all() and reason[1] == UNCHECKED
     assert not used[2, 5] and np.linalg.norm(got[2] - x[2]) < 1e-9
+    unchecked, _, _, _ = triangulate_linear(sensors, u, max_leverage=1.0)  # accepted when asked
+    assert np.linalg.norm(unchecked[1] - x[1]) < 1e-9
     with pytest.raises(ValueError, match="at least 3"):
         triangulate_linear(sensors, u, min_sensors=2)
 

@@ -3,8 +3,8 @@
 A linear sensor behind a cylindrical lens reads one image coordinate ``u`` of a marker: with its
 (2, 4) projection matrix ``P = [p1; p2]``, ``u = p1 . X~ / p2 . X~`` (``X~`` homogeneous). A reading
 therefore puts the marker on the plane ``(p1 - u p2) . X~ = 0`` through the sensor's lens axis; a
-marker seen by three sensors or more is the least-squares intersection of their planes; a
-sensor whose reading disagrees by more than ``max_residual`` is excluded (the worst first). A rig of such
+marker seen by three sensors or more is the least-squares intersection of their planes, from
+the sensors that agree on it (RANSAC over triplets of sensors). A rig of such
 sensors is calibrated from markers at known positions (a calibration object): the linear
 solution of ``u p2 . X~ - p1 . X~ = 0`` (7 unknowns up to scale, at least 7 points, on normalised
 coordinates as Hartley recommends for the DLT), then refined on the reading error with
@@ -24,6 +24,7 @@ from casmocap.cameras.triangulation import _solve3
 #: reasons a marker is not reconstructed
 TOO_FEW_SENSORS = "fewer than min_sensors sensors read it"
 NO_AGREEMENT = "no min_sensors sensors agree within max_residual"
+UNCHECKED = "a reading no other reading checks (leverage above max_leverage)"
 
 
 @dataclass(frozen=True)
@@ -51,20 +52,65 @@ class LinearSensor:
             return np.where(den > 0, num / den, np.nan)
 
 
+def _intersect(p1: NDArray, p2: NDArray, u: NDArray, use: NDArray) -> NDArray:
+    """Least-squares intersection (n, 3) of the planes of the readings ``u`` (n, s) where ``use``."""
+    planes = (np.nan_to_num(u)[..., None] * p2[None] - p1[None]) * use[..., None]  # (n, s, 4)
+    # a plane's residual is the reading error times the marker's depth along the sensor
+    # (p2 . X~, alike for the sensors of one rig): plain least squares on the planes
+    a, b = planes[..., :3], -planes[..., 3]
+
+    def m(i: int, j: int) -> NDArray:
+        return np.sum(a[..., i] * a[..., j], axis=1)
+
+    return _solve3(m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2),
+                   np.sum(a[..., 0] * b, axis=1), np.sum(a[..., 1] * b, axis=1), np.sum(a[..., 2] * b, axis=1))
+
+
+def _leverage(p1: NDArray, p2: NDArray, u: NDArray, use: NDArray, x: NDArray) -> NDArray:
+    """(n, s) each used reading's leverage: ``a_i' (A'A)^-1 a_i`` with the rows ``a_i`` of the
+    planes scaled to reading units. Near 1, no other reading checks it (its residual is zero
+    whatever it reads); the leverages of a point sum to 3."""
+    xh = np.hstack([x, np.ones((len(x), 1))])
+    depth = xh @ p2.T  # (n, s)
+    rows = (np.nan_to_num(u)[..., None] * p2[None] - p1[None])[..., :3] / np.where(np.abs(depth) > 1e-12, depth, 1e-12)[..., None]
+    rows = rows * use[..., None]
+
+    def m(i: int, j: int) -> NDArray:
+        return np.sum(rows[..., i] * rows[..., j], axis=1)
+
+    a = (m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2))
+    out = np.zeros(use.shape)
+    for k in range(use.shape[1]):
+        z = _solve3(*a, rows[:, k, 0], rows[:, k, 1], rows[:, k, 2])
+        out[:, k] = np.where(use[:, k], np.sum(z * rows[:, k], axis=1), 0.0)
+    return out
+
+
 def triangulate_linear(
     sensors: tuple[LinearSensor, ...] | list[LinearSensor], readings: ArrayLike, *, min_sensors: int = 3,
-    max_residual: float = 5.0,
+    max_residual: float = 5.0, max_leverage: float = 0.95,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.str_]]:
     """Markers from linear-sensor readings.
 
+    Every triplet of sensors that read a marker proposes it (three planes meet in one point);
+    the proposal most sensors agree with (within ``max_residual``; then the smallest error) wins
+    and the marker is solved from those sensors (RANSAC over triplets; a plain least squares
+    followed by excluding the worst sensor fails here: one gross reading pulls the solution so
+    that a good sensor looks worst).
+
     Args:
         readings: (n, n_sensors) [sensor units], NaN where a sensor does not read the marker.
-        min_sensors: at least 3 (three planes meet in a point).
-        max_residual: a sensor whose reading is off by more is excluded (the worst first) [units].
+        min_sensors: at least 3.
+        max_residual: a sensor whose reading is off by more disagrees [units].
+        max_leverage: a marker one of whose readings no other reading checks (its leverage
+            above this: e.g. the only two horizontal readings of a marker fix its horizontal
+            position exactly, an outlier among them shifts it unseen) is NaN; 1 accepts all.
 
     Returns:
         (points (n, 3), RMS residual (n,), sensors used (n, n_sensors), reason (n,)).
     """
+    from itertools import combinations
+
     if min_sensors < 3:
         raise ValueError(f"min_sensors must be at least 3 (three planes meet in a point), got {min_sensors}")
     u = np.asarray(readings, dtype=float)
@@ -73,41 +119,47 @@ def triangulate_linear(
         raise ValueError(f"readings for {s} sensors, but {len(sensors)} sensors given")
     p1 = np.array([c.matrix[0] for c in sensors])  # (s, 4)
     p2 = np.array([c.matrix[1] for c in sensors])
-    used = np.isfinite(u)
-    enough = used.sum(axis=1) >= min_sensors
-    used &= enough[:, None]
+    seen = np.isfinite(u)
+    enough = seen.sum(axis=1) >= min_sensors
+
+    def residuals(x: NDArray, rows: NDArray | slice = slice(None)) -> NDArray:
+        return np.abs(np.stack([c.read(x) for c in sensors], axis=1) - u[rows])
+
+    used = np.zeros((n, s), dtype=bool)
+    best_n = np.zeros(n, dtype=int)
+    best_err = np.full(n, np.inf)
+    for trio in combinations(range(s), 3):
+        rows = np.flatnonzero(seen[:, list(trio)].all(axis=1) & enough)
+        if rows.size == 0:
+            continue
+        mask = np.zeros((rows.size, s), dtype=bool)
+        mask[:, list(trio)] = True
+        cand = _intersect(p1, p2, u[rows], mask)
+        err = residuals(cand, rows)
+        agree = seen[rows] & (err <= max_residual)
+        n_agree = agree.sum(axis=1)
+        total = np.where(agree, err, 0.0).sum(axis=1)
+        better = np.isfinite(cand).all(axis=1) & ((n_agree > best_n[rows]) | ((n_agree == best_n[rows]) & (total < best_err[rows])))
+        take = rows[better]
+        best_n[take], best_err[take], used[take] = n_agree[better], total[better], agree[better]
+    ok = enough & (used.sum(axis=1) >= min_sensors)
     x = np.full((n, 3), np.nan)
-    for _ in range(s + 1):
-        rows = np.flatnonzero(used.sum(axis=1) >= min_sensors)
-        planes = (np.nan_to_num(u[rows])[..., None] * p2[None] - p1[None]) * used[rows][..., None]  # (k, s, 4)
-        # a plane's residual is the reading error times the marker's depth along the sensor
-        # (p2 . X~, alike for the sensors of one rig): plain least squares on the planes
-        a = planes[..., :3]
-        b = -planes[..., 3]
-
-        def m(i: int, j: int, a: NDArray = a) -> NDArray:
-            return np.sum(a[..., i] * a[..., j], axis=1)
-
-        sol = _solve3(m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2),
-                      np.sum(a[..., 0] * b, axis=1), np.sum(a[..., 1] * b, axis=1), np.sum(a[..., 2] * b, axis=1))
-        x[:] = np.nan
-        x[rows] = sol
-        err = np.abs(np.stack([c.read(x) for c in sensors], axis=1) - u)
-        err = np.where(used, err, -np.inf)
-        worst = np.argmax(np.where(np.isnan(err), np.inf, err), axis=1)
-        worst_err = np.take_along_axis(np.where(np.isnan(err), np.inf, err), worst[:, None], axis=1)[:, 0]
-        bad = np.flatnonzero(np.isfinite(x).all(axis=1) & (worst_err > max_residual))
-        if bad.size == 0:
-            break
-        used[bad, worst[bad]] = False
-    ok = np.isfinite(x).all(axis=1) & (used.sum(axis=1) >= min_sensors)
+    if ok.any():
+        x[ok] = _intersect(p1, p2, u[ok], used[ok])
+    err = residuals(x)
+    ok &= np.isfinite(x).all(axis=1) & np.all(~used | (err <= max_residual), axis=1)
+    unchecked = np.zeros(n, dtype=bool)
+    if ok.any() and max_leverage < 1.0:
+        lev = _leverage(p1, p2, u[ok], used[ok], x[ok])
+        unchecked[np.flatnonzero(ok)[np.any(lev > max_leverage, axis=1)]] = True
+        ok &= ~unchecked
     x[~ok] = np.nan
-    err = np.abs(np.stack([c.read(x) for c in sensors], axis=1) - u)
     rms = np.sqrt(np.sum(np.where(used & ok[:, None], err**2, 0.0), axis=1) / np.maximum(used.sum(axis=1), 1))
     rms[~ok] = np.nan
     reason = np.full(n, "", dtype=object)
     reason[~enough] = TOO_FEW_SENSORS
     reason[enough & ~ok] = NO_AGREEMENT
+    reason[unchecked] = UNCHECKED
     used &= ok[:, None]
     return x, rms, used, reason.astype(str)
 

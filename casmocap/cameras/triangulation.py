@@ -263,6 +263,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     enough = count >= st.min_cameras
     used = seen & enough[:, None]
     x = np.full((n, 3), np.nan)
+    pending = enough.copy()  # points still to be solved (and checked by the exclusion loop)
 
     if st.robust == "ransac" and n_c > 2:
         # points on which every camera that sees them agrees need no search
@@ -274,6 +275,8 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
         else:
             clean = enough & np.isfinite(first).all(axis=1) & np.all(~seen | ((err0 < thr) & (z0 > 0)), axis=1)
         search = enough & ~clean
+        x[clean] = first[clean]  # solved and checked: every camera agrees
+        pending = search
         best_n = np.zeros(n, dtype=int)
         best_err = np.full(n, np.inf)
         used[search] = False
@@ -303,15 +306,19 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
             best_n[take] = n_agree[better]
             best_err[take] = total[better]
             used[take] = agree[better]
-    w_used = np.where(used, weight, 0.0)
-    solvable = used.sum(axis=1) >= st.min_cameras
-    if solvable.any():
-        x[solvable] = _dlt(poses, xy[solvable], w_used[solvable])
+    solvable = np.flatnonzero(pending & (used.sum(axis=1) >= st.min_cameras))
+    if solvable.size:
+        x[solvable] = _dlt(poses, xy[solvable], np.where(used[solvable], weight[solvable], 0.0))
     # drop the worst camera while one is beyond the threshold (and enough remain)
     behind_seen = np.zeros(n, dtype=bool)  # points that had a camera dropped for lying behind it
     if st.robust in ("ransac", "exclusion"):
+        check = np.flatnonzero(pending)
         for _ in range(n_c):
-            err, z = _errors_px(poses, xy, focal, x)
+            if check.size == 0:
+                break
+            err = np.full((n, n_c), -np.inf)
+            z = np.ones((n, n_c))
+            err[check], z[check] = _errors_px(poses, xy[check], focal, x[check])
             err = np.where(used, err, -np.inf)
             bad_depth = used & (z <= 0)
             worst = np.argmax(np.where(bad_depth, np.inf, err), axis=1)
@@ -322,9 +329,10 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
                 point_err = np.where(bad_depth.any(axis=1), np.inf, point_err)
             else:
                 point_err = worst_err
-            rows = np.flatnonzero(np.isfinite(x).all(axis=1) & (point_err >= thr))
+            rows = check[np.isfinite(x[check]).all(axis=1) & (point_err[check] >= thr)]
             if rows.size == 0:
                 break
+            check = rows
             behind_seen[rows] |= bad_depth[rows].any(axis=1)
             used[rows, worst[rows]] = False
             again = rows[used[rows].sum(axis=1) >= st.min_cameras]
@@ -352,7 +360,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     if ok.any():
         rays = x[ok][:, None, :] - centres[None, :, :]
         rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-        cos = np.abs(np.einsum("nci,ndi->ncd", rays, rays))  # lines: opposite rays are parallel too
+        cos = np.abs(np.matmul(rays, rays.transpose(0, 2, 1)))  # lines: opposite rays are parallel too
         pair_used = used[ok][:, :, None] & used[ok][:, None, :]
         min_cos = np.where(pair_used, cos, 1.0).min(axis=(1, 2))
         parallel = min_cos > np.cos(np.radians(st.min_ray_angle_deg))

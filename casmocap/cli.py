@@ -302,7 +302,30 @@ def _cmd_calibrate_cameras(args: argparse.Namespace) -> int:
         raise FileFormatError(output, f"the output folder {output.parent} does not exist")
     report_path = Path(args.report) if args.report else output.with_suffix(".report.json")
     units = args.units or "m"
-    if args.refine:
+    if args.wand:
+        if not (args.intrinsics_from and args.wand_length):
+            raise CasmocapError("--wand OBS needs --intrinsics-from CALIB.toml and --wand-length A-B=LENGTH")
+        lengths = {}
+        for item in args.wand_length:
+            pair, sep, value = item.partition("=")
+            a, dash, b = pair.partition("-")
+            try:
+                length = float(value) * {"m": 1.0, "mm": 1e-3, "cm": 1e-2}[units]
+            except ValueError as exc:
+                raise CasmocapError(f"--wand-length {item!r}: expected A-B=LENGTH (in --units)") from exc
+            if not (sep and dash and a and b) or not length > 0:
+                raise CasmocapError(f"--wand-length {item!r}: expected A-B=LENGTH with a length > 0")
+            lengths[(a, b)] = length
+        from casmocap.cameras.pipeline import calibrate_from_wand, read_known_points
+
+        world = read_known_points(args.world_markers, units) if args.world_markers else None
+        rig, report = calibrate_from_wand(args.intrinsics_from, [args.wand], lengths, rate=args.rate,
+                                          world=world)
+        summary = (f"wand: {report['observations']} observations, median reprojection {report['median_px']['after']:.2f} px, "
+                   f"wand lengths within {report['wand_length_rms_mm']:.2f} mm RMS"
+                   + ("" if world is None else f"; world from {len(world)} markers "
+                      f"(misfit {report['world_markers']['rms_misfit_mm']:.2f} mm)"))
+    elif args.refine:
         if args.images or args.board:
             raise CasmocapError("--refine adjusts an existing calibration on --points2d: give no --board/--images")
         if not args.points2d:
@@ -470,6 +493,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--images", action="append", metavar="CAM=GLOB",
                    help="one camera's board images (repeatable; the i-th images of all cameras are simultaneous)")
     p.add_argument("--refine", metavar="CALIB.toml", help="adjust this calibration on --points2d correspondences")
+    p.add_argument("--wand", metavar="OBS.csv", help="extrinsics from a wand recording (labelled 2D observations)")
+    p.add_argument("--wand-length", action="append", metavar="A-B=LENGTH",
+                   help="with --wand: a known distance between two wand markers, in --units (repeatable)")
+    p.add_argument("--intrinsics-from", metavar="CALIB.toml", help="with --wand: the cameras and their intrinsics")
+    p.add_argument("--world-markers", metavar="KNOWN.csv",
+                   help="with --wand: markers (an L-frame) at known world positions, CSV marker,x,y,z in --units")
     p.add_argument("--points2d", nargs="+", metavar="OBS", help="with --refine: a CSV or OpenPose folders")
     p.add_argument("--keypoints", help="with OpenPose folders: body_25, body_25b or coco_17")
     p.add_argument("--rate", type=float, default=100.0)

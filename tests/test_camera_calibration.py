@@ -225,3 +225,29 @@ def test_refine_command_on_correspondences(tmp_path):
     moved, _ = _errors(refined, truth)
     moved0, _ = _errors(start, truth)
     assert moved.max() < moved0.max() / 3
+
+
+@pytest.mark.parametrize("intrinsics, wand", [(False, False), (True, False), (False, True)])
+def test_bundle_adjustment_jacobian_equals_finite_differences(intrinsics, wand):
+    """The analytic Jacobian of the point adjustment (OpenCV's projection derivatives, the chain
+    rule for the points, the scale rows) against central differences."""
+    from casmocap.cameras.bundle import adjust_points
+
+    rng = np.random.default_rng(9)
+    rig = ring_rig(4, rng=rng)
+    x = rng.uniform([-0.5, 0.5, -0.5], [0.5, 1.5, 0.5], (12, 3))
+    point, camera = np.nonzero(np.ones((12, 4), dtype=bool))
+    pixels = np.stack([c.project(x) for c in rig.cameras], axis=1)[point, camera] + rng.normal(0, 2.0, (48, 2))
+    lengths = (np.array([0, 2]), np.array([1, 3]), np.array([0.3, 0.4])) if wand else None
+    fun, jac, x0 = adjust_points(rig, camera, point, pixels, x, intrinsics=intrinsics, lengths=lengths,
+                                 _return_problem=True)
+    x0 = x0 + rng.normal(0, 1e-3, x0.shape)
+    analytic = jac(x0).toarray()
+    numeric = np.zeros_like(analytic)
+    for k in range(len(x0)):
+        h = 1e-6 * max(1.0, abs(x0[k]))
+        e = np.zeros_like(x0)
+        e[k] = h
+        numeric[:, k] = (fun(x0 + e) - fun(x0 - e)) / (2 * h)
+    scale = np.abs(numeric).max(axis=0) + 1e-9
+    assert np.max(np.abs(analytic - numeric) / scale) < 1e-4

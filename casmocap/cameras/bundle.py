@@ -8,7 +8,8 @@ pull the cameras):
   several cameras on one frame under one marker name). Correspondences alone fix the rig only up
   to a similarity (7 degrees of freedom): the first camera's pose is held, and the distance
   between the first two cameras' centres is held at its starting value (a residual of weight
-  ``scale_weight``), so the unit stays the calibration's.
+  ``scale_weight``), so the unit stays the calibration's; or known distances between points (a
+  wand's markers) give the scale.
 - :func:`adjust_boards`: cameras and the poses of a board of known geometry seen in simultaneous
   views (the board fixes the scale; the first camera's pose is held as the world frame).
 
@@ -25,7 +26,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import coo_matrix, csr_matrix, lil_matrix
 
 from casmocap.cameras.model import Camera, Rig
 
@@ -92,6 +93,8 @@ def _stats(res: NDArray) -> tuple[float, float]:
 def adjust_points(
     rig: Rig, camera: NDArray[np.int_], point: NDArray[np.int_], pixels: NDArray[np.float64], points0: NDArray[np.float64],
     *, intrinsics: bool = False, scale_weight: float = 1e4, max_nfev: int = 200,
+    lengths: tuple[NDArray[np.int_], NDArray[np.int_], NDArray[np.float64]] | None = None,
+    _return_problem: bool = False,
 ) -> Adjustment:
     """Adjust the cameras and points to 2D observations.
 
@@ -99,6 +102,9 @@ def adjust_points(
         camera, point: (m,) per observation its camera index and point index.
         pixels: (m, 2) the observations [px].
         points0: (n, 3) starting points (e.g. triangulated) [m].
+        lengths: known distances between points (a wand's markers): (i, j, length [m]); then
+            they fix the scale (``scale_weight`` per metre of their error) instead of the first
+            two cameras' distance.
     """
     n_c, n_p = len(rig), len(points0)
     sizes = [(6 + (4 + c.distortion.size if intrinsics else 0)) for c in rig.cameras]
@@ -123,11 +129,16 @@ def adjust_points(
         for c, rows in enumerate(order):
             if rows.size:
                 res[rows] = _project(cams[c], pts[point[rows]]) - pixels[rows]
-        extra = [scale_weight * (np.linalg.norm(cams[1].centre - cams[0].centre) - baseline0)] if n_c > 1 else []
+        if lengths is not None:
+            li, lj, ll = lengths
+            extra = scale_weight * (np.linalg.norm(pts[li] - pts[lj], axis=1) - ll)
+        else:
+            extra = np.array([scale_weight * (np.linalg.norm(cams[1].centre - cams[0].centre) - baseline0)] if n_c > 1 else [])
         return np.concatenate([res.reshape(-1), extra])
 
     m = len(pixels)
-    sparsity = lil_matrix((2 * m + (1 if n_c > 1 else 0), len(x0)), dtype=int)
+    n_extra = len(lengths[0]) if lengths is not None else (1 if n_c > 1 else 0)
+    sparsity = lil_matrix((2 * m + n_extra, len(x0)), dtype=int)
     obs = np.arange(m)
     for c in free_cams:
         rows = order[c]
@@ -137,11 +148,67 @@ def adjust_points(
     for k in range(3):
         sparsity[2 * obs, n_cam_params + 3 * point + k] = 1
         sparsity[2 * obs + 1, n_cam_params + 3 * point + k] = 1
-    if n_c > 1:
+    if lengths is not None:
+        rows = 2 * m + np.arange(len(lengths[0]))
+        for k in range(3):
+            sparsity[rows, n_cam_params + 3 * lengths[0] + k] = 1
+            sparsity[rows, n_cam_params + 3 * lengths[1] + k] = 1
+    elif n_c > 1:
         sparsity[2 * m, cam_start[1]: cam_start[1] + 6] = 1
+    def jac(x: NDArray) -> csr_matrix:
+        """The Jacobian from OpenCV's projection derivatives (d pixel / d rvec, tvec, intrinsics;
+        d pixel / d point = d pixel / d tvec times the camera's rotation); the scale residual's
+        row by finite differences."""
+        cams = cams_of(x)
+        pts = x[n_cam_params:].reshape(n_p, 3)
+        rows_l: list[NDArray] = []
+        cols_l: list[NDArray] = []
+        vals_l: list[NDArray] = []
+        for c, obs_rows in enumerate(order):
+            if not obs_rows.size:
+                continue
+            cam = cams[c]
+            _, d = cv2.projectPoints(pts[point[obs_rows]].reshape(-1, 1, 3), cam.rvec, cam.tvec, cam.matrix, cam.distortion)
+            d = np.asarray(d).reshape(len(obs_rows), 2, -1)  # per observation (2, 10 + k)
+            r_idx = np.stack([2 * obs_rows, 2 * obs_rows + 1], axis=1)  # (o, 2)
+            d_point = d[:, :, 3:6] @ cam.rotation  # (o, 2, 3)
+            p_cols = n_cam_params + 3 * point[obs_rows][:, None] + np.arange(3)[None]  # (o, 3)
+            rows_l.append(np.repeat(r_idx[:, :, None], 3, axis=2).ravel())
+            cols_l.append(np.repeat(p_cols[:, None, :], 2, axis=1).ravel())
+            vals_l.append(d_point.ravel())
+            if c in cam_start:
+                k = sizes[c]
+                block = d[:, :, :k] if intrinsics else d[:, :, :6]
+                cc = cam_start[c] + np.arange(k)
+                rows_l.append(np.repeat(r_idx[:, :, None], k, axis=2).ravel())
+                cols_l.append(np.broadcast_to(cc, (len(obs_rows), 2, k)).ravel())
+                vals_l.append(block.ravel())
+        if lengths is not None:
+            li, lj, _ = lengths
+            diff = pts[li] - pts[lj]
+            unit = diff / np.maximum(np.linalg.norm(diff, axis=1, keepdims=True), 1e-300) * scale_weight
+            rr = 2 * m + np.arange(len(li))
+            for k in range(3):
+                rows_l += [rr, rr]
+                cols_l += [n_cam_params + 3 * li + k, n_cam_params + 3 * lj + k]
+                vals_l += [unit[:, k], -unit[:, k]]
+        elif n_c > 1:
+            base = fun(x)[-1]
+            for k in range(6):
+                step = np.zeros_like(x)
+                step[cam_start[1] + k] = 1e-7
+                rows_l.append(np.array([2 * m]))
+                cols_l.append(np.array([cam_start[1] + k]))
+                vals_l.append(np.array([(fun(x + step)[-1] - base) / 1e-7], dtype=float))
+        return coo_matrix((np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))),
+                          shape=(2 * m + n_extra, len(x))).tocsr()
+
+    if _return_problem:
+        return fun, jac, x0  # type: ignore[return-value]
+    analytic = not any(c.fisheye for c in rig.cameras)
     r0 = fun(x0)[: 2 * m]
-    sol = least_squares(fun, x0, jac_sparsity=sparsity, loss=LOSS, f_scale=F_SCALE_PX, x_scale="jac",
-                        method="trf", max_nfev=max_nfev, ftol=FTOL, xtol=XTOL)
+    sol = least_squares(fun, x0, jac=jac if analytic else "2-point", jac_sparsity=None if analytic else sparsity,
+                        loss=LOSS, f_scale=F_SCALE_PX, x_scale="jac", method="trf", max_nfev=max_nfev, ftol=FTOL, xtol=XTOL)
     r1 = sol.fun[: 2 * m]
     (b_med, b_rms), (a_med, a_rms) = _stats(r0), _stats(r1)
     return Adjustment(Rig(tuple(cams_of(sol.x)), rig.source, rig.notes), b_med, a_med, b_rms, a_rms, m,

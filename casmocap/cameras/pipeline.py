@@ -187,3 +187,55 @@ def refine_calibration(
                            "turned_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(a.rotation @ b.rotation.T)[0])))}
                           for a, b in zip(current.cameras, rig.cameras)]}
     return current, report
+
+
+def read_known_points(path: str | Path, units: str = "m") -> dict[str, list[float]]:
+    """Markers at known world positions from a CSV ``marker,x,y,z`` [``units``] (an L-frame).
+
+    Raises:
+        FileFormatError: missing columns, a number that is not one, a marker given twice.
+    """
+    import csv
+
+    p = Path(path)
+    try:
+        rows = list(csv.DictReader(p.read_text(encoding="utf-8-sig").splitlines()))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FileFormatError(p, f"cannot read the known points: {exc}") from exc
+    out: dict[str, list[float]] = {}
+    for line, row in enumerate(rows, start=2):
+        row = {k.strip().lower(): v for k, v in row.items() if k}
+        if not {"marker", "x", "y", "z"} <= set(row):
+            raise FileFormatError(p, "columns marker,x,y,z expected", line=1)
+        name = (row["marker"] or "").strip()
+        try:
+            xyz = [float(row[k]) * UNITS[units] for k in ("x", "y", "z")]
+        except (TypeError, ValueError) as exc:
+            raise FileFormatError(p, f"not a number: {exc}", line=line) from exc
+        if not all(np.isfinite(xyz)):
+            raise FileFormatError(p, "not finite", line=line)
+        if name in out:
+            raise FileFormatError(p, f"marker '{name}' given twice", line=line)
+        out[name] = xyz
+    return out
+
+
+def calibrate_from_wand(
+    intrinsics: str | Path, points2d: Sequence[str | Path], lengths: Mapping[tuple[str, str], float], *,
+    units: str | None = None, rate: float = 100.0, world: Mapping[str, Sequence[float]] | None = None,
+) -> tuple[Rig, dict]:
+    """Extrinsics from a wand (:mod:`casmocap.cameras.wand`) for the cameras of a calibration
+    whose intrinsics are kept; with ``world``, moved into the frame of those known markers."""
+    from casmocap.cameras.wand import calibrate_wand, world_from_markers
+
+    rig = read_calibration(intrinsics, units)
+    obs = read_observations(points2d, rig, rate=rate)
+    result = calibrate_wand(rig, obs, lengths)
+    report = result.report()
+    out = result.rig
+    if world:
+        out, misfit = world_from_markers(out, obs, world)
+        report["world_markers"] = {"markers": list(world), "rms_misfit_mm": misfit * 1e3}
+    else:
+        report["world_markers"] = None
+    return out, report

@@ -119,20 +119,17 @@ def rigid_fit(points_in_a: ArrayLike, points_in_b: ArrayLike) -> tuple[Mat3, Vec
     Raises:
         ValueError: fewer than 3 valid, non-collinear pairs.
     """
-    a = np.asarray(points_in_a, dtype=float)
-    b = np.asarray(points_in_b, dtype=float)
-    ok = ~(np.isnan(a).any(axis=1) | np.isnan(b).any(axis=1))
-    a, b = a[ok], b[ok]
-    if len(a) < 3:
-        raise ValueError(f"a rigid fit needs at least 3 valid points, got {len(a)}")
-    ca_, cb = a.mean(axis=0), b.mean(axis=0)
-    h = (a - ca_).T @ (b - cb)
-    u, s, vt = np.linalg.svd(h)
-    if s[1] < 1e-12 * max(s[0], 1e-300):
-        raise ValueError("a rigid fit needs non-collinear points")
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return rot, cb - rot @ ca_
+    from casmocap.rigid import fit_poses  # the batched fit, here on one frame
+
+    a = np.asarray(points_in_a, dtype=float).reshape(-1, 3)
+    b = np.asarray(points_in_b, dtype=float).reshape(-1, 3)
+    a_ok = ~np.isnan(a).any(axis=1)
+    if int((a_ok & ~np.isnan(b).any(axis=1)).sum()) < 3:
+        raise ValueError(f"a rigid fit needs at least 3 valid points, got {int((a_ok & ~np.isnan(b).any(axis=1)).sum())}")
+    fit = fit_poses(a[a_ok], b[a_ok][None])
+    if not fit.valid[0]:
+        raise ValueError(f"a rigid fit needs non-collinear points ({fit.flags[0]})")
+    return fit.rotations[0], fit.translations[0]
 
 
 @dataclass(frozen=True)

@@ -255,10 +255,12 @@ def _cmd_triangulate(args: argparse.Namespace) -> int:
     from casmocap.io.records import write_rows_csv
 
     output = Path(args.output)
-    if output.suffix.lower() not in MARKER_SUFFIXES:
-        raise FileFormatError(output, "the output must be a .trc or .c3d marker file")
     if not output.parent.is_dir():
         raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    if args.unlabelled:
+        return _triangulate_unlabelled(args, output)
+    if output.suffix.lower() not in MARKER_SUFFIXES:
+        raise FileFormatError(output, "the output must be a .trc or .c3d marker file")
     axes = AxisMap.parse(args.axes) if args.axes else None  # checked before any work
     try:
         settings = TriangulationSettings(
@@ -285,6 +287,34 @@ def _cmd_triangulate(args: argparse.Namespace) -> int:
         for note in summary["notes"]:
             print(f"  note: {note}")
         print(f"wrote {output} and {records}")
+    return 0
+
+
+def _triangulate_unlabelled(args: argparse.Namespace, output: Path) -> int:
+    from casmocap.cameras.calibration_file import read_calibration
+    from casmocap.cameras.matching import match_frame, read_unlabelled_csv
+    from casmocap.io.axes import AxisMap
+    from casmocap.io.records import write_rows_csv
+
+    if output.suffix.lower() != ".csv":
+        raise FileFormatError(output, "with --unlabelled the output is a CSV of points per frame (no labels, no tracks)")
+    if len(args.points2d) != 1:
+        raise CasmocapError("--unlabelled reads one CSV of detections (frame,camera,x,y)")
+    axes = AxisMap.parse(args.axes) if args.axes else None
+    rig = read_calibration(args.calibration, args.units)
+    frames, detections = read_unlabelled_csv(args.points2d[0], rig)
+    rows, total = [], 0
+    for frame, dets in zip(frames, detections):
+        got = match_frame(rig, dets, epipolar_px=args.max_reprojection, max_reprojection_px=args.max_reprojection,
+                          min_cameras=max(args.min_cameras, 3))
+        pts = got.points if axes is None else axes.points_world_to_file(got.points)
+        for i, p in enumerate(pts):
+            rows.append({"frame": int(frame), "time": float(frame) / args.rate, "point": i, "x": float(p[0]), "y": float(p[1]),
+                         "z": float(p[2]), "error_px": float(got.error_px[i]), "n_cameras": int((got.detections[i] >= 0).sum())})
+        total += len(pts)
+    write_rows_csv(output, rows)
+    if not args.quiet:
+        print(f"matched {total} points over {len(frames)} frames (unlabelled, at least 3 cameras each); wrote {output}")
     return 0
 
 
@@ -532,7 +562,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--criterion", choices=["each", "rms"], default="each",
                    help="each camera within --max-reprojection (default), or the point's RMS (Pose2Sim's rule)")
     p.add_argument("--axes", help="re-express the output axes, e.g. 'ZXY' for Pose2Sim's Y-up TRC (see casmocap.io.axes)")
-    p.add_argument("-o", "--output", required=True, help="output .trc or .c3d (and OUTPUT.points.csv)")
+    p.add_argument("--unlabelled", action="store_true",
+                   help="detections without labels (CSV frame,camera,x,y): epipolar matching, points per frame to a CSV "
+                        "(--max-reprojection is also the epipolar threshold; at least 3 cameras per point)")
+    p.add_argument("-o", "--output", required=True, help="output .trc or .c3d (and OUTPUT.points.csv); with --unlabelled a .csv")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_triangulate)
 

@@ -18,10 +18,11 @@ Sections (markdown tables on stdout):
    and 95th-percentile 3D error, gross errors accepted (> 5 cm), beside a DLT that is told which
    detections are inliers (the oracle) and the same DLT on every detection.
 3. **Linear sensors**: 4 stations of 2 sensors each, 0.5 units of noise, 0-20 % outliers.
-4. **Bundle adjustment**: an 8-camera rig perturbed by 1-3 deg and 2-5 cm per camera, recovered on
+4. **Unlabelled detections**: epipolar matching on 4-12 cameras with ghost detections.
+5. **Bundle adjustment**: an 8-camera rig perturbed by 1-3 deg and 2-5 cm per camera, recovered on
    400 points' correspondences (1 px noise); and the Pose2Sim calibration adjusted on the
    balancing trial's keypoints (before/after, time).
-5. **Throughput**: point-views per second on 20 000 points x 8 cameras (clean, 1 px noise).
+6. **Throughput**: point-views per second on 20 000 points x 8 cameras (clean, 1 px noise).
 """
 
 from __future__ import annotations
@@ -146,6 +147,42 @@ def linear_section(quick: bool) -> None:
                   f"| {np.nanmedian(err) * 1e3:.2f} | {np.nanpercentile(err, 95) * 1e3:.2f} | {int(np.sum(err > GROSS_M))} |")
 
 
+def matching_section(quick: bool) -> None:
+    from casmocap.cameras.matching import match_frame
+
+    rng = np.random.default_rng(2)
+    frames = _synthetic(rng, 10 if quick else 40).reshape(-1, 47, 3)
+    print("\n### Unlabelled detections (the built-in human's 47 markers shuffled in every view, 0.5 px noise, 10 % "
+          "missing, ghost detections; thresholds 3 px, at least 3 cameras)\n")
+    print("| cameras | ghosts per view | markers found | wrong points (> 1 cm from every marker) | duplicates | median [mm] "
+          "| ms per frame |")
+    print("|---|---|---|---|---|---|---|")
+    for n_cams, ghosts in ((4, 0), (8, 0), (8, 10), (12, 10)):
+        rig = ring_rig(n_cams, rng=rng)
+        found = wrong = dup = total = 0
+        errs: list[float] = []
+        t = time.perf_counter()
+        for x in frames:
+            views = []
+            for cam in rig.cameras:
+                p = cam.project(x) + rng.normal(0, 0.5, (len(x), 2))
+                p = p[rng.random(len(x)) >= 0.1]
+                p = np.vstack([p, rng.uniform([0, 0], cam.size, (ghosts, 2))]) if ghosts else p
+                views.append(p[rng.permutation(len(p))])
+            got = match_frame(rig, views)
+            d = np.linalg.norm(got.points[:, None] - x[None], axis=2)
+            near = d.min(axis=1)
+            good = near < 0.01
+            wrong += int((~good).sum())
+            idx = d.argmin(axis=1)[good]
+            dup += len(idx) - len(set(idx))
+            found += len(set(idx))
+            total += len(x)
+            errs += list(near[good])
+        dt = (time.perf_counter() - t) / len(frames) * 1e3
+        print(f"| {n_cams} | {ghosts} | {found / total:.1%} | {wrong} | {dup} | {np.median(errs) * 1e3:.2f} | {dt:.0f} |")
+
+
 def bundle_section(data: Path) -> None:
     import cv2
 
@@ -222,6 +259,7 @@ def main() -> int:
     pose2sim_section(args.data)
     synthetic_section(args.quick)
     linear_section(args.quick)
+    matching_section(args.quick)
     bundle_section(args.data)
     throughput_section()
     return 0

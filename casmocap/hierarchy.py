@@ -400,7 +400,54 @@ _TASK_TYPES: dict[str, type[Task]] = {
 }
 
 
+#: keys a level table may have
+_LEVEL_KEYS = {"name", "absolute_tolerance", "relative_tolerance", "task"}
+_CONSTRAINT_KEYS = {"joint_limits", "point_constraints"}
+_TOP_KEYS = {"regularization", "constraints", "level"}
+#: string fields and string-list fields of task tables
+_STRING_KEYS = {"type", "name", "body", "reference"}
+_STRING_LISTS = {"markers", "coordinates"}
+_VECTORS = {"target", "point_in_body", "axis_in_body", "eye_in_body"}
+
+
+def _finite(where: str, key: str, value: Any, *, positive: bool) -> float:
+    """A finite number (> 0 when ``positive``, else >= 0); bools and strings refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or \
+            (value <= 0 if positive else value < 0):
+        need = "a finite number > 0" if positive else "a finite number >= 0"
+        raise HierarchyError(f"{where}: '{key}' must be {need}, got {value!r}")
+    return float(value)
+
+
+def _checked_task(table: dict[str, Any], where: str) -> dict[str, Any]:
+    """Type checks of a task table's values (names, lists, vectors, weights), before the task
+    classes see them."""
+    for key, value in table.items():
+        if key in _STRING_KEYS and not isinstance(value, str):
+            raise HierarchyError(f"{where}: '{key}' must be a string, got {value!r}")
+        if key in _STRING_LISTS and value != "all" and (
+                not isinstance(value, list) or not all(isinstance(v, str) for v in value)):
+            raise HierarchyError(f"{where}: '{key}' must be a list of names (or \"all\"), got {value!r}")
+        if key in _VECTORS:
+            if not isinstance(value, list) or len(value) != 3:
+                raise HierarchyError(f"{where}: '{key}' must be three numbers, got {value!r}")
+            for v in value:
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                    raise HierarchyError(f"{where}: '{key}' must be three finite numbers, got {value!r}")
+        if key == "weight" or key.endswith("_weight"):
+            _finite(where, key, value, positive=True)
+        if key == "weights":
+            if not isinstance(value, dict):
+                raise HierarchyError(f"{where}: 'weights' must be a table of name = weight, got {value!r}")
+            for name, w in value.items():
+                _finite(where, f"weights.{name}", w, positive=True)
+    return table
+
+
 def _task_from_table(model: Model, table: dict[str, Any], where: str) -> Task:
+    if not isinstance(table, dict):
+        raise HierarchyError(f"{where}: a task must be a table ([[level.task]]), got {table!r}")
+    _checked_task(table, where)
     kind = table.pop("type", None)
     if kind not in _TASK_TYPES:
         raise HierarchyError(f"{where}: task type {kind!r} unknown; use one of {sorted(_TASK_TYPES)}")
@@ -452,28 +499,52 @@ def load_hierarchy(path: str | Path, model: Model) -> Hierarchy:
     """
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(path, f"not UTF-8 text (TOML files are UTF-8; re-save it as UTF-8): {exc}") from exc
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise FileFormatError(path, f"cannot read hierarchy TOML: {exc}") from exc
+    unknown = sorted(set(doc) - _TOP_KEYS)
+    if unknown:
+        raise HierarchyError(f"{path}: unknown keys {unknown} (expected regularization, [constraints], [[level]])")
+    raw_levels = doc.get("level", [])
+    if not isinstance(raw_levels, list) or not all(isinstance(lv, dict) for lv in raw_levels):
+        raise HierarchyError(f"{path}: levels are an array of tables: write [[level]] (two brackets) for each level")
     levels = []
-    for i, lv in enumerate(doc.get("level", []), start=1):
-        tasks = tuple(
-            _task_from_table(model, dict(t), f"{path}: level {i} task {k}")
-            for k, t in enumerate(lv.get("task", []), start=1)
-        )
-        levels.append(
-            Level(
-                tasks,
-                lv.get("name", f"L{i}"),
-                float(lv.get("absolute_tolerance", 1e-10)),
-                float(lv.get("relative_tolerance", 1e-4)),
-            )
-        )
+    names: dict[str, str] = {}
+    for i, lv in enumerate(raw_levels, start=1):
+        where = f"{path}: level {i}"
+        bad = sorted(set(lv) - _LEVEL_KEYS)
+        if bad:
+            raise HierarchyError(f"{where}: unknown keys {bad} (a level has name, absolute_tolerance, "
+                                 "relative_tolerance and [[level.task]] tables)")
+        raw_tasks = lv.get("task", [])
+        if not isinstance(raw_tasks, list):
+            raise HierarchyError(f"{where}: tasks are an array of tables: write [[level.task]] for each task")
+        tasks = []
+        for k, t in enumerate(raw_tasks, start=1):
+            task = _task_from_table(model, dict(t) if isinstance(t, dict) else t, f"{where} task {k}")
+            if task.name in names:
+                raise HierarchyError(f"{where} task {k}: a task named '{task.name}' is already {names[task.name]}: "
+                                     "give each task its own name (name = \"...\")")
+            names[task.name] = f"level {i} task {k}"
+            tasks.append(task)
+        level_name = lv.get("name", f"L{i}")
+        if not isinstance(level_name, str):
+            raise HierarchyError(f"{where}: 'name' must be a string, got {level_name!r}")
+        levels.append(Level(
+            tuple(tasks), level_name,
+            _finite(where, "absolute_tolerance", lv.get("absolute_tolerance", 1e-10), positive=False),
+            _finite(where, "relative_tolerance", lv.get("relative_tolerance", 1e-4), positive=False),
+        ))
     cons = doc.get("constraints", {})
+    if not isinstance(cons, dict) or set(cons) - _CONSTRAINT_KEYS or not all(isinstance(v, bool) for v in cons.values()):
+        raise HierarchyError(f"{path}: [constraints] takes joint_limits = true|false and point_constraints = true|false, "
+                             f"got {cons!r}")
     hierarchy = Hierarchy(
         tuple(levels),
         HardConstraints(bool(cons.get("joint_limits", True)), bool(cons.get("point_constraints", True))),
-        float(doc.get("regularization", 1e-8)),
+        _finite(str(path), "regularization", doc.get("regularization", 1e-8), positive=False),
     )
     hierarchy.validate(model)
     return hierarchy

@@ -12,6 +12,7 @@ weighted marker and coordinate tasks) plus level 0.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,6 +30,7 @@ from casmocap.hierarchy import (
 from casmocap.ik.gauss_newton import GaussNewtonSettings
 from casmocap.ik.lexicographic import IpoptSettings
 from casmocap.io import read_markers, write_motion
+from casmocap.io.atomic import atomic_outputs
 from casmocap.io.opensim_setup import (
     CoordinateValueType,
     IKCoordinateTask,
@@ -140,6 +142,22 @@ def hierarchy_from_tasks(
     return single_level(model, tuple(marker_weights), marker_weights, coordinate_tasks)
 
 
+def _check_window(start: float | None, end: float | None, trajectories, source: object) -> None:
+    """A time window that selects frames of the trial, or a typed error before any work."""
+    for label, value in (("start", start), ("end", end)):
+        if value is not None and not np.isfinite(value):
+            raise CasmocapError(f"--{label} {value}: not a finite time [s]")
+    if start is not None and end is not None and start > end:
+        raise CasmocapError(f"--start {start} is after --end {end}: give start <= end [s]")
+    times = trajectories.times
+    if not len(times):
+        raise CasmocapError(f"{source}: the trial has no frames")
+    lo, hi = float(times[0]), float(times[-1])
+    if trajectories.slice_time(start, end).n_frames == 0:
+        raise CasmocapError(f"the window [{start if start is not None else lo}, {end if end is not None else hi}] s selects "
+                            f"no frame of {source}, whose frames run from {lo:g} to {hi:g} s")
+
+
 def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None = None) -> IKSummary:
     """Load, reconstruct and write one trial. Returns a summary; raises typed errors on bad input."""
     setup = read_ik_setup(run.setup) if run.setup is not None else None
@@ -180,10 +198,16 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         lo, hi = setup.time_range
         start = (lo if np.isfinite(lo) else None) if start is None else start
         end = (hi if np.isfinite(hi) else None) if end is None else end
+    _check_window(start, end, trajectories, marker_spec)
+    from_setup = run.output is None and setup is not None and setup.output_motion_file is not None
     output = run.output or (setup.output_motion_file if setup is not None else None)
     output = Path(output) if output is not None else Path(marker_spec).with_suffix(".mot")
+    if from_setup and not output.parent.exists():
+        output.parent.mkdir(parents=True)  # as OpenSim does with a setup's folders
     if not output.parent.is_dir():  # before the solve, not after it
         raise CasmocapError(f"output folder {output.parent} does not exist: create it or choose another -o")
+    if not os.access(output.parent, os.W_OK):
+        raise CasmocapError(f"output folder {output.parent} is not writable: choose another -o")
     st = settings or IpoptSettings()
     if run.codegen and run.method == "ipopt":  # the fast path compiles its own functions
         st = replace(st, codegen=True)
@@ -199,7 +223,8 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         raise CasmocapError(f"--jobs {run.jobs}: give a number of processes >= 1")
     recon = reconstructor.run(trajectories, start=start, end=end, progress=progress and run.jobs == 1, jobs=run.jobs)
     motion = replace(recon.motion, source=str(output))
-    write_motion(output, motion, rotational=model)
     records_file = output.with_name(output.stem + ".frames.csv")
-    write_rows_csv(records_file, [r.as_row() for r in recon.records])
+    with atomic_outputs([output, records_file]) as (tmp_motion, tmp_records):  # written as a pair
+        write_motion(tmp_motion, motion, rotational=model)
+        write_rows_csv(tmp_records, [r.as_row() for r in recon.records])
     return IKSummary(output, records_file, recon, model, hierarchy)

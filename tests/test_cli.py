@@ -121,3 +121,55 @@ def test_demo_runs_and_reports_error_against_truth(tmp_path, capsys):
         assert (Path(tmp_path / "demo") / name).is_file()
     records = read_rows_csv(tmp_path / "demo" / "reconstructed.frames.csv")
     assert len(records) == 12 and all(r["success"] == "1" for r in records)
+
+
+@pytest.mark.parametrize("window, message", [
+    (["--start", "5", "--end", "1"], "after --end"),
+    (["--start", "100"], "selects no frame"),
+    (["--start", "nan"], "not a finite"),
+    (["--end", "-5"], "selects no frame"),
+    (["--start", "3.3801", "--end", "3.3802"], "selects no frame"),
+])
+def test_ik_refuses_a_time_window_without_frames_before_any_work(tmp_path, data_dir, capsys, window, message):
+    from casmocap.cli import main
+
+    base = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    out = tmp_path / "x.mot"
+    assert main(["ik", str(base / "trials" / "walk2" / "markers.trc"), "--model", str(base / "subject01.osim"),
+                 *window, "-o", str(out), "--quiet"]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "x.frames.csv").exists()
+
+
+def test_ik_writes_the_motion_and_its_record_as_a_pair(tmp_path, data_dir, monkeypatch):
+    """If writing the per-frame record fails, the old .mot is left as it was (not a new .mot
+    beside an old record); files get the umask's mode, not 0600."""
+    import os
+
+    import casmocap.session as session
+    from casmocap.cli import main
+
+    base = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    args = ["ik", str(base / "trials" / "walk2" / "markers.trc"), "--model", str(base / "subject01.osim"),
+            "--end", "3.45", "-o", str(tmp_path / "x.mot"), "--quiet"]
+    assert main(args) == 0
+    before = (tmp_path / "x.mot").read_text()
+    assert (os.stat(tmp_path / "x.frames.csv").st_mode & 0o777) == (0o666 & ~_umask())
+
+    def broken(path, rows):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(session, "write_rows_csv", broken)
+    args[args.index("--end") + 1] = "3.40"
+    with pytest.raises(OSError):
+        main(args)
+    assert (tmp_path / "x.mot").read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.frames.csv", "x.mot"]  # no temporary left
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

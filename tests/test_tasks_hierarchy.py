@@ -206,3 +206,49 @@ def test_hold_posture_follows_the_previous_frame(model):
     assert task.values(model, FrameData())[0] == pytest.approx(model.coordinate("knee_angle").default)
     with pytest.raises(HierarchyError):
         PostureTask("bad", reference="yesterday")
+
+
+_GOOD_TOML = """[[level]]
+name = "all"
+[[level.task]]
+type = "markers"
+"""
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[[level]]\nrelative_tolerance = "abc"\n[[level.task]]\ntype = "markers"\n', "relative_tolerance.*finite number"),
+    ('[[level]]\ntolerance = 1e-3\n[[level.task]]\ntype = "markers"\n', r"unknown keys \['tolerance'\]"),
+    ('[level]\nname = "x"\n', r"\[\[level\]\]"),
+    ('level = 1.5\n', r"\[\[level\]\]"),
+    ('[[level]]\n[[level.task]]\ntype = "markers"\nweight = "2"\n', "'weight' must be a finite number > 0"),
+    ('[[level]]\n[[level.task]]\ntype = "markers"\nweight = -1.0\n', "'weight' must be a finite number > 0"),
+    ('[[level]]\n[[level.task]]\ntype = "markers"\nweight = nan\n', "'weight' must be a finite number > 0"),
+    ('[[level]]\n[[level.task]]\ntype = "markers"\nweights = { THI1 = 0.0 }\n', "weights.THI1"),
+    ('[[level]]\n[[level.task]]\ntype = "markers"\n[[level]]\n[[level.task]]\ntype = "markers"\n',
+     "level 2 task 1: a task named 'markers' is already level 1 task 1"),
+    ('[[level]]\n[[level.task]]\ntype = "markers"\nmarkers = "THI1"\n', "list of names"),
+    ('regularization = -1.0\n', "regularization"),
+    ('[constraints]\njoint_limits = "yes"\n', "constraints"),
+])
+def test_hierarchy_toml_values_are_typed(tmp_path, text, message):
+    from casmocap.errors import CasmocapError
+    from casmocap.hierarchy import load_hierarchy
+
+    model = leg_model()
+    path = tmp_path / "h.toml"
+    path.write_text(_GOOD_TOML)
+    load_hierarchy(path, model)
+    path.write_text(text)
+    with pytest.raises(CasmocapError, match=message) as info:
+        load_hierarchy(path, model)
+    assert str(path) in str(info.value)
+
+
+def test_hierarchy_toml_in_latin1_is_refused_clearly(tmp_path):
+    from casmocap.errors import FileFormatError
+    from casmocap.hierarchy import load_hierarchy
+
+    path = tmp_path / "h.toml"
+    path.write_bytes('[[level]]\nname = "épaule"\n[[level.task]]\ntype = "markers"\n'.encode("latin-1"))
+    with pytest.raises(FileFormatError, match="UTF-8"):
+        load_hierarchy(path, leg_model())

@@ -46,6 +46,30 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
         raise
 
 
+@contextmanager
+def atomic_outputs(paths: list[str | Path]) -> Iterator[list[Path]]:
+    """Temporary paths for several files written as a unit (e.g. a .mot and its per-frame
+    record): every file is written completely before any destination is replaced, and if the
+    body raises none is. (The replacements themselves follow one another: a crash in the
+    microseconds between two renames is the one window this cannot close.)"""
+    stack = []
+    try:
+        managers = [atomic_output(p) for p in paths]
+        temps = [m.__enter__() for m in managers]
+        stack = list(zip(managers, temps))
+        yield temps
+    except BaseException as exc:
+        for m, _ in reversed(stack):
+            try:
+                m.__exit__(type(exc), exc, exc.__traceback__)
+            except BaseException:  # the original error is the one to report
+                pass
+        raise
+    else:
+        for m, _ in stack:
+            m.__exit__(None, None, None)
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8, ``\\n`` line endings) to ``path`` atomically."""
     with atomic_output(path) as tmp_path, open(tmp_path, "w", encoding="utf-8", newline="\n") as f:

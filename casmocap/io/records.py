@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
+
+from casmocap.io.atomic import atomic_output
 
 
 def write_rows_csv(path: str | Path, rows: Iterable[Mapping[str, Any]]) -> Path:
@@ -21,17 +21,10 @@ def write_rows_csv(path: str | Path, rows: Iterable[Mapping[str, Any]]) -> Path:
     for r in rows:
         header.update(dict.fromkeys(r))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(header), restval="")
-            writer.writeheader()
-            writer.writerows(rows)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(header), restval="")
+        writer.writeheader()
+        writer.writerows(rows)
     return path
 
 

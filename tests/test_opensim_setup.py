@@ -141,3 +141,38 @@ def test_other_documents_are_refused(tmp_path):
         read_ik_setup(scale)
     with pytest.raises(FileFormatError, match=r"absent_tasks\.xml"):
         read_ik_setup(_setup(tmp_path, '<IKTaskSet file="absent_tasks.xml"/>'))
+
+
+def test_opensim_2_ik_setup_reads_as_opensim_4_converts_it(data_dir, tmp_path):
+    """An OpenSim 2.x setup (<IKTool> with its trial in <IKTrialSet>, as OpenSim's old walking
+    examples ship) reads as OpenSim 4.6 converts it: the first trial's files, time range and
+    output, the tool's tasks, accuracy and constraint weight defaulted to 1e-5 and 100."""
+    import xml.etree.ElementTree as ET
+
+    folder = data_dir / "osim-gait2354-walk"
+    modern = read_ik_setup(folder / "subject01_Setup_IK.xml")
+    tree = ET.parse(folder / "subject01_Setup_IK.xml")
+    root = tree.getroot()
+    root.set("Version", "20201")
+    tool = root.find("InverseKinematicsTool")
+    tool.tag = "IKTool"
+    trial_set = ET.SubElement(tool, "IKTrialSet")
+    trial = ET.SubElement(ET.SubElement(trial_set, "objects"), "IKTrial", name="walk")
+    for tag in ("marker_file", "coordinate_file", "time_range", "output_motion_file"):
+        el = tool.find(tag)
+        if el is not None:
+            tool.remove(el)
+            trial.append(el)
+    for tag in ("accuracy", "constraint_weight"):
+        tool.remove(tool.find(tag))
+    ET.SubElement(tool, "optimizer_algorithm").text = "ipopt"
+    legacy = tmp_path / "legacy_Setup_IK.xml"  # its relative paths resolve from its own folder
+    for name in ("subject01_simbody.osim", "subject01_walk1.trc"):
+        (tmp_path / name).symlink_to(folder / name)
+    tree.write(legacy)
+    old = read_ik_setup(legacy)
+    assert old.marker_file.name == modern.marker_file.name and old.model_file.name == modern.model_file.name
+    assert old.time_range == modern.time_range
+    assert old.output_motion_file.name == modern.output_motion_file.name
+    assert [(t.name, t.weight) for t in old.marker_tasks] == [(t.name, t.weight) for t in modern.marker_tasks]
+    assert old.accuracy == 1e-5 and old.constraint_weight == 100

@@ -35,6 +35,10 @@ from casmocap.model.osim_xml import (
 
 #: Root element tags of an IK setup (OpenSim 2.x wrote the misspelled one).
 TOOL_TAGS = ("InverseKinematicsTool", "InverseKinemtaticsTool")
+#: OpenSim 2.x's IK setup tag; OpenSim 4 converts it (InverseKinematicsTool.cpp, for document
+#: versions <= 20201): the tool renamed, optimizer_algorithm dropped, the first IKTrial's
+#: children moved into the tool, constraint_weight 100 and accuracy 1e-5 appended
+LEGACY_TOOL_TAG = "IKTool"
 _UNASSIGNED = frozenset({"", "unassigned"})
 
 
@@ -182,13 +186,39 @@ def read_ik_setup(path: str | Path) -> IKSetup:
     )
 
 
+def _converted_legacy(tool: ET.Element) -> ET.Element:
+    """An OpenSim 2.x ``<IKTool>`` as OpenSim 4 reads it (see :data:`LEGACY_TOOL_TAG`)."""
+    out = ET.Element("InverseKinematicsTool", dict(tool.attrib))
+    trial = None
+    for child in tool:
+        if child.tag == "IKTrialSet":
+            trial = next(iter(child.iter("IKTrial")), None)
+        elif child.tag != "optimizer_algorithm":
+            out.append(child)
+    if trial is not None:
+        for child in trial:
+            existing = out.find(child.tag)
+            if existing is not None:
+                out.remove(existing)
+            out.append(child)
+    for tag, value in (("constraint_weight", "100"), ("accuracy", "1e-05")):
+        if out.find(tag) is None:
+            extra = ET.SubElement(out, tag)
+            extra.text = value
+    return out
+
+
 def _tool_element(doc: XmlDocument) -> ET.Element:
     root = doc.root
     if root.tag in TOOL_TAGS:
         return root
+    if root.tag == LEGACY_TOOL_TAG:
+        return _converted_legacy(root)
     for child in root:
         if child.tag in TOOL_TAGS:
             return child
+        if child.tag == LEGACY_TOOL_TAG:
+            return _converted_legacy(child)
     found = (
         [c.tag for c in root if isinstance(c.tag, str)]
         if root.tag == "OpenSimDocument"

@@ -499,3 +499,29 @@ def test_sockets_resolve_relative_absolute_legacy_and_bare_paths(tmp_path):
     )
     positions = Kinematics(model).markers(np.array([0.4]))
     np.testing.assert_allclose(positions - positions[0], 0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("1_0", "expected numbers"),
+    ("1e999", "overflows"),
+])
+def test_osim_numbers_python_accepts_but_xml_does_not(tmp_path, text, message):
+    from casmocap.errors import FileFormatError
+    from casmocap.model.osim_xml import floats, read_xml
+
+    path = tmp_path / "m.xml"
+    path.write_text(f"<Root><value>{text}</value><ok>1e3 -inf 2.5</ok></Root>")
+    doc = read_xml(path)
+    assert list(floats(doc, doc.root, "ok", finite=False)) == [1000.0, float("-inf"), 2.5]
+    with pytest.raises(FileFormatError, match=message):
+        floats(doc, doc.root, "value", finite=False)
+
+
+def test_osim_with_an_unknown_encoding_is_a_typed_error(tmp_path):
+    from casmocap.errors import FileFormatError
+    from casmocap.model.osim import load_osim
+
+    path = tmp_path / "m.osim"
+    path.write_text('<?xml version="1.0" encoding="klingon"?>\n<OpenSimDocument Version="40000"><Model name="x"/></OpenSimDocument>\n')
+    with pytest.raises(FileFormatError, match="UTF-8"):
+        load_osim(path)

@@ -94,6 +94,8 @@ def read_xml(path: str | Path) -> XmlDocument:
         root, lines = _parse(raw, encoding)
     except expat.ExpatError as exc:
         raise FileFormatError(file, f"not well-formed XML: {exc}", line=exc.lineno) from None
+    except (LookupError, ValueError) as exc:  # an encoding declaration Python does not know
+        raise FileFormatError(file, f"cannot decode the XML ({exc}): re-save it as UTF-8", line=1) from None
     return XmlDocument(file, root, lines)
 
 
@@ -126,12 +128,26 @@ def child_or_self(element: ET.Element, tag: str) -> ET.Element:
     return element if child is None else child
 
 
+_INFINITY_WORDS = {"inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"}
+
+
 def parse_floats(doc: XmlDocument, element: ET.Element, text: str) -> NDArray[np.float64]:
-    """Space-separated numbers (``inf``, ``nan`` and exponents accepted) of ``element``'s text."""
-    try:
-        return np.array([float(t) for t in text.split()], dtype=float)
-    except ValueError:
-        raise doc.format_error(element, f"expected numbers, got '{text}'") from None
+    """Space-separated numbers (``inf``, ``nan`` and exponents accepted) of ``element``'s text.
+
+    Python's own literals that are not numbers in an XML file are refused: digit separators
+    (``1_0`` would read as 10) and values that overflow to infinity (``1e999``)."""
+    out = []
+    for token in text.split():
+        try:
+            if "_" in token:
+                raise ValueError(token)
+            value = float(token)
+        except ValueError:
+            raise doc.format_error(element, f"expected numbers, got '{text}'") from None
+        if np.isinf(value) and token.lower() not in _INFINITY_WORDS:
+            raise doc.format_error(element, f"'{token}' overflows a double (larger than 1.8e308)")
+        out.append(value)
+    return np.array(out, dtype=float)
 
 
 def floats(

@@ -91,6 +91,7 @@ class IKSummary:
         if self.reconstruction.data_markers_unused:
             yield f"data markers not used: {', '.join(self.reconstruction.data_markers_unused)}"
         yield from self.reconstruction.notes
+        yield from (f"model: {n}" for n in self.model.notes)
         contact = [r for r in rec if r.contact is not None]
         if contact:
             in_contact = sum(bool(r.contact.contacts) for r in contact if r.contact is not None)

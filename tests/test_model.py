@@ -83,10 +83,27 @@ def test_coordinate_ranges_are_checked():
         Coordinate("knee", (1.0, -1.0))
     with pytest.raises(ModelError, match="outside its range"):
         Coordinate("knee", (-1.0, 1.0), default=2.0)
-    with pytest.raises(ModelError, match="degrees"):
-        Coordinate("knee", (-120.0, 10.0))
+    # a range wider than a turn is kept (OpenSim loads it) and only noted as looking like degrees
+    assert Coordinate("knee", (-120.0, 10.0)).range_looks_like_degrees
+    assert not Coordinate("knee", (-2.0, 0.1)).range_looks_like_degrees
     # a "no range" sentinel is not taken for degrees
-    assert Coordinate("free_angle", (-99999.9, 99999.9), clamped=False).range[1] == 99999.9
+    assert not Coordinate("free_angle", (-99999.9, 99999.9), clamped=False).range_looks_like_degrees
+
+
+def test_osim_with_ten_radian_ranges_loads_with_a_note(data_dir, tmp_path):
+    """OpenSim's own example models carry +-10 rad ranges on some arm coordinates; OpenSim loads
+    them, so casmocap does, saying what it noticed."""
+    import re
+
+    from casmocap.model.osim import load_osim
+
+    text = (data_dir / "nimble-arnold2013-synthetic" / "unscaled_generic.osim").read_text()
+    pattern = re.compile(r'(<Coordinate name="arm_rot_r">.*?<range>)([^<]*)(</range>)', re.S)
+    assert pattern.search(text)
+    (tmp_path / "m.osim").write_text(pattern.sub(r"\g<1>-10 10\g<3>", text, count=1))
+    model = load_osim(tmp_path / "m.osim")
+    assert model.coordinate("arm_rot_r").range == (-10.0, 10.0)
+    assert any("arm_rot_r" in n and "wider than a turn" in n for n in model.notes)
 
 
 def test_coupled_coordinate_is_substituted():

@@ -26,7 +26,8 @@ from casmocap.spatial import Transform
 
 GROUND = "ground"
 
-#: A rotational range bound beyond this [rad], up to 360, is taken for degrees given as radians.
+#: A rotational range bound beyond this [rad], up to 360, looks like degrees given as radians (a
+#: note, never a refusal: OpenSim loads such models, e.g. its examples' +-10 rad arm ranges).
 #: Larger bounds (OpenSim writes +-99999.9 for "no range") are sentinels, not degrees.
 MAX_PLAUSIBLE_ROTATION_BOUND = 2.0 * np.pi + 1e-3
 
@@ -91,13 +92,6 @@ class Coordinate:
         object.__setattr__(self, "range", (lo, hi))
         if not lo <= hi:
             raise ModelError(f"range lower {lo} > upper {hi}: swap the bounds", element=self.name)
-        widest = max(abs(lo), abs(hi))
-        if self.motion_type is MotionType.ROTATIONAL and MAX_PLAUSIBLE_ROTATION_BOUND < widest <= 360.0:
-            raise ModelError(
-                f"rotational range ({lo}, {hi}) exceeds 2*pi: it looks like degrees given as "
-                "radians; give the range in radians",
-                element=self.name,
-            )
         if not (lo - 1e-9 <= float(self.default) <= hi + 1e-9):
             raise ModelError(
                 f"default {self.default} outside its range ({lo}, {hi})", element=self.name
@@ -106,6 +100,12 @@ class Coordinate:
     @property
     def is_rotational(self) -> bool:
         return self.motion_type is MotionType.ROTATIONAL
+
+    @property
+    def range_looks_like_degrees(self) -> bool:
+        """A rotational range wider than a turn but within 360: perhaps degrees given as radians."""
+        widest = max(abs(self.range[0]), abs(self.range[1]))
+        return self.is_rotational and MAX_PLAUSIBLE_ROTATION_BOUND < widest <= 360.0
 
 
 @dataclass(frozen=True)

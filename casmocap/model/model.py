@@ -48,6 +48,7 @@ class Model:
         point_constraints: equality constraints kept for IK level 0.
         up_axis: the world's vertical axis (OpenSim models are Y-up).
         source: the file the model was read from, if any.
+        notes: what loading it noticed and kept (e.g. ranges that look like degrees).
 
     Raises:
         ModelError: duplicate names, unknown parents/children/coordinates, cycles, a body without a
@@ -63,6 +64,7 @@ class Model:
     point_constraints: tuple[PointConstraint, ...] = ()
     up_axis: UpAxis = "y"
     source: str | None = field(default=None, compare=False)
+    notes: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         for attr in ("bodies", "joints", "coordinates", "markers", "couplers", "point_constraints"):

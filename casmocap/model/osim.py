@@ -114,6 +114,10 @@ def load_osim(path: str | Path) -> Model:
         point_constraints=tuple(reader.point_constraints),
         up_axis="y",
         source=str(path),
+        notes=tuple(
+            f"coordinate '{c.name}': rotational range ({c.range[0]:g}, {c.range[1]:g}) is wider than a turn; "
+            "kept as radians, as OpenSim reads it (if it was meant in degrees, correct the model)"
+            for c in reader.coordinates if c.range_looks_like_degrees),
     )
 
 

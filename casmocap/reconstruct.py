@@ -29,6 +29,7 @@ from casmocap.ik.base import IKResult
 from casmocap.ik.gauss_newton import GaussNewtonSettings, HierarchicalGaussNewton
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
 from casmocap.kinematics import Kinematics
+from casmocap.model.elements import GROUND
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories, Motion
 from casmocap.tasks import CoordinateTask, FrameData, PostureTask
@@ -226,6 +227,9 @@ class TrialReconstructor:
             elif isinstance(task, PostureTask) and task.weight > 0:
                 self._held.update(task.selected(model))
         self._used_idx = np.array([model.marker_names.index(m) for m in self._used], dtype=int)
+        # the coordinates that place the skeleton in the world (of the joints on the ground)
+        self._root_coordinates: set[str] = {
+            n for j in model.joints if j.parent == GROUND for n in j.coordinates if n in model.q_names}
         # (visibility pattern, unobserved coordinate names, their mask over q)
         self._unobserved_cache: tuple[bytes, tuple[str, ...], NDArray[np.bool_] | None] | None = None
         lb, ub = model.q_bounds()
@@ -329,6 +333,12 @@ class TrialReconstructor:
         data = traj.select(self.model.marker_names).positions  # (n_frames, n_model_markers, 3)
         notes: list[str] = []
         visible = ~np.isnan(data[:, self._used_idx, 0])
+        if len(data) and not visible.any():
+            raise MarkerError(
+                f"{traj.source or 'marker data'}: none of the {len(self._used)} markers the solve uses is seen on any of "
+                f"its {len(data)} frames (every sample missing): nothing to reconstruct",
+                markers=tuple(self._used),
+            )
         chunks = plan_chunks(visible, jobs) if jobs > 1 else [Chunk(0, 0, len(data))]
         if len(chunks) > 1 and not fork_available():
             notes.append(f"jobs={jobs} ignored: no 'fork' start method on this platform")
@@ -530,8 +540,14 @@ class TrialReconstructor:
             self._unobserved_cache = (key, names, mask)
         unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
-        if set(unobserved) - self._held:
+        success = result.success
+        loose = set(unobserved) - self._held
+        if loose:
             flags.append("underdetermined")
+        if loose & self._root_coordinates:
+            # the markers seen do not place the skeleton in the world: no posture to report
+            flags.append("insufficient_markers")
+            success = False
         contact = None
         if self.contacts is not None:
             params = frame.constraint_parameters if frame is not None else None
@@ -540,7 +556,7 @@ class TrialReconstructor:
                 flags.append("contact")
             flags.extend(f"infeasible_contact:{pair}" for pair in contact.infeasible)
         return FrameRecord(
-            i, t, result.status, result.success, result.iterations, wall_ms, result.objectives,
+            i, t, result.status, success, result.iterations, wall_ms, result.objectives,
             rms, mx, worst, int(vis.sum()), missing, unobserved,
             self.solver.active_limits(result.q), tuple(dict.fromkeys(flags)), contact,
         )

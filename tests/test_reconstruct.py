@@ -224,3 +224,32 @@ def test_a_coordinate_in_a_gap_is_held_not_extrapolated(model):
     for name in held:
         column = result.q[11:, model.q_index(name)]
         np.testing.assert_allclose(column, column[0], atol=1e-12)
+
+
+def test_frames_without_enough_markers_are_not_solved_and_an_empty_trial_is_refused():
+    """Frames on which the markers seen do not place the skeleton (two markers) are reported
+    unsolved, flagged insufficient_markers, and the frames after them are solved again; a trial
+    in which every sample is missing is an error, not a 'solved' trial."""
+    from casmocap.errors import MarkerError
+    from casmocap.model.human import human
+    from casmocap.motion import MarkerTrajectories
+    from casmocap.reconstruct import TrialReconstructor
+    from casmocap.synthetic import markers_from_motion, walking
+
+    rng = np.random.default_rng(0)
+    model = human()
+    truth = walking(model, 40, 100.0, 1.3, rng)
+    traj = markers_from_motion(model, truth)
+    pos = traj.positions.copy()
+    pos[10:15] = np.nan
+    pos[10:15, :2] = traj.positions[10:15, :2]
+    few = MarkerTrajectories(traj.names, traj.times, pos, rate=traj.rate)
+    rec = TrialReconstructor(model).run(few)
+    for r in rec.records[10:15]:
+        assert not r.success and "insufficient_markers" in r.flags
+    assert all(r.success for r in rec.records[:10] + rec.records[15:])
+    err = np.degrees(np.abs(np.asarray(rec.q)[20:] - truth.values[20:, [truth.names.index(n) for n in model.q_names]]))
+    assert np.max(err[:, [i for i, n in enumerate(model.q_names) if model.coordinate(n).is_rotational]]) < 1e-3
+    empty = MarkerTrajectories(traj.names, traj.times, np.full_like(pos, np.nan), rate=traj.rate)
+    with pytest.raises(MarkerError, match="every sample missing"):
+        TrialReconstructor(model).run(empty)

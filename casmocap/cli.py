@@ -166,7 +166,8 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
     run = IKRun(
         markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
-        start=args.start, end=args.end, output=args.output, single_level=args.single_level,
+        start=args.start, end=args.end, units=args.units, axes=args.axes, output=args.output,
+        single_level=args.single_level,
         pelvis_feet=args.pelvis_feet,
         codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs, environment=args.environment,
         proxies=args.proxies, self_collision=args.self_collision,
@@ -454,6 +455,10 @@ def build_parser() -> argparse.ArgumentParser:
     levels.add_argument("--pelvis-feet", action="store_true", help="pelvis/feet markers, other markers, hold posture")
     p.add_argument("--start", type=float, help="first time [s]")
     p.add_argument("--end", type=float, help="last time [s]")
+    p.add_argument("--units", choices=["m", "mm", "cm"], help="the unit the marker file's numbers are in "
+                   "(overrides its header)")
+    p.add_argument("--axes", help="re-express the marker file's axes in the model's, e.g. 'XZ-Y' for Z-up data on a "
+                   "Y-up model (see casmocap.io.axes)")
     p.add_argument("-o", "--output", help="output .mot (default: from --setup, else MARKERS.mot)")
     p.add_argument("--codegen", action="store_true", help="compile the NLP to C (cached)")
     p.add_argument(

@@ -32,6 +32,7 @@ from casmocap.kinematics import Kinematics
 from casmocap.model.elements import GROUND
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories, Motion
+from casmocap.plausibility import check_units, suspected_axes
 from casmocap.tasks import CoordinateTask, FrameData, PostureTask
 from casmocap.threads import single_threaded
 
@@ -196,8 +197,12 @@ class TrialReconstructor:
         method: Method = "gauss-newton",
         gauss_newton: GaussNewtonSettings | None = None,
         environment: Environment | None = None,
+        check_plausibility: bool = True,
     ):
         self.model = model
+        #: refuse marker data in the wrong unit and flag data whose up axis is not the model's
+        #: (:mod:`casmocap.plausibility`) before solving
+        self.check_plausibility = check_plausibility
         self.kin = Kinematics(model)
         t0 = time.perf_counter()
         self.hierarchy = hierarchy or default_marker_hierarchy(model)
@@ -339,6 +344,13 @@ class TrialReconstructor:
                 f"its {len(data)} frames (every sample missing): nothing to reconstruct",
                 markers=tuple(self._used),
             )
+        if self.check_plausibility:
+            notes += check_units(self.model, traj, self.kin)
+            axes = suspected_axes(self.model, traj, self.kin)
+            if axes is not None:
+                notes.append(f"axes_suspected: the markers' up direction is not the model's {self.model.up_axis} axis; "
+                             f"read the data with axes '{axes}' (casmocap ik --axes {axes})")
+        suspect = any(n.startswith("axes_suspected") for n in notes)
         chunks = plan_chunks(visible, jobs) if jobs > 1 else [Chunk(0, 0, len(data))]
         if len(chunks) > 1 and not fork_available():
             notes.append(f"jobs={jobs} ignored: no 'fork' start method on this platform")
@@ -348,6 +360,8 @@ class TrialReconstructor:
             qs, records = self._solve_frames(data, traj.times, targets, FrameState(q_initial), progress)
         else:
             qs, records = self._solve_chunks(chunks, data, traj.times, targets, q_initial, notes)
+        if suspect:
+            records = [replace(r, flags=(*r.flags, "axes_suspected")) for r in records]
         qs = _unwrap(self.model, qs)
         n = traj.n_frames
         values = self.kin.all_coordinates(qs) if n else np.zeros((0, len(self.model.coordinates)))

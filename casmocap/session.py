@@ -55,6 +55,8 @@ class IKRun:
     hierarchy: str | Path | None = None
     start: float | None = None
     end: float | None = None
+    units: str | None = None
+    axes: str | None = None
     output: str | Path | None = None
     single_level: bool = False
     pelvis_feet: bool = False
@@ -169,7 +171,12 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     if marker_spec is None:
         raise CasmocapError("no marker file: give MARKERS or a setup that names one")
     model = load_model(model_spec)
-    trajectories = read_markers(marker_spec)
+    read_options: dict[str, str] = {}
+    if run.units is not None:
+        read_options["units"] = run.units
+    if run.axes is not None:
+        read_options["axes"] = run.axes
+    trajectories = read_markers(marker_spec, **read_options)
     if run.hierarchy is not None:
         hierarchy = load_hierarchy(run.hierarchy, model)
     elif setup is not None:

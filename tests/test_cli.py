@@ -173,3 +173,41 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_ik_refuses_a_unit_mistake_and_flags_z_up_data(tmp_path, data_dir, capsys):
+    """Millimetres in a file that says metres are refused with the likely unit; Z-up data on the
+    Y-up model are flagged axes_suspected on every frame with the axes that fix them, and with
+    those axes the trial solves unflagged."""
+    from casmocap.io import write_markers
+    from casmocap.motion import MarkerTrajectories
+
+    base = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    walk = read_markers(base / "trials" / "walk2" / "markers.trc")
+    model = str(base / "subject01.osim")
+    mm = MarkerTrajectories(walk.names, walk.times, walk.positions * 1000.0, rate=walk.rate)
+    write_markers(tmp_path / "mm_as_m.trc", mm, units="m")  # the reader's own spread check
+    assert main(["ik", str(tmp_path / "mm_as_m.trc"), "--model", model, "-o", str(tmp_path / "a.mot"), "--quiet"]) == 2
+    assert "'mm'" in capsys.readouterr().err
+    assert main(["ik", str(tmp_path / "mm_as_m.trc"), "--model", model, "--units", "mm", "--end", "3.45",
+                 "-o", str(tmp_path / "a.mot"), "--quiet"]) == 0
+    # centimetres in a file that says millimetres: plausible spreads, but bodies a tenth of the model's
+    cm = MarkerTrajectories(walk.names, walk.times, walk.positions * 100.0, rate=walk.rate)
+    write_markers(tmp_path / "cm_as_mm.trc", cm, units="m")
+    text = (tmp_path / "cm_as_mm.trc").read_text().replace("\tm\t", "\tmm\t", 1)
+    (tmp_path / "cm_as_mm.trc").write_text(text)
+    assert main(["ik", str(tmp_path / "cm_as_mm.trc"), "--model", model, "-o", str(tmp_path / "a.mot"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "unit mistake" in err and "--units cm" in err
+    p = walk.positions
+    z_up = MarkerTrajectories(walk.names, walk.times, np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1), rate=walk.rate)
+    write_markers(tmp_path / "z_up.trc", z_up)
+    assert main(["ik", str(tmp_path / "z_up.trc"), "--model", model, "--end", "3.45", "-o", str(tmp_path / "z.mot")]) == 0
+    out = capsys.readouterr().out
+    assert "axes_suspected" in out and "--axes YZX" in out
+    rows = read_rows_csv(tmp_path / "z.frames.csv")
+    assert all("axes_suspected" in r["flags"] for r in rows)
+    assert main(["ik", str(tmp_path / "z_up.trc"), "--model", model, "--axes", "YZX", "--end", "3.45",
+                 "-o", str(tmp_path / "z.mot"), "--quiet"]) == 0
+    rows = read_rows_csv(tmp_path / "z.frames.csv")
+    assert not any("axes_suspected" in r["flags"] for r in rows) and all(r["success"] == "1" for r in rows)

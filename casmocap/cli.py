@@ -77,7 +77,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
             options["units"] = args.units
         if args.axes:
             options["axes"] = args.axes
-        if suffix == ".c3d" and args.isolate:
+        if suffix == ".c3d" and not args.in_process:
             options["isolate"] = True
         read = read_markers_with_report(path, **options)
         info = {"kind": "markers", "path": str(path), **marker_summary(read.trajectories, read.report)}
@@ -166,7 +166,8 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
     run = IKRun(
         markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
-        start=args.start, end=args.end, units=args.units, axes=args.axes, output=args.output,
+        start=args.start, end=args.end, units=args.units, axes=args.axes, isolate_c3d=not args.in_process,
+        output=args.output,
         single_level=args.single_level,
         pelvis_feet=args.pelvis_feet,
         codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs, environment=args.environment,
@@ -423,7 +424,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--units", choices=["m", "mm", "cm"], help="override the file's declared units")
     p.add_argument("--axes", help="re-express axes, e.g. 'XZ-Y' (see casmocap.io.axes)")
     p.add_argument("--keep-zeros", action="store_true", help="keep all-zero samples (default: missing)")
-    p.add_argument("--isolate", action="store_true", help="parse a C3D in a child process")
+    p.add_argument("--isolate", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
+    p.add_argument("--in-process", action="store_true",
+                   help="parse a C3D in this process (faster; by default a child process with memory and time "
+                        "limits parses it, so that a malformed file cannot crash or hang the command)")
     p.set_defaults(func=_cmd_info)
 
     p = sub.add_parser("fk", help="marker trajectories of a model moved along a motion")
@@ -459,6 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(overrides its header)")
     p.add_argument("--axes", help="re-express the marker file's axes in the model's, e.g. 'XZ-Y' for Z-up data on a "
                    "Y-up model (see casmocap.io.axes)")
+    p.add_argument("--in-process", action="store_true",
+                   help="parse a C3D in this process (by default: a child process with memory and time limits)")
     p.add_argument("-o", "--output", help="output .mot (default: from --setup, else MARKERS.mot)")
     p.add_argument("--codegen", action="store_true", help="compile the NLP to C (cached)")
     p.add_argument(

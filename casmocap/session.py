@@ -57,6 +57,7 @@ class IKRun:
     end: float | None = None
     units: str | None = None
     axes: str | None = None
+    isolate_c3d: bool = True
     output: str | Path | None = None
     single_level: bool = False
     pelvis_feet: bool = False
@@ -176,7 +177,8 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         read_options["units"] = run.units
     if run.axes is not None:
         read_options["axes"] = run.axes
-    trajectories = read_markers(marker_spec, **read_options)
+    isolate = run.isolate_c3d and Path(marker_spec).suffix.lower() == ".c3d"
+    trajectories = read_markers(marker_spec, **read_options, **({"isolate": True} if isolate else {}))
     if run.hierarchy is not None:
         hierarchy = load_hierarchy(run.hierarchy, model)
     elif setup is not None:

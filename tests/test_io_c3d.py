@@ -207,3 +207,51 @@ def test_a_parser_crash_becomes_file_format_error(data_dir: Path, tmp_path: Path
     )
     if bare.returncode < 0:
         assert "crashed" in str(caught.value)
+
+
+def test_c3d_errors_are_plain_messages_and_isolation_limits_time(data_dir, tmp_path, monkeypatch):
+    """A header that claims more frames than the file holds is refused with a plain message
+    naming the file (no exception repr inside); the isolated parser is stopped at its time
+    limit with a typed error."""
+    import struct
+
+    import casmocap.io.c3d as c3d_module
+    from casmocap.errors import FileFormatError
+    from casmocap.io import read_markers
+
+    raw = bytearray((data_dir / "osim-core-c3d" / "test_walking.c3d").read_bytes())
+    raw[8:10] = struct.pack("<H", 65000)  # the header's last frame
+    bad = tmp_path / "bad.c3d"
+    bad.write_bytes(bytes(raw))
+    for isolate in (False, True):
+        with pytest.raises(FileFormatError) as info:
+            read_markers(bad, isolate=isolate)
+        text = str(info.value)
+        assert "bad.c3d" in text and "FileFormatError(" not in text and "Error('" not in text
+    monkeypatch.setattr(c3d_module, "TIME_BASE_S", 0.01)
+    monkeypatch.setattr(c3d_module, "TIME_PER_MB_S", 0.0)
+    with pytest.raises(FileFormatError, match="did not finish"):
+        read_markers(data_dir / "osim-core-c3d" / "test_walking.c3d", isolate=True)
+
+
+def test_c3d_infinite_coordinates_are_missing_samples(tmp_path):
+    import ezc3d
+
+    from casmocap.io import read_markers
+
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = ("A", "B")
+    c3d["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    pts = np.zeros((4, 2, 5))
+    pts[3] = 1.0
+    pts[:3, 0, :] = np.array([100.0, 200.0, 300.0])[:, None]
+    pts[:3, 1, :] = np.array([150.0, 250.0, 1000.0])[:, None]
+    pts[0, 0, 2] = np.inf
+    pts[1, 1, 3] = -np.inf
+    c3d["data"]["points"] = pts
+    c3d.write(str(tmp_path / "inf.c3d"))
+    m = read_markers(tmp_path / "inf.c3d", check_units=False)
+    assert np.isnan(m.positions[2, 0]).all() and np.isnan(m.positions[3, 1]).all()
+    assert np.isfinite(m.positions[np.isfinite(m.positions)]).all()
+    assert np.isfinite(m.positions[0, 0]).all()

@@ -39,7 +39,7 @@ import numpy as np
 from casmocap.errors import FileFormatError
 from casmocap.io.atomic import atomic_output
 from casmocap.io.axes import AxisMap
-from casmocap.io.c3d_isolated import EXIT_FORMAT_ERROR
+from casmocap.io.c3d_isolated import EXIT_FORMAT_ERROR, EXIT_MEMORY, MEMORY_ENV
 from casmocap.io.c3d_points import RawC3DPoints, extract_points
 from casmocap.io.samples import (
     MarkerFileFormat,
@@ -64,7 +64,7 @@ def read_c3d(
     check_units: bool = True,
     include_computed: bool = False,
     isolate: bool = False,
-    timeout_s: float = 300.0,
+    timeout_s: float | None = None,
 ) -> MarkerTrajectories:
     """Read the labelled markers of a C3D file, in metres and world axes.
 
@@ -77,7 +77,7 @@ def read_c3d(
         include_computed: also read points listed as angles/forces/moments/powers/scalars.
         isolate: parse in a child process, so that a crash of the native parser becomes a
             FileFormatError instead of killing this process.
-        timeout_s: with ``isolate``, give up after this many seconds [s].
+        timeout_s: with ``isolate``, give up after this many seconds [s] (default: by the file's size).
 
     Returns:
         Trajectories: positions (n_frames, n_markers, 3) [m], NaN where missing; rate POINT:RATE.
@@ -107,7 +107,7 @@ def read_c3d_with_report(
     check_units: bool = True,
     include_computed: bool = False,
     isolate: bool = False,
-    timeout_s: float = 300.0,
+    timeout_s: float | None = None,
 ) -> MarkerRead:
     """Like :func:`read_c3d`, also returning the :class:`~casmocap.io.samples.MarkerReadReport`."""
     raw = extract_points_isolated(path, timeout_s) if isolate else extract_points(path)
@@ -164,16 +164,40 @@ def read_c3d_with_report(
     return MarkerRead(trajectories, report)
 
 
-def extract_points_isolated(path: str | Path, timeout_s: float = 300.0) -> RawC3DPoints:
-    """:func:`~casmocap.io.c3d_points.extract_points` run in a child Python process.
+#: the isolated parser's limits: address space of the child (a base for the interpreter and
+#: numpy, plus room proportional to the file), and time (a base plus a rate per megabyte)
+MEMORY_BASE_BYTES = 3 << 30
+MEMORY_PER_FILE_BYTE = 64
+TIME_BASE_S = 60.0
+TIME_PER_MB_S = 5.0
+
+
+def isolation_limits(path: str | Path) -> tuple[int, float]:
+    """(memory [bytes], time [s]) the isolated parser is given for this file."""
+    try:
+        size = Path(path).stat().st_size
+    except OSError:
+        size = 0
+    return MEMORY_BASE_BYTES + MEMORY_PER_FILE_BYTE * size, TIME_BASE_S + TIME_PER_MB_S * size / 1e6
+
+
+def extract_points_isolated(path: str | Path, timeout_s: float | None = None) -> RawC3DPoints:
+    """:func:`~casmocap.io.c3d_points.extract_points` run in a child Python process, with a
+    memory limit and a time limit proportional to the file's size (:func:`isolation_limits`;
+    ``timeout_s`` overrides the time limit).
 
     Raises:
-        FileFormatError: the file was refused, or the parser crashed, failed or timed out.
+        FileFormatError: the file was refused, or the parser crashed, ran out of its memory,
+            failed or timed out.
     """
+    memory, default_time = isolation_limits(path)
+    timeout_s = default_time if timeout_s is None else timeout_s
     with tempfile.TemporaryDirectory(prefix="casmocap-c3d-") as folder:
         out = Path(folder) / "points.npz"
         command = [sys.executable, "-m", "casmocap.io.c3d_isolated", str(path), str(out)]
         env = dict(os.environ)  # the child must import this very casmocap, installed or not
+        if sys.platform.startswith("linux"):
+            env[MEMORY_ENV] = str(memory)
         package_root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
         try:
@@ -187,6 +211,10 @@ def extract_points_isolated(path: str | Path, timeout_s: float = 300.0) -> RawC3
         if done.returncode == 0 and out.is_file():
             return RawC3DPoints.load_npz(out)
         last = done.stderr.strip().splitlines()[-1] if done.stderr.strip() else ""
+        if done.returncode == EXIT_MEMORY:
+            raise FileFormatError(
+                path, f"the C3D parser needed more than {memory / 2**30:.1f} GiB for this file: its header or "
+                "parameters claim far more data than it holds (a malformed file)")
         if done.returncode == EXIT_FORMAT_ERROR:
             prefix = f"{path}: "
             raise FileFormatError(path, last[len(prefix) :] if last.startswith(prefix) else last)

@@ -102,8 +102,11 @@ def extract_points(path: str | Path) -> RawC3DPoints:
         raise FileFormatError(path, f"not a readable C3D file ({exc})") from None
     try:
         return _points_of(c3d, path)
+    except FileFormatError:
+        raise
     except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise FileFormatError(path, f"malformed C3D POINT section ({exc!r})") from None
+        what = f"missing parameter {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise FileFormatError(path, f"malformed C3D POINT section: {what}") from None
 
 
 def _points_of(c3d: object, path: str | Path) -> RawC3DPoints:

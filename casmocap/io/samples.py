@@ -124,7 +124,7 @@ def condition_marker_samples(
         UnitsError: ``check_units`` and the unit contradicts the data.
     """
     values = np.array(values_in_file, dtype=float)
-    missing = np.isnan(values).any(axis=2)
+    missing = ~np.isfinite(values).all(axis=2)  # NaN or +-inf: a missing sample, never a value
     values[missing] = np.nan
     zeros = (values == 0.0).all(axis=2) if zeros_as_missing else np.zeros(missing.shape, bool)
     values[zeros] = np.nan

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from casmocap.errors import CasmocapError
+from casmocap.errors import CasmocapError, MarkerError
 from casmocap.hierarchy import (
     Hierarchy,
     default_marker_hierarchy,
@@ -179,6 +179,15 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         read_options["axes"] = run.axes
     isolate = run.isolate_c3d and Path(marker_spec).suffix.lower() == ".c3d"
     trajectories = read_markers(marker_spec, **read_options, **({"isolate": True} if isolate else {}))
+    shared = [m for m in model.marker_names if m in trajectories.names]
+    if not shared and run.hierarchy is None and setup is None:
+        raise MarkerError(
+            f"{marker_spec}: no marker name is shared with model '{model.name}' (data: "
+            f"{', '.join(trajectories.names[:6])}{', ...' if len(trajectories.names) > 6 else ''}; model: "
+            f"{', '.join(model.marker_names[:6])}{', ...' if len(model.marker_names) > 6 else ''}): "
+            "is it this model's marker set? rename the markers or use the matching model",
+            markers=(),
+        )
     if run.hierarchy is not None:
         hierarchy = load_hierarchy(run.hierarchy, model)
     elif setup is not None:

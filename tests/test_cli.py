@@ -211,3 +211,17 @@ def test_ik_refuses_a_unit_mistake_and_flags_z_up_data(tmp_path, data_dir, capsy
                  "-o", str(tmp_path / "z.mot"), "--quiet"]) == 0
     rows = read_rows_csv(tmp_path / "z.frames.csv")
     assert not any("axes_suspected" in r["flags"] for r in rows) and all(r["success"] == "1" for r in rows)
+
+
+def test_ik_says_when_model_and_data_share_no_marker(tmp_path, data_dir, capsys):
+    from casmocap.io import write_markers
+    from casmocap.motion import MarkerTrajectories
+
+    base = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    walk = read_markers(base / "trials" / "walk2" / "markers.trc")
+    write_markers(tmp_path / "renamed.trc", MarkerTrajectories(tuple("X" + n for n in walk.names), walk.times,
+                                                                walk.positions, rate=walk.rate))
+    assert main(["ik", str(tmp_path / "renamed.trc"), "--model", str(base / "subject01.osim"),
+                 "-o", str(tmp_path / "r.mot"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "no marker name is shared" in err and "XRACR" in err and "RACR" in err

@@ -194,7 +194,8 @@ def extract_points_isolated(path: str | Path, timeout_s: float | None = None) ->
     timeout_s = default_time if timeout_s is None else timeout_s
     with tempfile.TemporaryDirectory(prefix="casmocap-c3d-") as folder:
         out = Path(folder) / "points.npz"
-        command = [sys.executable, "-m", "casmocap.io.c3d_isolated", str(path), str(out)]
+        command = [sys.executable, "-c", "import sys; from casmocap.io.c3d_isolated import main; sys.exit(main(sys.argv[1:]))",
+                   str(path), str(out)]
         env = dict(os.environ)  # the child must import this very casmocap, installed or not
         if sys.platform.startswith("linux"):
             env[MEMORY_ENV] = str(memory)

@@ -51,3 +51,22 @@ def test_opensim_setup(data_dir):
 @pytest.mark.skipif(not (EXAMPLES / "compare_methods.py").exists(), reason="no compare example yet")
 def test_compare_methods(tmp_path):
     _run("compare_methods.py", str(tmp_path))
+
+
+def test_example_hierarchy_toml_loads_and_solves():
+    """examples/hierarchy.toml reads on the built-in human and solves a synthetic frame."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from casmocap.hierarchy import load_hierarchy
+    from casmocap.model.human import human
+    from casmocap.reconstruct import TrialReconstructor
+    from casmocap.synthetic import markers_from_motion, walking
+
+    model = human()
+    hierarchy = load_hierarchy(Path(__file__).resolve().parents[1] / "examples" / "hierarchy.toml", model)
+    assert [lv.name for lv in hierarchy.levels] == ["pelvis_feet", "others", "hold"]
+    traj = markers_from_motion(model, walking(model, 5, 100.0, 1.3, np.random.default_rng(0)))
+    rec = TrialReconstructor(model, hierarchy).run(traj)
+    assert all(r.success for r in rec.records)

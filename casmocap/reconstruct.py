@@ -554,10 +554,16 @@ class TrialReconstructor:
             self._unobserved_cache = (key, names, mask)
         unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
+        if vis.sum() >= 4:  # a marker far off the model while the others fit: an outlier or a swap
+            e_mm = err[vis] * 1e3
+            limit = max(OUTLIER_MM, OUTLIER_FACTOR * float(np.median(e_mm)))
+            flags += [f"outlier:{used_names[k]}" for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
         success = result.success
         loose = set(unobserved) - self._held
         if loose:
             flags.append("underdetermined")
+        elif unobserved:  # the markers seen leave these free; a hold task kept them near the last frame
+            flags.append("held")
         if loose & self._root_coordinates:
             # the markers seen do not place the skeleton in the world: no posture to report
             flags.append("insufficient_markers")
@@ -574,6 +580,13 @@ class TrialReconstructor:
             rms, mx, worst, int(vis.sum()), missing, unobserved,
             self.solver.active_limits(result.q), tuple(dict.fromkeys(flags)), contact,
         )
+
+
+#: a marker whose residual exceeds both this [mm] and OUTLIER_FACTOR times the frame's median
+#: residual is flagged ``outlier:<marker>`` (a gross detection error, a swapped or mislabelled
+#: marker; a model that does not fit its subject raises the median with it)
+OUTLIER_MM = 40.0
+OUTLIER_FACTOR = 5.0
 
 
 def _unwrap(model: Model, qs: NDArray) -> NDArray:

@@ -253,3 +253,28 @@ def test_frames_without_enough_markers_are_not_solved_and_an_empty_trial_is_refu
     empty = MarkerTrajectories(traj.names, traj.times, np.full_like(pos, np.nan), rate=traj.rate)
     with pytest.raises(MarkerError, match="every sample missing"):
         TrialReconstructor(model).run(empty)
+
+
+def test_outlying_and_swapped_markers_are_flagged(data_dir):
+    """On the exact Arnold2013 model: a 50 cm outlier is flagged outlier:<marker> on its frame,
+    two thigh markers swapped for 30 frames are flagged on those frames, and the clean frames are
+    not."""
+    from casmocap.model.osim import load_osim
+    from casmocap.motion import MarkerTrajectories
+    from casmocap.reconstruct import TrialReconstructor
+    from casmocap.synthetic import swap_markers
+
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    model = load_osim(folder / "subject01.osim")
+    walk = read_markers(folder / "trials" / "walk2" / "markers.trc").slice_time(None, 3.38 + 0.6)
+    pos = walk.positions.copy()
+    pos[20, walk.names.index("RTOE")] += np.array([0.5, 0.0, 0.0])
+    rec = TrialReconstructor(model)
+    out = rec.run(MarkerTrajectories(walk.names, walk.times, pos, rate=walk.rate))
+    assert "outlier:RTOE" in out.records[20].flags
+    assert not any(f.startswith("outlier") for r in out.records[1:20] + out.records[25:] for f in r.flags)
+    swapped, _ = swap_markers(walk, "RTH1", "RTH3", 30, 45)
+    out = rec.run(swapped)
+    for r in out.records[30:45]:
+        assert any(f in r.flags for f in ("outlier:RTH1", "outlier:RTH3")), r.flags
+    assert not any(f.startswith("outlier") for r in out.records[:30] + out.records[45:] for f in r.flags)

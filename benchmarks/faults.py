@@ -1,0 +1,86 @@
+"""Wrong input, damaged input: is it refused, flagged, or solved right? (the messy-data fault table)
+
+Usage::
+
+    python benchmarks/faults.py [--data ../shared/data]
+
+The Arnold2013 subject01 walk on its own (exact) model, with ground-truth coordinates; each fault is
+applied to the marker data and the trial is reconstructed with the default hierarchy. Printed per
+fault: the outcome (refused with a typed error, or solved), the frames flagged, the frames reported
+solved and unflagged, and the worst coordinate error against the truth on those frames [deg]:
+a clean success that is wrong is what must not happen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from casmocap.errors import CasmocapError  # noqa: E402
+from casmocap.io import read_markers, read_motion  # noqa: E402
+from casmocap.model.osim import load_osim  # noqa: E402
+from casmocap.motion import MarkerTrajectories  # noqa: E402
+from casmocap.reconstruct import TrialReconstructor  # noqa: E402
+from casmocap.synthetic import drop_random, swap_markers  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    args = parser.parse_args()
+    folder = args.data / "nimble-arnold2013-synthetic" / "subject01"
+    model = load_osim(folder / "subject01.osim")
+    walk = read_markers(folder / "trials" / "walk2" / "markers.trc")
+    truth = read_motion(folder / "coordinates.sto")
+    rot = [i for i, n in enumerate(model.q_names) if model.coordinate(n).is_rotational and n in truth.names]
+    ref = np.array([truth.column(model.q_names[i])[: walk.n_frames] for i in rot]).T
+    rng = np.random.default_rng(0)
+    p = walk.positions
+
+    def trial(positions: np.ndarray) -> MarkerTrajectories:
+        return MarkerTrajectories(walk.names, walk.times, positions, walk.source, walk.rate)
+
+    outlier = p.copy()
+    outlier[100, walk.names.index("RTOE")] += np.array([0.5, 0.0, 0.0])
+    few = p.copy()
+    few[50:60] = np.nan
+    few[50:60, :2] = p[50:60, :2]
+    swapped, _ = swap_markers(walk, "RTH1", "RTH3", 60, 90)
+    dropped, _ = drop_random(walk, 0.2, rng)
+    faults = [
+        ("none", trial(p)),
+        ("millimetres read as centimetres (x10)", trial(p * 10.0)),
+        ("centimetres read as millimetres (x0.1)", trial(p * 0.1)),
+        ("Z-up data on the Y-up model", trial(np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1))),
+        ("every sample missing", trial(np.full_like(p, np.nan))),
+        ("two markers only on 10 frames", trial(few)),
+        ("20 % of the samples missing", dropped),
+        ("one 50 cm outlier (RTOE, frame 100)", trial(outlier)),
+        ("RTH1/RTH3 swapped on frames 60-89", swapped),
+    ]
+    rec = TrialReconstructor(model)
+    print("| fault | outcome | frames flagged | solved, unflagged | worst error there [deg] |")
+    print("|---|---|---|---|---|")
+    for label, data in faults:
+        try:
+            result = rec.run(data)
+        except CasmocapError as exc:
+            print(f"| {label} | refused: {type(exc).__name__}: {str(exc).split(': ', 1)[-1][:90]}... | - | - | - |")
+            continue
+        q = np.asarray(result.q)[:, rot]
+        clean = np.array([r.success and not r.flags for r in result.records])
+        flagged = int(sum(bool(r.flags) for r in result.records))
+        err = np.degrees(np.abs(q - ref)).max(axis=1)
+        worst = float(err[clean].max()) if clean.any() else float("nan")
+        print(f"| {label} | solved | {flagged} | {int(clean.sum())} | {worst:.3g} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -79,7 +79,65 @@ def main() -> int:
         err = np.degrees(np.abs(q - ref)).max(axis=1)
         worst = float(err[clean].max()) if clean.any() else float("nan")
         print(f"| {label} | solved | {flagged} | {int(clean.sum())} | {worst:.3g} |")
+    relabel_section(args.data)
     return 0
+
+
+def _scores(lab, truth: np.ndarray, present: np.ndarray) -> tuple[float, float]:
+    got = lab.trajectories.positions
+    found = np.isfinite(got).all(axis=2)
+    right = found & (np.linalg.norm(got - truth, axis=2) < 1e-9)
+    return float(right.sum() / max(found.sum(), 1)), float(right.sum() / max(present.sum(), 1))
+
+
+def relabel_section(data: Path) -> None:
+    """Precision and recall of `casmocap label` (casmocap.labelling) on injected label faults."""
+    import time
+
+    from casmocap.labelling import relabel
+    from casmocap.synthetic import add_noise
+
+    print("\n### Relabelling from the skeleton (`casmocap label`, `casmocap ik --relabel`), gate 50 mm\n")
+    print("| trial | fault | frames | label precision | label recall | ms per frame |")
+    print("|---|---|---|---|---|---|")
+    trials = [
+        ("Arnold2013 subject01 walk (synthetic, exact model)",
+         load_osim(data / "nimble-arnold2013-synthetic" / "subject01" / "subject01.osim"),
+         read_markers(data / "nimble-arnold2013-synthetic" / "subject01" / "trials" / "walk2" / "markers.trc")),
+        ("OpenSim Gait2392 walk (real markers, its subject model)",
+         load_osim(data / "osim-gait2392-walk" / "subject01_simbody.osim"),
+         read_markers(data / "osim-gait2392-walk" / "subject01_walk1.trc")),
+    ]
+    for label, model, walk in trials:
+        rng = np.random.default_rng(1)
+        names = tuple(n for n in model.marker_names if n in walk.names)
+        base = walk.select(names)
+        n_f, n_m = base.positions.shape[:2]
+        cases = []
+        swapped = base.positions.copy()
+        for _ in range(3):  # three swaps of random pairs over random windows
+            a, b = rng.choice(n_m, 2, replace=False)
+            lo = int(rng.integers(1, n_f - 40))
+            hi = lo + int(rng.integers(20, 40))
+            swapped[lo:hi, [a, b]] = swapped[lo:hi, [b, a]]
+        cases.append(("3 swaps of 20-40 frames", swapped, base.positions))
+        noisy = add_noise(base, 1e-3, rng)[0].positions if "synthetic" in label else base.positions
+        shuffled = noisy.copy()
+        for k in range(1, n_f):
+            shuffled[k] = shuffled[k, rng.permutation(n_m)]
+            shuffled[k, rng.random(n_m) < 0.1] = np.nan
+        cases.append(("every label shuffled after frame 0, 10 % missing" + (", 1 mm noise" if "synthetic" in label else ""),
+                      shuffled, noisy))
+        for fault, positions, truth_pos in cases:
+            trial = MarkerTrajectories(names, base.times, positions, base.source, base.rate)
+            t = time.perf_counter()
+            lab = relabel(model, trial)
+            ms = (time.perf_counter() - t) / n_f * 1e3
+            order = [names.index(n) for n in lab.trajectories.names]
+            truth = truth_pos[:, order]
+            present = np.isfinite(positions[:, order]).all(axis=2)
+            precision, recall = _scores(lab, truth, present)
+            print(f"| {label} | {fault} | {n_f} | {precision:.4f} | {recall:.4f} | {ms:.1f} |")
 
 
 if __name__ == "__main__":

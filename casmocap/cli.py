@@ -167,7 +167,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     run = IKRun(
         markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
         start=args.start, end=args.end, units=args.units, axes=args.axes, isolate_c3d=not args.in_process,
-        output=args.output,
+        relabel=args.relabel, output=args.output,
         single_level=args.single_level,
         pelvis_feet=args.pelvis_feet,
         codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs, environment=args.environment,
@@ -401,6 +401,40 @@ def _cmd_calibrate_cameras(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- label ------------------------------------------------------------------------------------
+def _cmd_label(args: argparse.Namespace) -> int:
+    from casmocap.io import read_markers, write_markers
+    from casmocap.io.records import write_rows_csv
+    from casmocap.labelling import relabel
+    from casmocap.model.loading import load_model
+
+    output = Path(args.output)
+    if output.suffix.lower() not in MARKER_SUFFIXES:
+        raise FileFormatError(output, "the output must be a .trc or .c3d marker file")
+    if not output.parent.is_dir():
+        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    if not args.gate > 0:
+        raise CasmocapError(f"--gate must be > 0 mm, got {args.gate}")
+    model = load_model(args.model)
+    options: dict[str, Any] = {}
+    if Path(args.markers).suffix.lower() == ".c3d" and not args.in_process:
+        options["isolate"] = True
+    lab = relabel(model, read_markers(args.markers, **options), gate_m=args.gate * 1e-3)
+    rows = [{"frame": f, "time": float(lab.trajectories.times[f]), "label": new, "was": old}
+            for f, c in enumerate(lab.changed) for new, old in c]
+    rows += [{"frame": f, "time": float(lab.trajectories.times[f]), "label": "", "was": old}
+             for f, u in enumerate(lab.unassigned) for old in u]
+    changes = output.with_name(output.name + ".labels.csv")
+    write_rows_csv(changes, sorted(rows, key=lambda r: (r["frame"], r["label"])))
+    write_markers(output, lab.trajectories)
+    if not args.quiet:
+        n = len(lab.frames_changed)
+        print(f"relabelled {n} of {lab.trajectories.n_frames} frames; "
+              f"{sum(len(u) for u in lab.unassigned)} points outside every gate ({args.gate:g} mm)")
+        print(f"wrote {output} and {changes}")
+    return 0
+
+
 # -- demo -------------------------------------------------------------------------------------
 def _cmd_demo(args: argparse.Namespace) -> int:
     from casmocap.demo import run_demo
@@ -465,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "Y-up model (see casmocap.io.axes)")
     p.add_argument("--in-process", action="store_true",
                    help="parse a C3D in this process (by default: a child process with memory and time limits)")
+    p.add_argument("--relabel", action="store_true",
+                   help="relabel the markers frame by frame from the skeleton's prediction (undoes swaps; the first "
+                        "frame's labels are trusted)")
     p.add_argument("-o", "--output", help="output .mot (default: from --setup, else MARKERS.mot)")
     p.add_argument("--codegen", action="store_true", help="compile the NLP to C (cached)")
     p.add_argument(
@@ -579,6 +616,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output .trc or .c3d (and OUTPUT.points.csv); with --unlabelled a .csv")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_triangulate)
+
+    p = sub.add_parser("label", help="relabel markers from the skeleton's prediction (swaps undone, lost labels back)")
+    p.add_argument("markers", help="marker file (.trc, .c3d); its first frame's labels are trusted")
+    p.add_argument("--model", required=True, help=".osim file or 'human[:HEIGHT]'")
+    p.add_argument("--gate", type=float, default=50.0, help="a point farther than this from a predicted marker "
+                   "is not that marker [mm] (default 50)")
+    p.add_argument("--in-process", action="store_true", help="parse a C3D in this process")
+    p.add_argument("-o", "--output", required=True, help="relabelled .trc or .c3d (and OUTPUT.labels.csv)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_label)
 
     sub.add_parser("compare", help="run problems x solvers, write tables and plots (see compare --help)")
 

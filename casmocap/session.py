@@ -58,6 +58,7 @@ class IKRun:
     units: str | None = None
     axes: str | None = None
     isolate_c3d: bool = True
+    relabel: bool = False
     output: str | Path | None = None
     single_level: bool = False
     pelvis_feet: bool = False
@@ -179,6 +180,19 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
         read_options["axes"] = run.axes
     isolate = run.isolate_c3d and Path(marker_spec).suffix.lower() == ".c3d"
     trajectories = read_markers(marker_spec, **read_options, **({"isolate": True} if isolate else {}))
+    relabel_notes: list[str] = []
+    if run.relabel:  # labels from the skeleton's prediction, frame by frame (casmocap.labelling)
+        from casmocap.labelling import relabel
+
+        labelling = relabel(model, trajectories)
+        trajectories = labelling.trajectories
+        frames = labelling.frames_changed
+        if frames:
+            pairs = sorted({f"{a}<-{b}" for c in labelling.changed for a, b in c})
+            relabel_notes.append(f"relabelled {len(frames)} frames (first {frames[0]}, last {frames[-1]}): "
+                                 f"{', '.join(pairs[:8])}{' ...' if len(pairs) > 8 else ''}")
+        else:
+            relabel_notes.append("relabelling changed no label")
     shared = [m for m in model.marker_names if m in trajectories.names]
     if not shared and run.hierarchy is None and setup is None:
         raise MarkerError(
@@ -246,4 +260,6 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     with atomic_outputs([output, records_file]) as (tmp_motion, tmp_records):  # written as a pair
         write_motion(tmp_motion, motion, rotational=model)
         write_rows_csv(tmp_records, [r.as_row() for r in recon.records])
+    if relabel_notes:
+        recon = replace(recon, notes=tuple(recon.notes) + tuple(relabel_notes))
     return IKSummary(output, records_file, recon, model, hierarchy)

@@ -225,3 +225,22 @@ def test_ik_says_when_model_and_data_share_no_marker(tmp_path, data_dir, capsys)
                  "-o", str(tmp_path / "r.mot"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "no marker name is shared" in err and "XRACR" in err and "RACR" in err
+
+
+def test_label_command_on_a_real_walk_with_a_swap(tmp_path, data_dir):
+    """OpenSim's Gait2392 walk (real markers) with two markers swapped on 40 frames: `casmocap
+    label` gives back the original file's labels on every frame and lists what it changed."""
+    from casmocap.io import write_markers
+    from casmocap.synthetic import swap_markers
+
+    folder = data_dir / "osim-gait2392-walk"
+    walk = read_markers(folder / "subject01_walk1.trc")
+    swapped, _ = swap_markers(walk, "R.Thigh.Rear", "L.Thigh.Front", 40, 80)
+    write_markers(tmp_path / "swapped.trc", swapped)
+    out = tmp_path / "fixed.trc"
+    assert main(["label", str(tmp_path / "swapped.trc"), "--model", str(folder / "subject01_simbody.osim"),
+                 "-o", str(out), "--quiet"]) == 0
+    fixed = read_markers(out)
+    np.testing.assert_array_equal(fixed.positions, walk.select(fixed.names).positions)
+    rows = read_rows_csv(str(out) + ".labels.csv")
+    assert {int(r["frame"]) for r in rows if r["label"]} == set(range(40, 80))

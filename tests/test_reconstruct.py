@@ -278,3 +278,42 @@ def test_outlying_and_swapped_markers_are_flagged(data_dir):
     for r in out.records[30:45]:
         assert any(f in r.flags for f in ("outlier:RTH1", "outlier:RTH3")), r.flags
     assert not any(f.startswith("outlier") for r in out.records[:30] + out.records[45:] for f in r.flags)
+
+
+def test_relabelling_undoes_swaps_and_gives_lost_labels_back(data_dir, tmp_path):
+    """From the skeleton's prediction: two thigh markers swapped for 30 frames are put back exactly;
+    labels shuffled on every frame after the first (1 mm noise, 10 % of the points missing) are
+    all given back (precision and recall 1); `casmocap ik --relabel` solves the swapped trial with
+    no outlier flag and says which frames it relabelled."""
+    from casmocap.cli import main
+    from casmocap.io import write_markers
+    from casmocap.io.records import read_rows_csv
+    from casmocap.labelling import relabel
+    from casmocap.model.osim import load_osim
+    from casmocap.motion import MarkerTrajectories
+    from casmocap.synthetic import add_noise, swap_markers
+
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    model = load_osim(folder / "subject01.osim")
+    walk = read_markers(folder / "trials" / "walk2" / "markers.trc").slice_time(None, 3.38 + 0.8)
+    swapped, _ = swap_markers(walk, "RTH1", "RTH3", 30, 60)
+    lab = relabel(model, swapped)
+    assert lab.frames_changed == list(range(30, 60))
+    np.testing.assert_array_equal(lab.trajectories.positions, walk.select(lab.trajectories.names).positions)
+    rng = np.random.default_rng(0)
+    noisy, _ = add_noise(walk, 1e-3, rng)
+    shuffled = noisy.positions.copy()
+    for k in range(1, len(shuffled)):
+        shuffled[k] = shuffled[k, rng.permutation(shuffled.shape[1])]
+        shuffled[k, rng.random(shuffled.shape[1]) < 0.1] = np.nan
+    lab = relabel(model, MarkerTrajectories(walk.names, walk.times, shuffled, rate=walk.rate))
+    got = lab.trajectories.positions
+    truth = noisy.select(lab.trajectories.names).positions
+    found = np.isfinite(got).all(axis=2)
+    right = found & (np.linalg.norm(got - truth, axis=2) < 1e-12)
+    assert right.sum() == found.sum() == np.isfinite(shuffled).all(axis=2).sum()
+    write_markers(tmp_path / "swapped.trc", swapped)
+    assert main(["ik", str(tmp_path / "swapped.trc"), "--model", str(folder / "subject01.osim"), "--relabel",
+                 "-o", str(tmp_path / "s.mot"), "--quiet"]) == 0
+    rows = read_rows_csv(tmp_path / "s.frames.csv")
+    assert not any("outlier" in r["flags"] for r in rows)

@@ -401,6 +401,32 @@ def _cmd_calibrate_cameras(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- batch ------------------------------------------------------------------------------------
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from casmocap.batch import read_manifest, run_batch, session_from_folder, session_from_glob
+
+    if args.glob:
+        if args.session or not args.model:
+            raise CasmocapError("--glob PATTERN takes --model MODEL and no session file")
+        trials = session_from_glob(args.glob, args.model)
+    elif args.session:
+        source = Path(args.session)
+        trials = session_from_folder(source) if source.is_dir() else read_manifest(source)
+    else:
+        raise CasmocapError("give a session manifest (SESSION.toml), a folder of IK setups, or --glob PATTERN --model M")
+    if args.workers is not None and args.workers < 1:
+        raise CasmocapError(f"--workers {args.workers}: give a number of processes >= 1")
+    result = run_batch(trials, args.output, workers=args.workers, retry_failed=not args.keep_failed,
+                       progress=None if args.quiet else print)
+    if not args.quiet:
+        print(f"{len(result.solved)} solved, {len(result.skipped)} up to date, {len(result.failed)} failed "
+              f"({len(trials)} trials); manifest: {Path(args.output) / 'manifest.json'}")
+        for name in result.failed:
+            err = result.entries[name].get("error", {})
+            print(f"  failed: {name}: {err.get('type')}: {err.get('message')}")
+    return 0 if result.ok else 1
+
+
 # -- label ------------------------------------------------------------------------------------
 def _cmd_label(args: argparse.Namespace) -> int:
     from casmocap.io import read_markers, write_markers
@@ -616,6 +642,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output .trc or .c3d (and OUTPUT.points.csv); with --unlabelled a .csv")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_triangulate)
+
+    p = sub.add_parser("batch", help="a session of trials in parallel, resumable (manifest.json in OUT)")
+    p.add_argument("session", nargs="?", help="session manifest (TOML) or a folder of OpenSim IK setups")
+    p.add_argument("--glob", help="marker files (e.g. 'data/**/*.trc'), with --model")
+    p.add_argument("--model", help="with --glob: the model of every trial")
+    p.add_argument("-o", "--output", required=True, help="output folder (OUT/<trial>.mot, .frames.csv, manifest.json)")
+    p.add_argument("--workers", type=int, help="processes (default: one per core)")
+    p.add_argument("--keep-failed", action="store_true", help="do not redo trials a previous run left failed")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser("label", help="relabel markers from the skeleton's prediction (swaps undone, lost labels back)")
     p.add_argument("markers", help="marker file (.trc, .c3d); its first frame's labels are trusted")

@@ -1,0 +1,138 @@
+"""Sessions of trials: manifest, parallel solve identical to single runs, resume, lock, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from casmocap.batch import BatchError, read_manifest, run_batch, session_from_glob
+from casmocap.cli import main
+from casmocap.errors import FileFormatError
+
+
+def _session(tmp_path, data_dir, end=3.5):
+    base = data_dir / "nimble-arnold2013-synthetic"
+    text = f"""[defaults]
+end = {end}
+[[trial]]
+markers = "{base / 'subject01' / 'trials' / 'walk2' / 'markers.trc'}"
+model = "{base / 'subject01' / 'subject01.osim'}"
+name = "s01"
+[[trial]]
+markers = "{base / 'subject02' / 'trials' / 'walk2' / 'markers.trc'}"
+model = "{base / 'subject02' / 'subject02.osim'}"
+name = "s02"
+[[trial]]
+setup = "{data_dir / 'osim-gait2392-walk' / 'subject01_Setup_IK.xml'}"
+name = "gait2392"
+end = 0.7
+"""
+    path = tmp_path / "session.toml"
+    path.write_text(text)
+    return path
+
+
+def _records_without_times(path):
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    drop = {i for i, h in enumerate(header) if h in ("wall_ms",)}
+    return [[v for i, v in enumerate(line.split(",")) if i not in drop] for line in lines]
+
+
+def test_batch_equals_single_runs_and_resumes(tmp_path, data_dir):
+    """Three trials on 2 workers: every .mot is byte for byte the one `casmocap ik` writes (the
+    records too, but for their times); the manifest has the inputs' hashes and statuses; a rerun
+    redoes nothing, a changed setting redoes that trial only, a trial left 'running' by a killed
+    run is redone."""
+    session = _session(tmp_path, data_dir)
+    out = tmp_path / "out"
+    assert main(["batch", str(session), "-o", str(out), "--workers", "2", "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    entries = {e["name"]: e for e in manifest["trials"]}
+    assert {e["status"] for e in entries.values()} == {"done"}
+    assert entries["s01"]["inputs"]["markers"]["sha256"] and entries["s01"]["versions"]["casmocap"]
+    for trial in read_manifest(session):
+        single = tmp_path / f"single_{trial.name}.mot"
+        args = ["ik", "-o", str(single), "--quiet"]
+        s = trial.settings
+        args += [s["markers"]] if "markers" in s else []
+        args += ["--model", s["model"]] if "model" in s else []
+        args += ["--setup", s["setup"]] if "setup" in s else []
+        args += ["--end", str(s["end"])]
+        assert main(args) == 0
+        assert (out / f"{trial.name}.mot").read_bytes() == single.read_bytes()
+        assert _records_without_times(out / f"{trial.name}.frames.csv") == _records_without_times(
+            single.with_name(single.stem + ".frames.csv"))
+    result = run_batch(read_manifest(session), out, workers=2)
+    assert result.solved == () and set(result.skipped) == {"s01", "s02", "gait2392"}
+    text = session.read_text().replace('name = "s02"', 'name = "s02"\nend = 3.45')
+    session.write_text(text)
+    result = run_batch(read_manifest(session), out, workers=2)
+    assert result.solved == ("s02",)
+    manifest = json.loads((out / "manifest.json").read_text())
+    for e in manifest["trials"]:
+        if e["name"] == "s01":
+            e["status"] = "running"  # as a run killed while solving it leaves it
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    (out / "s01.mot").unlink()
+    result = run_batch(read_manifest(session), out, workers=1)
+    assert result.solved == ("s01",) and (out / "s01.mot").is_file()
+
+
+def test_batch_failures_do_not_stop_the_others(tmp_path, data_dir, capsys):
+    base = data_dir / "nimble-arnold2013-synthetic"
+    session = tmp_path / "s.toml"
+    session.write_text(f"""[[trial]]
+markers = "{data_dir / 'osim-gait2354-walk' / 'subject01_walk1.trc'}"
+model = "{base / 'subject01' / 'subject01.osim'}"
+name = "mismatch"
+[[trial]]
+markers = "{base / 'subject01' / 'trials' / 'walk2' / 'markers.trc'}"
+model = "{base / 'subject01' / 'subject01.osim'}"
+end = 3.45
+""")
+    assert main(["batch", str(session), "-o", str(tmp_path / "out"), "--workers", "2"]) == 1
+    out = capsys.readouterr().out
+    assert "failed: mismatch: MarkerError" in out and "1 solved" in out
+    entries = {e["name"]: e for e in json.loads((tmp_path / "out" / "manifest.json").read_text())["trials"]}
+    assert entries["mismatch"]["status"] == "failed" and entries["mismatch"]["error"]["type"] == "MarkerError"
+    assert entries["markers"]["status"] == "done"
+
+
+def test_batch_lock(tmp_path, data_dir):
+    session = _session(tmp_path, data_dir, end=3.40)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".casmocap-batch.lock").write_text(f"{os.getpid()}\n")  # a live process holds it
+    with pytest.raises(BatchError, match="another batch"):
+        run_batch(read_manifest(session), out, workers=1)
+    (out / ".casmocap-batch.lock").write_text("999999999\n")  # no such process
+    said = []
+    result = run_batch(read_manifest(session), out, workers=1, progress=said.append)
+    assert result.ok and any("taking over" in s for s in said)
+    assert not (out / ".casmocap-batch.lock").exists()
+
+
+@pytest.mark.parametrize("text, error, message", [
+    ('[[trial]]\nmarkers = "nope.trc"\nmodel = "human"\n', BatchError, "trial 1: markers 'nope.trc' does not exist"),
+    ('[[trial]]\nmarkers = "a.trc"\nmodel = "human"\n[[trial]]\nmarkers = "a.trc"\nmodel = "human"\n', BatchError,
+     "trials 1 and 2 both write 'a'"),
+    ('[[trial]\nmarkers = "a.trc"\n', FileFormatError, "line 1"),
+    ('[[trial]]\nmarker = "a.trc"\n', BatchError, "unknown keys"),
+    ('[[trial]]\nmarkers = "a.trc"\nmodel = "human"\nend = "late"\n', BatchError, "'end' must be float"),
+    ('[[trial]]\nmarkers = "a.trc"\n', BatchError, "give a 'model'"),
+])
+def test_bad_manifests(tmp_path, text, error, message):
+    (tmp_path / "a.trc").write_text("x")
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    with pytest.raises(error, match=message):
+        read_manifest(path)
+
+
+def test_glob_session(tmp_path, data_dir):
+    """Two subjects' files both named markers.trc get names from their folders."""
+    trials = session_from_glob(str(data_dir / "nimble-arnold2013-synthetic" / "**" / "markers.trc"), "human")
+    assert sorted(t.name for t in trials) == ["subject01_trials_walk2_markers", "subject02_trials_walk2_markers"]

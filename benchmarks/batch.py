@@ -1,0 +1,81 @@
+"""A session of shared trials through `casmocap batch`: 1 and 2 workers, against single runs.
+
+Usage::
+
+    python benchmarks/batch.py [--data ../shared/data] [--repeat 3]
+
+The session: the Arnold2013 subjects' walks on their own and on the generic model, OpenSim's
+Gait2392 IK setup and its gait10dof walk (each trial repeated under another name: 12 trials). Printed: the
+batch's wall time with 1 and 2 workers (fresh output folders, in one run), the sum of the same
+trials run one by one as `casmocap ik` commands, and whether every output equals the single
+run's (the .mot byte for byte).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from casmocap.batch import read_manifest, run_batch  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    parser.add_argument("--repeat", type=int, default=2)
+    args = parser.parse_args()
+    d = args.data
+    arnold = d / "nimble-arnold2013-synthetic"
+    base = [
+        ("s01", f'markers = "{arnold}/subject01/trials/walk2/markers.trc"\nmodel = "{arnold}/subject01/subject01.osim"'),
+        ("s02", f'markers = "{arnold}/subject02/trials/walk2/markers.trc"\nmodel = "{arnold}/subject02/subject02.osim"'),
+        ("gait2392", f'setup = "{d}/osim-gait2392-walk/subject01_Setup_IK.xml"'),
+        ("gait10dof", f'markers = "{d}/osim-gait10dof-walk/subject01_walk.trc"\n'
+                      f'model = "{d}/osim-gait10dof-walk/subject01.osim"'),
+        ("s02_generic", f'markers = "{arnold}/subject02/trials/walk2/markers.trc"\nmodel = "{arnold}/unscaled_generic.osim"'),
+        ("s01_generic", f'markers = "{arnold}/subject01/trials/walk2/markers.trc"\nmodel = "{arnold}/unscaled_generic.osim"'),
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        text = "".join(f'[[trial]]\nname = "{name}_{k}"\n{body}\n' for k in range(args.repeat) for name, body in base)
+        session = work / "session.toml"
+        session.write_text(text)
+        trials = read_manifest(session)
+        walls = {}
+        for workers in (1, 2):
+            t = time.perf_counter()
+            result = run_batch(trials, work / f"out{workers}", workers=workers)
+            walls[workers] = time.perf_counter() - t
+            assert result.ok, result.failed
+        t = time.perf_counter()
+        same = True
+        for trial in trials:
+            s = trial.settings
+            out = work / "single" / f"{trial.name}.mot"
+            out.parent.mkdir(exist_ok=True)
+            cmd = [sys.executable, "-m", "casmocap.cli", "ik", "-o", str(out), "--quiet"]
+            cmd += [s["markers"]] if "markers" in s else []
+            cmd += ["--model", s["model"]] if "model" in s else []
+            cmd += ["--setup", s["setup"]] if "setup" in s else []
+            subprocess.run(cmd, check=True)
+            same &= out.read_bytes() == (work / "out2" / f"{trial.name}.mot").read_bytes()
+        single = time.perf_counter() - t
+    print(f"### `casmocap batch`: {len(trials)} trials\n")
+    print("| run | wall [s] | speed-up against 1 worker | against the single commands |")
+    print("|---|---|---|---|")
+    print(f"| {len(trials)} single `casmocap ik` commands, one after the other | {single:.1f} | | 1.00x |")
+    for w in (1, 2):
+        print(f"| batch, {w} worker{'s' if w > 1 else ''} | {walls[w]:.1f} | {walls[1] / walls[w]:.2f}x | {single / walls[w]:.2f}x |")
+    print(f"\nevery .mot equal to the single run's: {same}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -18,7 +18,8 @@ Trial keys: ``name``, ``markers``, ``model``, ``setup``, ``hierarchy``, ``start`
 ``proxies``, ``self_collision``. Shortcuts: a folder of OpenSim IK setups (``*Setup_IK*.xml``) or a
 glob of marker files with one model.
 
-:func:`run_batch` solves every trial in a local process pool exactly as ``casmocap ik`` would
+:func:`run_batch` solves every trial in a local process pool (or, given a ``dask.distributed``
+client, on its cluster: ``casmocap batch --scheduler tcp://HOST:PORT``) exactly as ``casmocap ik`` would
 (:func:`casmocap.session.run_ik`: the same files for the same inputs) and writes
 ``OUT/manifest.json`` atomically after every trial: per trial its inputs with their sha256, the
 effective settings and their hash, the versions of casmocap and its dependencies, its status
@@ -275,16 +276,36 @@ class BatchResult:
         return not self.failed
 
 
+def connect(scheduler: str, timeout_s: float = 10.0) -> Any:
+    """A Dask distributed client of the scheduler at ``scheduler`` (``tcp://HOST:PORT``).
+
+    Raises:
+        BatchError: dask.distributed is not installed (``pip install -e ".[dask]"``), or the
+            scheduler does not answer within ``timeout_s``.
+    """
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise BatchError("--scheduler needs Dask: pip install -e \".[dask]\" (dask[distributed])") from None
+    try:
+        return Client(scheduler, timeout=f"{timeout_s}s")
+    except (OSError, TimeoutError) as exc:
+        raise BatchError(f"the Dask scheduler at {scheduler} does not answer ({exc}): is it running?") from None
+
+
 def run_batch(
     trials: Sequence[Trial], output: str | Path, *, workers: int | None = None, retry_failed: bool = True,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[str], None] | None = None, client: Any = None,
 ) -> BatchResult:
-    """Solve a session's trials in a local process pool (see the module docstring).
+    """Solve a session's trials in a local process pool, or on a Dask cluster (see the module
+    docstring).
 
     Args:
-        workers: processes (default: one per core).
+        workers: processes of the local pool (default: one per core).
         retry_failed: redo trials a previous run left ``failed`` (else they are kept as failed).
         progress: called with a line per event (None: silent).
+        client: a ``dask.distributed.Client``: the trials go to its cluster (whose workers must
+            import this casmocap and read the session's files) instead of a local pool.
 
     Raises:
         BatchError: the output folder cannot be created or written, or another run holds it.
@@ -335,6 +356,39 @@ def run_batch(
         solved: list[str] = []
         failed: list[str] = []
         pending = list(todo)
+
+        def finish(t: Trial, figures: dict[str, Any] | None, exc: BaseException | None) -> None:
+            if exc is not None:  # a failed trial never stops the others
+                entries[t.name].update(status="failed", error={"type": type(exc).__name__, "message": str(exc)})
+                failed.append(t.name)
+                say(f"{t.name}: failed: {type(exc).__name__}: {exc}")
+            else:
+                assert figures is not None
+                entries[t.name].update(status="done", **figures)
+                entries[t.name].pop("error", None)
+                solved.append(t.name)
+                say(f"{t.name}: done in {figures['wall_s']:.1f} s, {figures['frames']} frames, "
+                    f"{figures['success_rate']:.1%} solved, {figures['frames_flagged']} flagged")
+            save()
+
+        if client is not None:  # a Dask cluster: the same solve, its scheduler's workers
+            from dask.distributed import as_completed
+
+            futures = {}
+            for t in pending:
+                entries[t.name]["status"] = "running"
+                futures[client.submit(_solve, t.settings, str(out / f"{t.name}.mot"), pure=False, key=f"casmocap-{t.name}-"
+                                      f"{os.getpid()}-{time.time_ns()}")] = t
+            save()
+            for fut in as_completed(list(futures)):
+                t = futures[fut]
+                try:
+                    figures = fut.result()
+                except Exception as exc:  # the trial's error, or the cluster's (a worker killed)
+                    finish(t, None, exc)
+                else:
+                    finish(t, figures, None)
+            pending = []
         one_by_one = False  # after a worker died: each trial in its own pool, to find the one that kills it
         context = multiprocessing.get_context("spawn")
         while pending:
@@ -360,17 +414,10 @@ def run_batch(
                             pending.append(t)
                         save()
                         continue
-                    except Exception as exc:  # a failed trial never stops the others
-                        entries[t.name].update(status="failed", error={"type": type(exc).__name__, "message": str(exc)})
-                        failed.append(t.name)
-                        say(f"{t.name}: failed: {type(exc).__name__}: {exc}")
+                    except Exception as exc:
+                        finish(t, None, exc)
                     else:
-                        entries[t.name].update(status="done", **figures)
-                        entries[t.name].pop("error", None)
-                        solved.append(t.name)
-                        say(f"{t.name}: done in {figures['wall_s']:.1f} s, {figures['frames']} frames, "
-                            f"{figures['success_rate']:.1%} solved, {figures['frames_flagged']} flagged")
-                    save()
+                        finish(t, figures, None)
             if pending and not one_by_one:
                 one_by_one = True
                 say(f"a worker process died: the {len(pending)} unfinished trials are solved one by one")

@@ -416,8 +416,17 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         raise CasmocapError("give a session manifest (SESSION.toml), a folder of IK setups, or --glob PATTERN --model M")
     if args.workers is not None and args.workers < 1:
         raise CasmocapError(f"--workers {args.workers}: give a number of processes >= 1")
-    result = run_batch(trials, args.output, workers=args.workers, retry_failed=not args.keep_failed,
-                       progress=None if args.quiet else print)
+    client = None
+    if args.scheduler:
+        from casmocap.batch import connect
+
+        client = connect(args.scheduler)
+    try:
+        result = run_batch(trials, args.output, workers=args.workers, retry_failed=not args.keep_failed,
+                           progress=None if args.quiet else print, client=client)
+    finally:
+        if client is not None:
+            client.close()
     if not args.quiet:
         print(f"{len(result.solved)} solved, {len(result.skipped)} up to date, {len(result.failed)} failed "
               f"({len(trials)} trials); manifest: {Path(args.output) / 'manifest.json'}")
@@ -650,6 +659,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output folder (OUT/<trial>.mot, .frames.csv, manifest.json)")
     p.add_argument("--workers", type=int, help="processes (default: one per core)")
     p.add_argument("--keep-failed", action="store_true", help="do not redo trials a previous run left failed")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="a Dask distributed scheduler to run the trials on (pip install -e \".[dask]\")")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_batch)
 

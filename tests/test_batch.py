@@ -136,3 +136,72 @@ def test_glob_session(tmp_path, data_dir):
     """Two subjects' files both named markers.trc get names from their folders."""
     trials = session_from_glob(str(data_dir / "nimble-arnold2013-synthetic" / "**" / "markers.trc"), "human")
     assert sorted(t.name for t in trials) == ["subject01_trials_walk2_markers", "subject02_trials_walk2_markers"]
+
+
+def _small_session(tmp_path, data_dir):
+    base = data_dir / "nimble-arnold2013-synthetic"
+    path = tmp_path / "small.toml"
+    path.write_text(f"""[defaults]
+end = 3.45
+[[trial]]
+markers = "{base / 'subject01' / 'trials' / 'walk2' / 'markers.trc'}"
+model = "{base / 'subject01' / 'subject01.osim'}"
+name = "a"
+[[trial]]
+markers = "{base / 'subject02' / 'trials' / 'walk2' / 'markers.trc'}"
+model = "{base / 'subject02' / 'subject02.osim'}"
+name = "b"
+""")
+    return path
+
+
+def test_batch_on_a_local_dask_cluster_equals_the_pool(tmp_path, data_dir):
+    distributed = pytest.importorskip("distributed")
+    session = _small_session(tmp_path, data_dir)
+    local = run_batch(read_manifest(session), tmp_path / "pool", workers=2)
+    assert local.ok
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        result = run_batch(read_manifest(session), tmp_path / "dask", client=client)
+    assert result.ok and set(result.solved) == {"a", "b"}
+    for name in ("a", "b"):
+        assert (tmp_path / "dask" / f"{name}.mot").read_bytes() == (tmp_path / "pool" / f"{name}.mot").read_bytes()
+
+
+def test_batch_through_scheduler_and_worker_processes(tmp_path, data_dir):
+    """`dask scheduler` and `dask worker` started as processes on 127.0.0.1, and `casmocap batch
+    --scheduler tcp://127.0.0.1:PORT`; a scheduler that does not answer is an error in seconds."""
+    import socket
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    pytest.importorskip("distributed")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dask = str(Path(sys.executable).with_name("dask"))
+    address = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--dashboard-address", ":0"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        time.sleep(2.0)
+        procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
+                                       "--dashboard-address", ":0"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        time.sleep(3.0)
+        session = _small_session(tmp_path, data_dir)
+        assert main(["batch", str(session), "-o", str(tmp_path / "out"), "--scheduler", address, "--quiet"]) == 0
+        entries = json.loads((tmp_path / "out" / "manifest.json").read_text())["trials"]
+        assert {e["status"] for e in entries} == {"done"}
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=20)
+    t = time.perf_counter()
+    with pytest.raises(BatchError, match="does not answer"):
+        from casmocap.batch import connect
+
+        connect(f"tcp://127.0.0.1:{port}", timeout_s=2.0)
+    assert time.perf_counter() - t < 15.0

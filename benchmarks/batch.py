@@ -7,8 +7,9 @@ Usage::
 The session: the Arnold2013 subjects' walks on their own and on the generic model, OpenSim's
 Gait2392 IK setup and its gait10dof walk (each trial repeated under another name: 12 trials). Printed: the
 batch's wall time with 1 and 2 workers (fresh output folders, in one run), the sum of the same
-trials run one by one as `casmocap ik` commands, and whether every output equals the single
-run's (the .mot byte for byte).
+trials run one by one as `casmocap ik` commands, the batch on a local Dask cluster (2 worker
+processes, started before the clock), and whether every output equals the single run's (the .mot
+byte for byte).
 """
 
 from __future__ import annotations
@@ -54,6 +55,15 @@ def main() -> int:
             result = run_batch(trials, work / f"out{workers}", workers=workers)
             walls[workers] = time.perf_counter() - t
             assert result.ok, result.failed
+        from distributed import Client, LocalCluster
+
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+                Client(cluster) as client:
+            client.run(lambda: None)  # the workers up before the clock starts, as a pool's are not
+            t = time.perf_counter()
+            result = run_batch(trials, work / "outdask", client=client)
+            walls["dask"] = time.perf_counter() - t
+            assert result.ok, result.failed
         t = time.perf_counter()
         same = True
         for trial in trials:
@@ -65,7 +75,8 @@ def main() -> int:
             cmd += ["--model", s["model"]] if "model" in s else []
             cmd += ["--setup", s["setup"]] if "setup" in s else []
             subprocess.run(cmd, check=True)
-            same &= out.read_bytes() == (work / "out2" / f"{trial.name}.mot").read_bytes()
+            same &= out.read_bytes() == (work / "out2" / f"{trial.name}.mot").read_bytes() \
+                == (work / "outdask" / f"{trial.name}.mot").read_bytes()
         single = time.perf_counter() - t
     print(f"### `casmocap batch`: {len(trials)} trials\n")
     print("| run | wall [s] | speed-up against 1 worker | against the single commands |")
@@ -73,7 +84,9 @@ def main() -> int:
     print(f"| {len(trials)} single `casmocap ik` commands, one after the other | {single:.1f} | | 1.00x |")
     for w in (1, 2):
         print(f"| batch, {w} worker{'s' if w > 1 else ''} | {walls[w]:.1f} | {walls[1] / walls[w]:.2f}x | {single / walls[w]:.2f}x |")
-    print(f"\nevery .mot equal to the single run's: {same}")
+    print(f"| batch on a local Dask cluster, 2 worker processes | {walls['dask']:.1f} | {walls[1] / walls['dask']:.2f}x "
+          f"| {single / walls['dask']:.2f}x |")
+    print(f"\nevery .mot (pool and Dask) equal to the single run's: {same}")
     return 0
 
 

@@ -19,6 +19,7 @@ from casmocap.errors import (
 )
 
 if TYPE_CHECKING:  # the names, for type checkers and editors; imported on first use
+    from casmocap.batch import run_batch
     from casmocap.hierarchy import (
         HardConstraints,
         Hierarchy,
@@ -53,6 +54,7 @@ if TYPE_CHECKING:  # the names, for type checkers and editors; imported on first
 #: public name -> the module that defines it (imported on first use: ``import casmocap``
 #: stays cheap for tools that need only a part, e.g. the isolated C3D parser's child process)
 _LAZY = {
+    "run_batch": "casmocap.batch",
     "HardConstraints": "casmocap.hierarchy",
     "Hierarchy": "casmocap.hierarchy",
     "Inequality": "casmocap.hierarchy",
@@ -146,5 +148,6 @@ __all__ = [
     "load_hierarchy",
     "load_model",
     "reconstruct",
+    "run_batch",
     "single_level",
 ]

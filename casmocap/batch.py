@@ -294,13 +294,14 @@ def connect(scheduler: str, timeout_s: float = 10.0) -> Any:
 
 
 def run_batch(
-    trials: Sequence[Trial], output: str | Path, *, workers: int | None = None, retry_failed: bool = True,
+    trials: Sequence[Trial] | str | Path, output: str | Path, *, workers: int | None = None, retry_failed: bool = True,
     progress: Callable[[str], None] | None = None, client: Any = None,
 ) -> BatchResult:
     """Solve a session's trials in a local process pool, or on a Dask cluster (see the module
     docstring).
 
     Args:
+        trials: the trials, or a session manifest (TOML) or a folder of OpenSim IK setups.
         workers: processes of the local pool (default: one per core).
         retry_failed: redo trials a previous run left ``failed`` (else they are kept as failed).
         progress: called with a line per event (None: silent).
@@ -312,6 +313,8 @@ def run_batch(
     """
     from casmocap.io.atomic import write_text_atomic
 
+    if isinstance(trials, (str, Path)):
+        trials = session_from_folder(trials) if Path(trials).is_dir() else read_manifest(trials)
     say = progress or (lambda _line: None)
     out = Path(output)
     try:

@@ -158,7 +158,9 @@ name = "b"
 def test_batch_on_a_local_dask_cluster_equals_the_pool(tmp_path, data_dir):
     distributed = pytest.importorskip("distributed")
     session = _small_session(tmp_path, data_dir)
-    local = run_batch(read_manifest(session), tmp_path / "pool", workers=2)
+    import casmocap
+
+    local = casmocap.run_batch(session, tmp_path / "pool", workers=2)  # a manifest path, through the top-level name
     assert local.ok
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:

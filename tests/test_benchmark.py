@@ -266,3 +266,16 @@ def test_contact_scenarios_rank_the_methods_by_penetration(registry, tmp_path):
     assert float(floor["max_penetration_mm"]) > float(_row(rows, "contact-floor-mesh", "casmocap-gn-levels")["max_penetration_mm"])
     frames = _read_csv(tmp_path / "floor" / "frames.csv")
     assert frames and all(f["penetration_mm"] != "" for f in frames)
+
+
+def test_compare_finds_its_problems_from_any_folder(tmp_path, monkeypatch, capsys):
+    """`casmocap compare` run outside the repository root finds the repository's problems and
+    solvers (a source checkout), and says where it looked when there are none."""
+    from casmocap.benchmark.cli import compare_main
+
+    monkeypatch.chdir(tmp_path)
+    assert compare_main(["--list"]) == 0
+    out = capsys.readouterr().out
+    assert "problems:" in out and "solvers:" in out
+    assert compare_main(["--list", "--problems", str(tmp_path / "none")]) != 0
+    assert "none" in capsys.readouterr().err

@@ -11,11 +11,29 @@ from casmocap.benchmark.report import write_results
 from casmocap.benchmark.runner import load_entrants, load_problems, select
 
 
+def _folder(given: str | None, name: str) -> str:
+    """The folder of problems or solvers: as given, else ``./name``, else the repository's (the
+    folder beside the installed ``casmocap`` package, in a source checkout)."""
+    from pathlib import Path
+
+    if given is not None:
+        return given
+    here = Path(name)
+    if here.is_dir():
+        return str(here)
+    repository = Path(__file__).resolve().parents[2] / name
+    if repository.is_dir():
+        return str(repository)
+    raise FileNotFoundError(f"no '{name}' folder here ({Path.cwd()}) nor in a casmocap source checkout "
+                            f"({repository}): they come with the repository; give --{name} FOLDER")
+
+
 def compare_main(argv: Sequence[str] | None = None) -> int:
     """``casmocap compare``: run problems x solvers from their folders and write the tables."""
     parser = argparse.ArgumentParser(prog="casmocap compare", description=compare_main.__doc__)
-    parser.add_argument("--problems", default="problems", help="folder of problem modules")
-    parser.add_argument("--solvers", default="solvers", help="folder of entrant modules")
+    parser.add_argument("--problems", help="folder of problem modules (default: ./problems, else the "
+                        "repository's beside the casmocap package)")
+    parser.add_argument("--solvers", help="folder of entrant modules (default: ./solvers, else the repository's)")
     parser.add_argument("-o", "--output", default="results", help="output folder")
     parser.add_argument(
         "-p", "--problem", action="append", help="problem name or glob (repeatable)"
@@ -30,8 +48,8 @@ def compare_main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
-        problems = select(load_problems(args.problems), args.problem, "problem")
-        entrants = select(load_entrants(args.solvers), args.solver, "solver")
+        problems = select(load_problems(_folder(args.problems, "problems")), args.problem, "problem")
+        entrants = select(load_entrants(_folder(args.solvers, "solvers")), args.solver, "solver")
     except (FileNotFoundError, ImportError, KeyError, ValueError) as exc:
         print(f"casmocap compare: {exc}", file=sys.stderr)
         return 2

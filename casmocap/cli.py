@@ -421,9 +421,25 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         from casmocap.batch import connect
 
         client = connect(args.scheduler)
+    finished = [0]
+
+    def report(line: str) -> None:
+        """Plain lines, and on a terminal a bar over the trials below them."""
+        if any(word in line for word in (": done in", ": failed:", ": up to date")):
+            finished[0] += 1
+        if sys.stdout.isatty():
+            width = 30
+            filled = width * finished[0] // max(len(trials), 1)
+            print(f"\r\033[K{line}\n[{'#' * filled}{'.' * (width - filled)}] {finished[0]}/{len(trials)} trials",
+                  end="", flush=True)
+        else:
+            print(line)
+
     try:
         result = run_batch(trials, args.output, workers=args.workers, retry_failed=not args.keep_failed,
-                           progress=None if args.quiet else print, client=client)
+                           progress=None if args.quiet else report, client=client)
+        if not args.quiet and sys.stdout.isatty():
+            print()
     finally:
         if client is not None:
             client.close()

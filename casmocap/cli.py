@@ -401,6 +401,44 @@ def _cmd_calibrate_cameras(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- export -----------------------------------------------------------------------------------
+def _cmd_export(args: argparse.Namespace) -> int:
+    from casmocap.fk import markers_along_motion, q_from_motion
+    from casmocap.io import read_motion, write_markers
+    from casmocap.io.bvh import write_bvh
+    from casmocap.io.records import write_rows_csv
+    from casmocap.model.loading import load_model
+
+    output = Path(args.output)
+    fmt = args.format or output.suffix.lower().lstrip(".")
+    if fmt not in ("bvh", "trc", "c3d", "csv"):
+        raise FileFormatError(output, f"unknown export format '{fmt}' (bvh, trc, c3d, csv)")
+    if not output.parent.is_dir():
+        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    model = load_model(args.model)
+    motion = read_motion(args.motion, rotational=model)
+    if motion.n_frames == 0:
+        raise FileFormatError(args.motion, "no frame to export")
+    q = q_from_motion(model, motion)
+    if fmt == "bvh":
+        step = float(np.median(np.diff(motion.times))) if motion.n_frames > 1 else 0.01
+        write_bvh(output, model, q, step, units=args.units or "m")
+    elif fmt in ("trc", "c3d"):
+        write_markers(output, markers_along_motion(model, motion))
+    else:
+        rows = []
+        for k, t in enumerate(motion.times):
+            row: dict[str, Any] = {"time": float(t)}
+            for i, n in enumerate(model.q_names):
+                rot = model.coordinate(n).is_rotational
+                row[f"{n}_{'deg' if rot else 'm'}"] = float(np.degrees(q[k, i]) if rot else q[k, i])
+            rows.append(row)
+        write_rows_csv(output, rows)
+    if not args.quiet:
+        print(f"wrote {output} ({fmt}, {motion.n_frames} frames)")
+    return 0
+
+
 # -- batch ------------------------------------------------------------------------------------
 def _cmd_batch(args: argparse.Namespace) -> int:
     from casmocap.batch import read_manifest, run_batch, session_from_folder, session_from_glob
@@ -667,6 +705,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output .trc or .c3d (and OUTPUT.points.csv); with --unlabelled a .csv")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_triangulate)
+
+    p = sub.add_parser("export", help="a solved motion as BVH, model-marker TRC/C3D or a coordinate CSV")
+    p.add_argument("motion", help=".mot/.sto of the model's coordinates (e.g. casmocap ik's output)")
+    p.add_argument("--model", required=True, help=".osim file or 'human[:HEIGHT]'")
+    p.add_argument("--format", choices=["bvh", "trc", "c3d", "csv"], help="default: from the output's suffix")
+    p.add_argument("--units", choices=["m", "cm"], help="BVH lengths (default m)")
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("batch", help="a session of trials in parallel, resumable (manifest.json in OUT)")
     p.add_argument("session", nargs="?", help="session manifest (TOML) or a folder of OpenSim IK setups")

@@ -439,6 +439,22 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- report -----------------------------------------------------------------------------------
+def _cmd_report(args: argparse.Namespace) -> int:
+    from casmocap.report import write_report
+
+    output = Path(args.output)
+    if output.suffix.lower() not in (".html", ".htm"):
+        raise FileFormatError(output, "the report is an .html file")
+    if not output.parent.is_dir():
+        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    write_report(output, args.motion, args.model, markers_path=args.markers, reference_path=args.reference,
+                 records_path=args.records)
+    if not args.quiet:
+        print(f"wrote {output}")
+    return 0
+
+
 # -- batch ------------------------------------------------------------------------------------
 def _cmd_batch(args: argparse.Namespace) -> int:
     from casmocap.batch import read_manifest, run_batch, session_from_folder, session_from_glob
@@ -714,6 +730,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("report", help="a self-contained HTML report of a solved motion (plots and summary)")
+    p.add_argument("motion", help=".mot of the solve (its .frames.csv beside it is read too)")
+    p.add_argument("--model", required=True, help=".osim file or 'human[:HEIGHT]'")
+    p.add_argument("--markers", help="the marker data, for the marker errors per frame and per marker")
+    p.add_argument("--reference", help="a reference motion (OpenSim's result, ground truth) to overlay")
+    p.add_argument("--records", help="the per-frame record (default: MOTION's .frames.csv)")
+    p.add_argument("-o", "--output", required=True, help="REPORT.html")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("batch", help="a session of trials in parallel, resumable (manifest.json in OUT)")
     p.add_argument("session", nargs="?", help="session manifest (TOML) or a folder of OpenSim IK setups")

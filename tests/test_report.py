@@ -1,0 +1,26 @@
+"""The HTML report: self-contained, with the plots and the figures of the solve."""
+
+from __future__ import annotations
+
+import re
+
+from casmocap.cli import main
+
+
+def test_report_of_a_solved_walk(tmp_path, data_dir):
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    markers = folder / "trials" / "walk2" / "markers.trc"
+    model = folder / "subject01.osim"
+    out = tmp_path / "walk.mot"
+    assert main(["ik", str(markers), "--model", str(model), "--end", "3.6", "-o", str(out), "--quiet"]) == 0
+    report = tmp_path / "walk.html"
+    assert main(["report", str(out), "--model", str(model), "--markers", str(markers),
+                 "--reference", str(folder / "coordinates.sto"), "-o", str(report), "--quiet"]) == 0
+    page = report.read_text()
+    images = re.findall(r'src="data:image/png;base64,[A-Za-z0-9+/=]+"', page)
+    assert len(images) >= 4  # errors per frame, per marker, joint angles, flags
+    assert "http://" not in page and "https://" not in page  # nothing fetched when it opens
+    assert "hip_flexion_r" in page and "solved" in page and "sha256" in page
+    rms = re.search(r"coordinate RMS against the reference, mean</th><td>([0-9.e-]+) deg", page)
+    assert rms is not None and float(rms.group(1)) < 1e-6  # the exact model: the solve is the truth
+    assert main(["report", str(out), "--model", str(model), "-o", str(tmp_path / "x.txt"), "--quiet"]) == 2

@@ -54,6 +54,7 @@ else:  # pragma: no cover
 #: keys a trial (or [defaults]) may have, and what they are
 PATH_KEYS = ("markers", "model", "setup", "hierarchy", "environment", "proxies")
 VALUE_KEYS = {"name": str, "start": float, "end": float, "units": str, "axes": str, "relabel": bool,
+              "reject_outliers": bool,
               "single_level": bool, "pelvis_feet": bool, "method": str, "self_collision": bool}
 LOCK_NAME = ".casmocap-batch.lock"
 MANIFEST_NAME = "manifest.json"

@@ -167,7 +167,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     run = IKRun(
         markers=args.markers, model=args.model, setup=args.setup, hierarchy=args.hierarchy,
         start=args.start, end=args.end, units=args.units, axes=args.axes, isolate_c3d=not args.in_process,
-        relabel=args.relabel, output=args.output,
+        relabel=args.relabel, reject_outliers=args.reject_outliers, output=args.output,
         single_level=args.single_level,
         pelvis_feet=args.pelvis_feet,
         codegen=args.codegen, method=args.method, hessian=args.hessian, jobs=args.jobs, environment=args.environment,
@@ -604,6 +604,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "Y-up model (see casmocap.io.axes)")
     p.add_argument("--in-process", action="store_true",
                    help="parse a C3D in this process (by default: a child process with memory and time limits)")
+    p.add_argument("--reject-outliers", action="store_true",
+                   help="solve a frame again without the markers far off the model while the others fit "
+                        "(flag outliers_rejected:<markers>)")
     p.add_argument("--relabel", action="store_true",
                    help="relabel the markers frame by frame from the skeleton's prediction (undoes swaps; the first "
                         "frame's labels are trusted)")

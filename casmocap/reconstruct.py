@@ -198,8 +198,12 @@ class TrialReconstructor:
         gauss_newton: GaussNewtonSettings | None = None,
         environment: Environment | None = None,
         check_plausibility: bool = True,
+        reject_outliers: bool = False,
     ):
         self.model = model
+        #: solve a frame again without the markers flagged outlier:<marker> (flag
+        #: outliers_rejected:<markers>); not with an environment (its contacts are re-taken per solve)
+        self.reject_outliers = reject_outliers
         #: refuse marker data in the wrong unit and flag data whose up axis is not the model's
         #: (:mod:`casmocap.plausibility`) before solving
         self.check_plausibility = check_plausibility
@@ -480,6 +484,24 @@ class TrialReconstructor:
             result, frame = self._solve_settled(frame, q_start, deadline)
         elif result is None:
             result = self._solve(frame, q_start, deadline)
+        if self.reject_outliers and self.contacts is None:
+            rejected: list[str] = []
+            # the worst outlier out, the frame solved again from where it landed, while one is left
+            # (one at a time: a gross outlier drags its segment, so that its neighbours look off too)
+            for _ in range(MAX_REJECTED):
+                bad = self._outliers(result.q, positions)
+                if not bad:
+                    break
+                at = self.kin.markers(result.q)
+                worst = max(bad, key=lambda m: float(np.linalg.norm(at[self.model.marker_names.index(m)]
+                                                                     - positions[self.model.marker_names.index(m)])))
+                positions = positions.copy()
+                positions[self.model.marker_names.index(worst)] = np.nan
+                frame = FrameData(dict(zip(self.model.marker_names, positions)), dict(targets or {}), state.q_good)
+                result = self._solve(frame, result.q, deadline)
+                rejected.append(worst)
+            if rejected:
+                notes.append("outliers_rejected:" + ",".join(rejected))
         wall = (time.perf_counter() - t0) * 1e3
         if result.success or "time_budget" in result.flags:
             state.q_before = state.q_good if result.success else None
@@ -526,6 +548,18 @@ class TrialReconstructor:
         flags = result.flags if settled else (*result.flags, "contact_unsettled")
         return replace(result, iterations=iterations, flags=flags), frame
 
+    def _outliers(self, q: NDArray, measured: NDArray, model_markers: NDArray | None = None) -> list[str]:
+        """The used markers far off the model while the others fit (an outlier or a swap): a
+        residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median."""
+        at = self.kin.markers(q)[self._used_idx] if model_markers is None else model_markers
+        meas = measured[self._used_idx]
+        vis = ~np.isnan(meas[:, 0])
+        if vis.sum() < 4:
+            return []
+        e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
+        limit = max(OUTLIER_MM, OUTLIER_FACTOR * float(np.median(e_mm)))
+        return [self._used[k] for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
+
     def _record(
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,
         free: NDArray[np.bool_], notes: Sequence[str], frame: FrameData | None = None,
@@ -554,10 +588,7 @@ class TrialReconstructor:
             self._unobserved_cache = (key, names, mask)
         unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
-        if vis.sum() >= 4:  # a marker far off the model while the others fit: an outlier or a swap
-            e_mm = err[vis] * 1e3
-            limit = max(OUTLIER_MM, OUTLIER_FACTOR * float(np.median(e_mm)))
-            flags += [f"outlier:{used_names[k]}" for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
+        flags += [f"outlier:{m}" for m in self._outliers(result.q, measured, model_markers)]
         success = result.success
         loose = set(unobserved) - self._held
         if loose:
@@ -587,6 +618,8 @@ class TrialReconstructor:
 #: marker; a model that does not fit its subject raises the median with it)
 OUTLIER_MM = 40.0
 OUTLIER_FACTOR = 5.0
+#: with ``reject_outliers``, at most this many markers are taken out of one frame
+MAX_REJECTED = 3
 
 
 def _unwrap(model: Model, qs: NDArray) -> NDArray:

@@ -59,6 +59,7 @@ class IKRun:
     axes: str | None = None
     isolate_c3d: bool = True
     relabel: bool = False
+    reject_outliers: bool = False
     output: str | Path | None = None
     single_level: bool = False
     pelvis_feet: bool = False
@@ -251,7 +252,8 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     gn = GaussNewtonSettings(codegen=run.codegen)
     if run.method not in ("ipopt", "gauss-newton"):
         raise CasmocapError(f"unknown method '{run.method}': use ipopt or gauss-newton")
-    reconstructor = TrialReconstructor(model, hierarchy, st, run.method, gn, environment)  # type: ignore[arg-type]
+    reconstructor = TrialReconstructor(model, hierarchy, st, run.method, gn, environment,  # type: ignore[arg-type]
+                                       reject_outliers=run.reject_outliers)
     if run.jobs < 1:
         raise CasmocapError(f"--jobs {run.jobs}: give a number of processes >= 1")
     recon = reconstructor.run(trajectories, start=start, end=end, progress=progress and run.jobs == 1, jobs=run.jobs)

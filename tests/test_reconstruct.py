@@ -317,3 +317,24 @@ def test_relabelling_undoes_swaps_and_gives_lost_labels_back(data_dir, tmp_path)
                  "-o", str(tmp_path / "s.mot"), "--quiet"]) == 0
     rows = read_rows_csv(tmp_path / "s.frames.csv")
     assert not any("outlier" in r["flags"] for r in rows)
+
+
+def test_outliers_rejected_on_request(data_dir):
+    """With reject_outliers, the frame of a 50 cm outlier is solved again without it: its
+    posture is the truth's (the exact model), flagged outliers_rejected:RTOE."""
+    from casmocap.model.osim import load_osim
+    from casmocap.motion import MarkerTrajectories
+    from casmocap.reconstruct import TrialReconstructor
+
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    model = load_osim(folder / "subject01.osim")
+    walk = read_markers(folder / "trials" / "walk2" / "markers.trc").slice_time(None, 3.38 + 0.4)
+    pos = walk.positions.copy()
+    pos[20, walk.names.index("RTOE")] += np.array([0.5, 0.0, 0.0])
+    bad = MarkerTrajectories(walk.names, walk.times, pos, rate=walk.rate)
+    clean = np.asarray(TrialReconstructor(model).run(walk).q)
+    plain = TrialReconstructor(model).run(bad)
+    robust = TrialReconstructor(model, reject_outliers=True).run(bad)
+    assert "outliers_rejected:RTOE" in robust.records[20].flags
+    assert np.max(np.abs(np.asarray(robust.q)[20] - clean[20])) < 1e-6
+    assert np.max(np.abs(np.asarray(plain.q)[20] - clean[20])) > 1e-4  # the outlier does pull the plain solve

@@ -64,21 +64,25 @@ def main() -> int:
         ("one 50 cm outlier (RTOE, frame 100)", trial(outlier)),
         ("RTH1/RTH3 swapped on frames 60-89", swapped),
     ]
+    faults.append(("one 50 cm outlier, --reject-outliers", trial(outlier)))
     rec = TrialReconstructor(model)
-    print("| fault | outcome | frames flagged | solved, unflagged | worst error there [deg] |")
-    print("|---|---|---|---|---|")
+    robust = TrialReconstructor(model, reject_outliers=True)
+    print("| fault | outcome | frames flagged | solved, unflagged | worst error there [deg] | worst error, all solved frames [deg] |")
+    print("|---|---|---|---|---|---|")
     for label, data in faults:
         try:
-            result = rec.run(data)
+            result = (robust if "reject" in label else rec).run(data)
         except CasmocapError as exc:
-            print(f"| {label} | refused: {type(exc).__name__}: {str(exc).split(': ', 1)[-1][:90]}... | - | - | - |")
+            print(f"| {label} | refused: {type(exc).__name__}: {str(exc).split(': ', 1)[-1][:90]}... | - | - | - | - |")
             continue
         q = np.asarray(result.q)[:, rot]
         clean = np.array([r.success and not r.flags for r in result.records])
         flagged = int(sum(bool(r.flags) for r in result.records))
         err = np.degrees(np.abs(q - ref)).max(axis=1)
         worst = float(err[clean].max()) if clean.any() else float("nan")
-        print(f"| {label} | solved | {flagged} | {int(clean.sum())} | {worst:.3g} |")
+        solved = np.array([r.success for r in result.records])
+        worst_all = float(err[solved].max()) if solved.any() else float("nan")
+        print(f"| {label} | solved | {flagged} | {int(clean.sum())} | {worst:.3g} | {worst_all:.3g} |")
     relabel_section(args.data)
     return 0
 

@@ -24,3 +24,33 @@ def test_report_of_a_solved_walk(tmp_path, data_dir):
     rms = re.search(r"coordinate RMS against the reference, mean</th><td>([0-9.e-]+) deg", page)
     assert rms is not None and float(rms.group(1)) < 1e-6  # the exact model: the solve is the truth
     assert main(["report", str(out), "--model", str(model), "-o", str(tmp_path / "x.txt"), "--quiet"]) == 2
+
+
+def test_report_renders_in_a_headless_browser(tmp_path, data_dir):
+    """The page opened by a real browser (Chromium, headless, no network): its screenshot shows
+    the plots (matplotlib's blue lines and bars present well down the page)."""
+    import shutil
+    import subprocess
+
+    import numpy as np
+    import pytest
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if browser is None:
+        pytest.skip("no Chromium on this machine (.ci/run installs it: apt-get install chromium)")
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    markers = folder / "trials" / "walk2" / "markers.trc"
+    model = folder / "subject01.osim"
+    assert main(["ik", str(markers), "--model", str(model), "--end", "3.5", "-o", str(tmp_path / "w.mot"), "--quiet"]) == 0
+    assert main(["report", str(tmp_path / "w.mot"), "--model", str(model), "--markers", str(markers),
+                 "-o", str(tmp_path / "w.html"), "--quiet"]) == 0
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1200,3000",
+                    f"--screenshot={shot}", (tmp_path / "w.html").as_uri()], capture_output=True, timeout=120, check=False)
+    assert shot.is_file()
+    import matplotlib.image
+
+    pixels = matplotlib.image.imread(shot)[..., :3]
+    blue = (np.abs(pixels - np.array([0.12, 0.47, 0.71])) < 0.08).all(axis=2)  # matplotlib's first colour
+    rows = np.flatnonzero(blue.any(axis=1))
+    assert rows.size > 200 and rows.max() > 1500  # the plots are drawn, down the page

@@ -66,7 +66,7 @@ def test_hip_centre_recovered_from_exact_markers(method):
     # the same point in both clusters' frames
     p = segment_poses(traj, PELVIS)
     c = segment_poses(traj, THIGH)
-    assert np.max(np.linalg.norm(p.to_lab(centre.in_parent) - c.to_lab(centre.in_child), axis=1)) < 1e-9
+    assert np.max(np.linalg.norm(p.to_world(centre.in_parent) - c.to_world(centre.in_child), axis=1)) < 1e-9
 
 
 @pytest.mark.parametrize("method", ["score", "sphere"])
@@ -154,3 +154,20 @@ def test_arnold_walk_hip_centres_equal_the_data_joint_centres(data_dir):
         for method in ("score", "sphere"):
             centre = functional_centre(walk, ["RASI", "LASI", "RPSI", "LPSI"], thigh, method=method)
             assert np.nanmax(np.linalg.norm(centre.lab - truth, axis=1)) < 1e-6
+
+
+def test_knee_axis_with_frames_where_a_cluster_is_hidden():
+    """The axis from the frames that see both clusters, when some frames do not."""
+    model = leg_model()
+    motion = _motion(model, n=120)
+    traj = markers_from_motion(model, motion)
+    pos = traj.positions.copy()
+    pos[30:50, traj.names.index("TIB1")] = np.nan  # the shank cluster unseen on 20 frames
+    gappy = type(traj)(traj.names, traj.times, pos, rate=traj.rate)
+    _, knees, axes = _joint_centres(model, motion)
+    ax = functional_axis(gappy, THIGH, SHANK, joint="knee")
+    assert ax.frames == 100
+    seen = np.isfinite(ax.lab_point).all(axis=1)
+    d = knees[seen] - ax.lab_point[seen]
+    off_axis = d - np.sum(d * ax.lab_direction[seen], axis=1)[:, None] * ax.lab_direction[seen]
+    assert np.max(np.linalg.norm(off_axis, axis=1)) < 1e-9

@@ -30,7 +30,7 @@ slide along it) is refused with the direction that is missing, not returned.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +40,7 @@ from casmocap.errors import MarkerError, ModelError, SolverError
 from casmocap.model.elements import Joint, Marker
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
-from casmocap.rigid import RigidBody
+from casmocap.rigid import RigidBody, RigidPoses
 
 #: smallest ratio of the system's smallest to largest singular value for a determined centre
 #: (SCoRE, sphere) or axis (SARA, the second smallest). The largest singular value is about
@@ -66,36 +66,17 @@ class FunctionalJointError(SolverError):
 
 
 @dataclass(frozen=True)
-class SegmentPoses:
-    """Poses of a marker cluster's frame over a trial.
+class SegmentPoses(RigidPoses):
+    """Poses of a marker cluster's frame over a trial (:class:`casmocap.rigid.RigidPoses`, with
+    the frame's origin at the cluster's centroid), and the cluster.
 
     Attributes:
         markers: the cluster's markers.
         shape: (n_markers, 3) their local coordinates [m] (origin at their centroid).
-        rotations: (n_frames, 3, 3) local-to-lab rotations, NaN where fewer than 3 markers seen.
-        translations: (n_frames, 3) lab positions of the local origin [m].
-        rms_mm: (n_frames,) RMS distance of the seen markers from the fitted shape [mm]: the
-            cluster's deformation (soft tissue, noise, a mislabelled marker).
     """
 
-    markers: tuple[str, ...]
-    shape: NDArray[np.float64]
-    rotations: NDArray[np.float64]
-    translations: NDArray[np.float64]
-    rms_mm: NDArray[np.float64]
-
-    @property
-    def valid(self) -> NDArray[np.bool_]:
-        return np.asarray(np.isfinite(self.translations).all(axis=1))
-
-    def to_local(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(n_frames, ..., 3) lab points -> the cluster's local frame on each frame."""
-        d = points - self.translations.reshape((-1,) + (1,) * (points.ndim - 2) + (3,))
-        return np.einsum("kji,k...j->k...i", self.rotations, d)
-
-    def to_lab(self, local: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(3,) local point -> (n_frames, 3) its lab positions."""
-        return np.einsum("kij,j->ki", self.rotations, local) + self.translations
+    markers: tuple[str, ...] = ()
+    shape: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 def segment_poses(trajectories: MarkerTrajectories, markers: Sequence[str], *, iterations: int = 3) -> SegmentPoses:
@@ -110,7 +91,8 @@ def segment_poses(trajectories: MarkerTrajectories, markers: Sequence[str], *, i
     poses = body.poses(trajectories)
     shape = body.shape - body.shape.mean(axis=0)  # the cluster frame's origin at the centroid
     translations = poses.translations + np.einsum("kij,j->ki", poses.rotations, body.shape.mean(axis=0))
-    return SegmentPoses(body.markers, shape, poses.rotations, translations, poses.rms_mm)
+    return SegmentPoses(poses.rotations, translations, poses.rms_mm, poses.n_markers, poses.flags,
+                        markers=body.markers, shape=shape)
 
 
 @dataclass(frozen=True)
@@ -204,7 +186,7 @@ def score(parent: SegmentPoses, child: SegmentPoses, *, joint: str = "joint") ->
             "(e.g. a star arc for the hip), or use method 'axis' for a hinge", joint=joint)
     x = vt.T @ ((u.T @ b) / s)
     c_p, c_c = x[:3], x[3:]
-    lab_p, lab_c = parent.to_lab(c_p), child.to_lab(c_c)
+    lab_p, lab_c = parent.to_world(c_p), child.to_world(c_c)
     resid = (lab_p - lab_c)[frames]
     return JointCentre(joint, "score", c_p, c_c, 0.5 * (lab_p + lab_c), float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))) * 1e3,
                        condition, int(frames.size))
@@ -249,9 +231,9 @@ def sphere(parent: SegmentPoses, child: SegmentPoses, *, joint: str = "joint") -
 
     fit = least_squares(residual, c0, method="lm", xtol=1e-12, ftol=1e-12)
     c_p = fit.x
-    lab_centre = parent.to_lab(c_p)
+    lab_centre = parent.to_world(c_p)
     # the child point that follows the centre best (least squares over the frames)
-    c_c = np.nanmean(child.to_local(lab_centre[:, None, :])[frames, 0], axis=0)
+    c_c = np.nanmean(child.to_body(lab_centre)[frames], axis=0)
     rms = float(np.sqrt(np.mean(fit.fun**2))) * 1e3
     return JointCentre(joint, "sphere", c_p, c_c, lab_centre, rms, condition, int(frames.size))
 
@@ -282,12 +264,12 @@ def axis(parent: SegmentPoses, child: SegmentPoses, *, joint: str = "joint") -> 
     x = vt[:-1].T @ ((u[:, :-1].T @ b) / s[:-1])  # least squares across the axis
     c_p, c_c = x[:3], x[3:]
     # slide along the axis to the point nearest the clusters' midpoint (in the parent's frame)
-    mid = 0.5 * (parent.translations[frames] + child.translations[frames])
-    mid_p = np.mean(parent.to_local(mid[:, None, :])[frames, 0], axis=0)
+    mid = 0.5 * (parent.translations + child.translations)
+    mid_p = np.mean(parent.to_body(mid)[frames], axis=0)
     shift = float(d_p @ (mid_p - c_p))
     # both halves move together: R_p d_p = R_c d_c, so (c_p + t d_p, c_c + t d_c) solve equally
     c_p, c_c = c_p + shift * d_p, c_c + shift * d_c
-    lab_p, lab_c = parent.to_lab(c_p), child.to_lab(c_c)
+    lab_p, lab_c = parent.to_world(c_p), child.to_world(c_c)
     lab_d = np.einsum("kij,j->ki", parent.rotations, d_p)
     resid = (lab_p - lab_c)[frames]
     return JointAxis(joint, d_p, d_c, c_p, c_c, 0.5 * (lab_p + lab_c), lab_d,

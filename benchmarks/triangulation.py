@@ -40,9 +40,9 @@ sys.path.insert(0, str(ROOT))
 from casmocap.cameras import TriangulationSettings, triangulate  # noqa: E402
 from casmocap.cameras.bundle import adjust_points  # noqa: E402
 from casmocap.cameras.linear import linear_rig, triangulate_linear  # noqa: E402
-from casmocap.cameras.model import Camera, Rig  # noqa: E402
+from casmocap.cameras.model import Rig  # noqa: E402
 from casmocap.cameras.pipeline import refine_calibration, triangulate_trial  # noqa: E402
-from casmocap.cameras.synthetic import ring_rig  # noqa: E402
+from casmocap.cameras.synthetic import perturbed_rig, ring_rig  # noqa: E402
 from casmocap.io import read_markers  # noqa: E402
 from casmocap.model.human import human  # noqa: E402
 from casmocap.synthetic import markers_from_motion, walking  # noqa: E402
@@ -190,15 +190,7 @@ def bundle_section(data: Path) -> None:
     truth = ring_rig(8, rng=rng)
     x = rng.uniform([-0.8, 0.1, -0.8], [0.8, 1.9, 0.8], (400, 3))
     views = np.stack([c.project(x) for c in truth.cameras], axis=1) + rng.normal(0, 1.0, (400, 8, 2))
-    cams = [truth.cameras[0]]
-    for i, c in enumerate(truth.cameras[1:], start=1):
-        axis = rng.normal(size=3)
-        dr = cv2.Rodrigues(axis / np.linalg.norm(axis) * np.radians(rng.uniform(1, 3)))[0]
-        step = rng.normal(size=3)
-        centre = c.centre + (0.0 if i == 1 else 1.0) * step / np.linalg.norm(step) * rng.uniform(0.02, 0.05)
-        r = dr @ c.rotation
-        cams.append(Camera(c.name, c.size, c.matrix, c.distortion, cv2.Rodrigues(r)[0].reshape(3), -r @ centre))
-    start = Rig(tuple(cams))
+    start = perturbed_rig(truth, rng)
     guess = triangulate(start, views, settings=TriangulationSettings(robust="none")).points
     point, camera = np.nonzero(np.ones((400, 8), dtype=bool))
     t = time.perf_counter()

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from casmocap.cameras import Camera, Rig, TriangulationSettings, read_calibration, triangulate
+from casmocap.cameras import TriangulationSettings, read_calibration, triangulate
 from casmocap.cameras.boards import Board, BoardError, Detection, detect
 from casmocap.cameras.bundle import adjust_points
 from casmocap.cameras.calibrate import (
@@ -16,7 +16,7 @@ from casmocap.cameras.calibrate import (
     calibrate_intrinsics,
     calibrate_rig,
 )
-from casmocap.cameras.synthetic import ring_rig
+from casmocap.cameras.synthetic import perturbed_rig, ring_rig
 
 BOARD = "chessboard:9x6:0.025"  # OpenCV's samples: 9 x 6 inner corners, 25 mm squares
 
@@ -119,20 +119,6 @@ def test_bad_board_descriptions(text):
         Board.parse(text)
 
 
-def _perturbed(truth, rng):
-    """The rig with every camera but the first turned by 1-3 deg and all but the first two moved
-    by 2-5 cm (the second keeps its distance to the first: that distance is the scale)."""
-    cams = [truth.cameras[0]]
-    for i, c in enumerate(truth.cameras[1:], start=1):
-        axis = rng.normal(size=3)
-        dr = cv2.Rodrigues(axis / np.linalg.norm(axis) * np.radians(rng.uniform(1, 3)))[0]
-        step = rng.normal(size=3)
-        centre = c.centre + (0.0 if i == 1 else 1.0) * step / np.linalg.norm(step) * rng.uniform(0.02, 0.05)
-        r = dr @ c.rotation
-        cams.append(Camera(c.name, c.size, c.matrix, c.distortion, cv2.Rodrigues(r)[0].reshape(3), -r @ centre))
-    return Rig(tuple(cams))
-
-
 def _errors(rig, truth):
     return (np.array([np.linalg.norm(a.centre - b.centre) for a, b in zip(rig.cameras, truth.cameras)]),
             np.array([np.degrees(np.linalg.norm(cv2.Rodrigues(a.rotation @ b.rotation.T)[0]))
@@ -150,7 +136,7 @@ def test_bundle_adjustment_recovers_a_perturbed_rig(noise_px):
     truth = ring_rig(8, rng=rng)
     x = rng.uniform([-0.8, 0.1, -0.8], [0.8, 1.9, 0.8], (400, 3))
     views = np.stack([c.project(x) for c in truth.cameras], axis=1) + rng.normal(0, noise_px, (400, 8, 2))
-    start = _perturbed(truth, rng)
+    start = perturbed_rig(truth, rng)
     guess = triangulate(start, views, settings=TriangulationSettings(robust="none")).points
     point, camera = np.nonzero(np.ones((400, 8), dtype=bool))
     adj = adjust_points(start, camera, point, views[point, camera], guess)
@@ -207,7 +193,7 @@ def test_refine_command_on_correspondences(tmp_path):
 
     rng = np.random.default_rng(8)
     truth = ring_rig(6, rng=rng)
-    start = _perturbed(truth, rng)
+    start = perturbed_rig(truth, rng)
     write_calibration(tmp_path / "start.toml", start)
     x = rng.uniform([-0.8, 0.1, -0.8], [0.8, 1.9, 0.8], (300, 3))
     views = np.stack([c.project(x) for c in truth.cameras], axis=1) + rng.normal(0, 0.5, (300, 6, 2))

@@ -168,6 +168,7 @@ def test_knee_axis_with_frames_where_a_cluster_is_hidden():
     ax = functional_axis(gappy, THIGH, SHANK, joint="knee")
     assert ax.frames == 100
     seen = np.isfinite(ax.lab_point).all(axis=1)
+    assert np.min(np.abs(np.sum(ax.lab_direction[seen] * axes[seen], axis=1))) > 1 - 1e-12
     d = knees[seen] - ax.lab_point[seen]
     off_axis = d - np.sum(d * ax.lab_direction[seen], axis=1)[:, None] * ax.lab_direction[seen]
     assert np.max(np.linalg.norm(off_axis, axis=1)) < 1e-9

@@ -40,3 +40,19 @@ def ring_rig(
         k = np.array([[focal, 0, size[0] / 2 + rng.normal(0, 5)], [0, focal, size[1] / 2 + rng.normal(0, 5)], [0, 0, 1]])
         cams.append(Camera(str(i + 1), size, k, np.array(distortion), rvec, tvec))
     return Rig(tuple(cams))
+
+
+def perturbed_rig(truth: Rig, rng: np.random.Generator, degrees: tuple[float, float] = (1.0, 3.0),
+                  metres: tuple[float, float] = (0.02, 0.05)) -> Rig:
+    """``truth`` with every camera but the first turned by ``degrees`` about a random axis and all
+    but the first two moved by ``metres`` in a random direction (the second keeps its distance to
+    the first, which a bundle adjustment on correspondences holds as the scale)."""
+    cams = [truth.cameras[0]]
+    for i, c in enumerate(truth.cameras[1:], start=1):
+        axis = rng.normal(size=3)
+        turn = cv2.Rodrigues(axis / np.linalg.norm(axis) * np.radians(rng.uniform(*degrees)))[0]
+        step = rng.normal(size=3)
+        centre = c.centre + (0.0 if i == 1 else 1.0) * step / np.linalg.norm(step) * rng.uniform(*metres)
+        r = turn @ c.rotation
+        cams.append(Camera(c.name, c.size, c.matrix, c.distortion, np.asarray(cv2.Rodrigues(r)[0]).reshape(3), -r @ centre))
+    return Rig(tuple(cams), truth.source, truth.notes)

@@ -20,6 +20,17 @@ from casmocap.errors import CasmocapError, FileFormatError
 MARKER_SUFFIXES = {".trc", ".c3d"}
 
 
+def _output(path: str, suffixes: Sequence[str] | None = None, what: str = "") -> Path:
+    """An output file whose folder exists and whose suffix is one of ``suffixes``, checked
+    before any work (a typed error otherwise)."""
+    output = Path(path)
+    if suffixes is not None and output.suffix.lower() not in suffixes:
+        raise FileFormatError(output, f"the output must be {what} ({', '.join(suffixes)})")
+    if not output.parent.is_dir():
+        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    return output
+
+
 # -- info -------------------------------------------------------------------------------------
 def _model_info(path: str) -> dict[str, Any]:
     from casmocap.model.loading import load_model
@@ -256,13 +267,10 @@ def _cmd_triangulate(args: argparse.Namespace) -> int:
     from casmocap.io.axes import AxisMap
     from casmocap.io.records import write_rows_csv
 
-    output = Path(args.output)
-    if not output.parent.is_dir():
-        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    output = _output(args.output)
     if args.unlabelled:
         return _triangulate_unlabelled(args, output)
-    if output.suffix.lower() not in MARKER_SUFFIXES:
-        raise FileFormatError(output, "the output must be a .trc or .c3d marker file")
+    output = _output(args.output, sorted(MARKER_SUFFIXES), "a marker file")
     axes = AxisMap.parse(args.axes) if args.axes else None  # checked before any work
     try:
         settings = TriangulationSettings(
@@ -329,9 +337,7 @@ def _cmd_calibrate_cameras(args: argparse.Namespace) -> int:
     from casmocap.cameras.pipeline import calibrate_from_images, refine_calibration
     from casmocap.io.atomic import write_text_atomic
 
-    output = Path(args.output)
-    if not output.parent.is_dir():
-        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    output = _output(args.output)
     report_path = Path(args.report) if args.report else output.with_suffix(".report.json")
     units = args.units or "m"
     if args.wand:
@@ -409,12 +415,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from casmocap.io.records import write_rows_csv
     from casmocap.model.loading import load_model
 
-    output = Path(args.output)
+    output = _output(args.output)
     fmt = args.format or output.suffix.lower().lstrip(".")
     if fmt not in ("bvh", "trc", "c3d", "csv"):
         raise FileFormatError(output, f"unknown export format '{fmt}' (bvh, trc, c3d, csv)")
-    if not output.parent.is_dir():
-        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
     model = load_model(args.model)
     motion = read_motion(args.motion, rotational=model)
     if motion.n_frames == 0:
@@ -443,11 +447,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from casmocap.report import write_report
 
-    output = Path(args.output)
-    if output.suffix.lower() not in (".html", ".htm"):
-        raise FileFormatError(output, "the report is an .html file")
-    if not output.parent.is_dir():
-        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    output = _output(args.output, [".html", ".htm"], "an HTML page")
     write_report(output, args.motion, args.model, markers_path=args.markers, reference_path=args.reference,
                  records_path=args.records)
     if not args.quiet:
@@ -513,11 +513,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
     from casmocap.labelling import relabel
     from casmocap.model.loading import load_model
 
-    output = Path(args.output)
-    if output.suffix.lower() not in MARKER_SUFFIXES:
-        raise FileFormatError(output, "the output must be a .trc or .c3d marker file")
-    if not output.parent.is_dir():
-        raise FileFormatError(output, f"the output folder {output.parent} does not exist")
+    output = _output(args.output, sorted(MARKER_SUFFIXES), "a marker file")
     if not args.gate > 0:
         raise CasmocapError(f"--gate must be > 0 mm, got {args.gate}")
     model = load_model(args.model)

@@ -35,12 +35,6 @@ def _png(fig: Any) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _sha256(path: str | Path) -> str:
-    from casmocap.batch import sha256
-
-    return sha256(path)
-
-
 def build_report(
     motion_path: str | Path, model_path: str, *, markers_path: str | Path | None = None,
     reference_path: str | Path | None = None, records_path: str | Path | None = None,
@@ -59,7 +53,7 @@ def build_report(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from casmocap.batch import versions
+    from casmocap.batch import sha256, versions
     from casmocap.fk import markers_along_motion, q_from_motion
     from casmocap.io import read_markers, read_motion
     from casmocap.io.records import read_rows_csv
@@ -158,7 +152,7 @@ def build_report(
               ("record", records_file if records else None)]
     for label, path in inputs:
         if path is not None and Path(str(path)).is_file():
-            summary.append((f"{label}", f"{path} (sha256 {_sha256(path)[:16]}...)"))
+            summary.append((f"{label}", f"{path} (sha256 {sha256(path)[:16]}...)"))
     summary += [(k, v) for k, v in versions().items()]
     table = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in summary)
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"

@@ -165,7 +165,7 @@ def test_points_that_cannot_be_trusted_are_nan_with_a_reason():
     x = _points(rng, 4)
     px = _views(rig, x)
     px[0, 1:] = np.nan  # one camera only
-    px[1, 2:] = np.nan  # two cameras; then two gross outliers agree with each other? no: one of two is off
+    px[1, 2:] = np.nan  # two cameras, one of them 80 px off: they do not agree
     px[1, 1] += 80.0
     res = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=3.0))
     assert np.isnan(res.points[0]).all() and res.reason[0] == TOO_FEW

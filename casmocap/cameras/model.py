@@ -11,6 +11,7 @@ OpenCV's (``cv2.projectPoints``, ``cv2.undistortPoints`` with an iteration crite
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import cv2
@@ -148,7 +149,5 @@ class Rig:
 def _normalised(name: str) -> str:
     """Name compared loosely: lower case, letters and digits only, leading zeros of numbers
     dropped ("cam_01" ~ "cam01" ~ "Cam1")."""
-    import re
-
     text = "".join(ch for ch in name.lower() if ch.isalnum())
     return re.sub(r"0+(\d)", r"\1", text)

@@ -492,9 +492,7 @@ class TrialReconstructor:
                 bad = self._outliers(result.q, positions)
                 if not bad:
                     break
-                at = self.kin.markers(result.q)
-                worst = max(bad, key=lambda m: float(np.linalg.norm(at[self.model.marker_names.index(m)]
-                                                                     - positions[self.model.marker_names.index(m)])))
+                worst = bad[0]
                 positions = positions.copy()
                 positions[self.model.marker_names.index(worst)] = np.nan
                 frame = FrameData(dict(zip(self.model.marker_names, positions)), dict(targets or {}), state.q_good)
@@ -550,7 +548,7 @@ class TrialReconstructor:
 
     def _outliers(self, q: NDArray, measured: NDArray, model_markers: NDArray | None = None) -> list[str]:
         """The used markers far off the model while the others fit (an outlier or a swap): a
-        residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median."""
+        residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median; the worst first."""
         at = self.kin.markers(q)[self._used_idx] if model_markers is None else model_markers
         meas = measured[self._used_idx]
         vis = ~np.isnan(meas[:, 0])
@@ -558,7 +556,8 @@ class TrialReconstructor:
             return []
         e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
         limit = max(OUTLIER_MM, OUTLIER_FACTOR * float(np.median(e_mm)))
-        return [self._used[k] for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
+        far = [(ek, self._used[k]) for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
+        return [name for _, name in sorted(far, reverse=True)]
 
     def _record(
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,

@@ -229,6 +229,17 @@ def task_parameters(model: Model, hierarchy: Hierarchy, frame: FrameData) -> np.
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
+class TaskParameters:
+    """:func:`task_parameters` of one model and hierarchy, frame after frame (each task's
+    :meth:`~casmocap.tasks.Task.parameter_function` built once)."""
+
+    def __init__(self, model: Model, hierarchy: Hierarchy):
+        self._parts = [t.parameter_function(model) for t in hierarchy.tasks]
+
+    def __call__(self, frame: FrameData) -> np.ndarray:
+        return np.concatenate([f(frame) for f in self._parts]) if self._parts else np.zeros(0)
+
+
 def parameterised(hierarchy: Hierarchy) -> tuple[Inequality, ...]:
     """The level-0 inequalities with per-frame parameters."""
     return tuple(c for c in hierarchy.constraints.inequalities if c.n_params)

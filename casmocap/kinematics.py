@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from casmocap.buffered import BufferedFunction
 from casmocap.errors import ModelError
 from casmocap.function_cache import load_or_build, structure_key
 from casmocap.model.elements import GROUND, AxisKind, Joint, JointType
@@ -190,6 +191,11 @@ class Kinematics:
         return self._cached["marker_jacobian"]
 
     @cached_property
+    def _marker_buffer(self) -> BufferedFunction:
+        """``marker_positions`` evaluated in place (one frame's markers in a few microseconds)."""
+        return BufferedFunction(self.marker_positions)
+
+    @cached_property
     def body_frames(self) -> ca.Function:
         """q -> (rotations (3, 3 n_bodies) side by side, origins (n_bodies, 3)) in world."""
         names = self.model.body_names
@@ -260,7 +266,7 @@ class Kinematics:
         """Marker positions (n_markers, 3) [m] at q (n_q,), or (n_frames, n_markers, 3) at (n_frames, n_q)."""
         qa = self._check_q(q)
         if qa.ndim == 1:
-            return np.asarray(self.marker_positions(qa))
+            return self._marker_buffer(qa)[0]
         n = qa.shape[0]
         q = ca.SX.sym("q", self.n_q)
         flat = ca.Function("m", [q], [ca.reshape(self.marker_positions(q).T, -1, 1)])

@@ -555,6 +555,8 @@ class TrialReconstructor:
         if vis.sum() < 4:
             return []
         e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
+        if not (e_mm > OUTLIER_MM).any():
+            return []
         limit = max(OUTLIER_MM, OUTLIER_FACTOR * float(np.median(e_mm)))
         far = [(ek, self._used[k]) for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
         return [name for _, name in sorted(far, reverse=True)]

@@ -84,6 +84,11 @@ class Task(ABC):
     def values(self, model: Model, frame: FrameData) -> NDArray[np.float64]:
         """Numeric parameter vector of one frame."""
 
+    def parameter_function(self, model: Model) -> Callable[[FrameData], NDArray[np.float64]]:
+        """``values`` with what does not change between frames worked out once (per-frame solvers
+        call it on every frame)."""
+        return lambda frame: self.values(model, frame)
+
     def validate(self, model: Model) -> None:  # noqa: B027 - optional hook
         """Raise a typed error if the task does not fit the model."""
 
@@ -138,11 +143,19 @@ class MarkerTask(Task):
         return self.weight * np.array([self.marker_weights.get(m, 1.0) for m in self.markers])
 
     def values(self, model: Model, frame: FrameData) -> NDArray[np.float64]:
-        targets = np.array([frame.marker(m) for m in self.markers])  # (n, 3)
-        visible = ~np.isnan(targets).any(axis=1)
-        targets[~visible] = 0.0  # weight 0 below; NaN * 0 would still be NaN
-        w = self.marker_weight_vector() * visible
-        return np.concatenate([targets.reshape(-1), w])
+        return self.parameter_function(model)(frame)
+
+    def parameter_function(self, model: Model) -> Callable[[FrameData], NDArray[np.float64]]:
+        names, weights, missing = self.markers, self.marker_weight_vector(), np.full(3, np.nan)
+
+        def values(frame: FrameData) -> NDArray[np.float64]:
+            get = frame.markers.get
+            targets = np.array([get(m, missing) for m in names], dtype=float)  # (n, 3)
+            visible = ~np.isnan(targets).any(axis=1)
+            targets[~visible] = 0.0  # weight 0 below; NaN * 0 would still be NaN
+            return np.concatenate([targets.reshape(-1), weights * visible])
+
+        return values
 
 
 @dataclass(frozen=True)
@@ -364,14 +377,21 @@ class PostureTask(Task):
         return TaskTerms(q[idx] - p[:n], p[n:])
 
     def values(self, model: Model, frame: FrameData) -> NDArray[np.float64]:
+        return self.parameter_function(model)(frame)
+
+    def parameter_function(self, model: Model) -> Callable[[FrameData], NDArray[np.float64]]:
         names = self.selected(model)
-        if self.reference == "previous" and frame.q_previous is not None:
-            q_prev = np.asarray(frame.q_previous, dtype=float)
-            values = [float(q_prev[model.q_index(n)]) for n in names]
-        else:
+        idx = np.array([model.q_index(n) for n in names], dtype=int)
+        defaults = {n: model.coordinate(n).default for n in names}
+        weights = np.full(len(names), self.weight)
+
+        def values(frame: FrameData) -> NDArray[np.float64]:
+            if self.reference == "previous" and frame.q_previous is not None:
+                return np.concatenate([np.asarray(frame.q_previous, dtype=float)[idx], weights])
             rest = frame.targets.get(self.name, self.rest)
-            values = [float(rest.get(n, model.coordinate(n).default)) for n in names]
-        return np.concatenate([values, np.full(len(names), self.weight)])
+            return np.concatenate([[float(rest.get(n, defaults[n])) for n in names], weights])
+
+        return values
 
 
 @dataclass(frozen=True)

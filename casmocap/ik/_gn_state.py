@@ -1,15 +1,17 @@
-"""What the fast path evaluates and compares per iteration: a CasADi Function evaluated into
-preallocated arrays, everything evaluated at one posture, and the lexicographic step judge."""
+"""What the fast path evaluates and compares per iteration: everything evaluated at one posture,
+and the lexicographic step judge."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap.buffered import BufferedFunction
 from casmocap.ik._hierarchical_step import LinearisedLevel
+
+__all__ = ["BufferedFunction", "Point", "judge"]
 
 
 def judge(new: NDArray, old: NDArray, allowed: NDArray, floor: NDArray | float = 1e-16) -> int:
@@ -68,28 +70,3 @@ class Point:
     def max_violation(self) -> float:
         parts = [np.abs(self.eq), np.maximum(-self.ineq, 0.0)]
         return float(max((float(x.max()) for x in parts if x.size), default=0.0))
-
-
-class BufferedFunction:
-    """A CasADi Function evaluated into preallocated NumPy arrays (CasADi's buffer API)."""
-
-    def __init__(self, f: ca.Function):
-        self._buffer, self._eval = f.buffer()
-        self.inputs = [np.zeros(f.numel_in(i)) for i in range(f.n_in())]
-        for i, arr in enumerate(self.inputs):
-            self._buffer.set_arg(i, memoryview(arr))  # type: ignore[call-arg,arg-type]
-        self.outputs = []
-        for i in range(f.n_out()):
-            rows, cols = f.size_out(i)
-            out = np.zeros(rows * cols)
-            self._buffer.set_res(i, memoryview(out))  # type: ignore[call-arg,arg-type]
-            self.outputs.append((out, rows, cols))
-
-    def __call__(self, *args: NDArray) -> list[NDArray]:
-        for buf, value in zip(self.inputs, args):
-            buf[:] = value
-        self._eval()
-        res = []
-        for out, rows, cols in self.outputs:
-            res.append(out.reshape(cols, rows).T.copy())  # (rows, cols); CasADi is column-major
-        return res

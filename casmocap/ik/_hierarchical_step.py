@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 
 @dataclass
@@ -56,6 +57,22 @@ class LinearisedLevel:
     jacobian: NDArray[np.float64]
     curvature: NDArray[np.float64] | None = None
     coupling: NDArray[np.float64] | None = None
+    #: ``J' J`` (n_q, n_q) and ``J' r`` (n_q,), where the evaluation gave them (the fast path's
+    #: CasADi Function forms them on the Jacobian's sparsity, several times cheaper than a dense
+    #: product of a marker Jacobian, whose rows depend on one chain each); else formed here
+    normal: NDArray[np.float64] | None = None
+    gradient: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        if self.normal is None:
+            self.normal = self.jacobian.T @ self.jacobian
+        if self.gradient is None:
+            self.gradient = self.jacobian.T @ self.residual
+
+    def model_gradient(self, dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gauss-Newton gradient of the model at ``q + dq``: ``J' (r + J dq)``."""
+        assert self.normal is not None and self.gradient is not None
+        return self.gradient + self.normal @ dq
 
 
 def _newton_system(
@@ -79,7 +96,6 @@ def _newton_system(
 
         def project_vec(v: NDArray) -> NDArray:
             return directions.T @ v
-    eye = np.eye(gn.shape[0])
     s_d = None if level.curvature is None else project(level.curvature)
     c_d = None if level.coupling is None else project(level.coupling)
     # Newton where the curvature keeps the model at least half as convex as Gauss-Newton's; a
@@ -88,14 +104,14 @@ def _newton_system(
     system = gn
     if c_d is not None and level.coupling is not None:
         full = c_d if s_d is None else c_d + s_d
-        if _cholesky(0.5 * gn + full) is not None or _cholesky(gn + full - damping * eye) is not None:
+        if _positive_definite(0.5 * gn + full) or _positive_definite(_shifted(gn + full, -damping)):
             terms = [level.coupling] if level.curvature is None else [level.coupling, level.curvature]
             system = gn + full
-    if not terms and s_d is not None and level.curvature is not None and _cholesky(0.5 * gn + s_d) is not None:
+    if not terms and s_d is not None and level.curvature is not None and _positive_definite(0.5 * gn + s_d):
         terms, system = [level.curvature], gn + s_d
     for t in terms:
         g = g + project_vec(t @ dq)
-    return system + damping * eye, g
+    return _shifted(system, damping), g
 
 
 def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, NDArray]:
@@ -107,22 +123,44 @@ def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, ND
     return z, vt[rank:].T
 
 
-def _cholesky(m: NDArray) -> NDArray | None:
-    """Lower Cholesky factor, or None when ``m`` is not positive definite."""
-    try:
-        return np.linalg.cholesky(m)
-    except np.linalg.LinAlgError:
-        return None
+def _shifted(m: NDArray, shift: float) -> NDArray:
+    """``m + shift * I`` (a new array)."""
+    out = np.array(m, dtype=float)
+    out.flat[:: out.shape[0] + 1] += shift
+    return out
 
 
-def structural_null_space(jacobian: NDArray, free: NDArray[np.bool_], rank_tol: float) -> bool:
-    """Whether the null space of ``jacobian`` on the free variables is spanned by the variables
-    it does not depend on (zero columns): the other columns linearly independent."""
-    jac = jacobian[:, free]
-    norms = np.einsum("ij,ij->j", jac, jac)
+# LAPACK's Cholesky through scipy.linalg.lapack, not numpy.linalg: on matrices of a few dozen rows
+# numpy's wrapper costs 3-4 times the factorisation itself, and the step factorises several per
+# iteration. The matrices are symmetric: their transposes are the Fortran-ordered arrays LAPACK
+# takes without a copy.
+def _positive_definite(m: NDArray) -> bool:
+    """Whether the symmetric matrix ``m`` is positive definite (its Cholesky factorisation exists)."""
+    return m.shape[0] == 0 or int(lapack.dpotrf(m.T, lower=1, clean=0)[1]) == 0
+
+
+def _spd_solve(m: NDArray, b: NDArray) -> NDArray:
+    """``m^-1 b`` for a symmetric positive definite ``m`` (Cholesky; LU where it is not)."""
+    factor, info = lapack.dpotrf(m.T, lower=1, clean=0)
+    if info != 0:
+        return np.linalg.solve(m, b)
+    return lapack.dpotrs(factor, b, lower=1)[0]
+
+
+def _principal(m: NDArray, mask: NDArray) -> NDArray:
+    """The principal submatrix of ``m`` on ``mask`` (an index or boolean array)."""
+    return m[np.ix_(mask, mask)]
+
+
+def structural_null_space(level: LinearisedLevel, free: NDArray[np.bool_], rank_tol: float) -> bool:
+    """Whether the null space of the level's Jacobian on the free variables is spanned by the
+    variables it does not depend on (zero columns): the other columns linearly independent."""
+    assert level.normal is not None
+    n = _principal(level.normal, free)
+    norms = np.diag(n)
     threshold = rank_tol**2 * float(norms.sum())
-    jo = jac[:, norms > threshold]
-    return jo.shape[1] == 0 or _cholesky(jo.T @ jo - threshold * np.eye(jo.shape[1])) is not None
+    observed = norms > threshold
+    return not observed.any() or _positive_definite(_shifted(_principal(n, observed), -threshold))
 
 
 def _selected_level(
@@ -137,22 +175,22 @@ def _selected_level(
     cheaper for 47 variables. Returns (step on the selected variables, which ones the level
     observes), or None where the eigendecomposition is needed.
     """
-    jac = level.jacobian[:, selected]
-    norms = np.einsum("ij,ij->j", jac, jac)
+    assert level.normal is not None
+    everything = selected.size == dq.size
+    n = level.normal if everything else _principal(level.normal, selected)
+    norms = np.diag(n)
     scale = float(norms.sum())
     if scale <= 0.0:
         return np.zeros(selected.size), np.zeros(selected.size, dtype=bool)
     threshold = rank_tol**2 * scale  # trace >= largest eigenvalue: a slightly stricter test
     observed = norms > threshold
-    jo = jac[:, observed]
-    m = jo.T @ jo
-    eye = np.eye(m.shape[0])
-    if _cholesky(m - threshold * eye) is None:
+    m = n if observed.all() else _principal(n, observed)
+    if not _positive_definite(_shifted(m, -threshold)):
         return None
-    g = jo.T @ (level.residual + level.jacobian @ dq)
+    g = level.model_gradient(dq)[selected[observed]]
     system, g = _newton_system(m, g, dq, level, selected[observed], lam * float(np.max(np.diag(m))))
     step = np.zeros(selected.size)
-    step[observed] = -np.linalg.solve(system, g)  # symmetric positive definite: LU is fine
+    step[observed] = -_spd_solve(system, g)
     return step, observed
 
 
@@ -203,10 +241,9 @@ def hierarchical_step(
             basis = np.eye(dq.size)[:, selected]
         if basis.shape[1] == 0:
             break
-        r, jac = level.residual, level.jacobian
-        jb = jac @ basis
-        gp = basis.T @ (jac.T @ (r + jac @ dq))
-        evals, evecs = np.linalg.eigh(jb.T @ jb)
+        assert level.normal is not None
+        gp = basis.T @ level.model_gradient(dq)
+        evals, evecs = np.linalg.eigh(basis.T @ level.normal @ basis)
         top = float(evals[-1])
         if top <= 0.0:
             continue  # the level does not depend on the free directions
@@ -216,7 +253,7 @@ def hierarchical_step(
             z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
         else:
             system, g_r = _newton_system(np.diag(evals[observed]), rng.T @ gp, dq, level, basis @ rng, lam * top)
-            z = -rng @ np.linalg.solve(system, g_r)
+            z = -rng @ _spd_solve(system, g_r)
         dq = dq + basis @ z
         basis = basis @ evecs[:, ~observed]
     return dq

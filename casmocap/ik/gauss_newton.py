@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.function_cache import load_or_build, structure_key
-from casmocap.hierarchy import Hierarchy, constraint_parameters, symbolic_levels, task_parameters
+from casmocap.hierarchy import Hierarchy, TaskParameters, constraint_parameters, symbolic_levels
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
 from casmocap.ik._gn_state import BufferedFunction, Point, judge
 from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step, structural_null_space
@@ -127,11 +127,12 @@ class HierarchicalGaussNewton:
         self.settings = settings or GaussNewtonSettings()
         self.ipopt_settings = ipopt_settings or IpoptSettings()
         self.kin = kinematics or Kinematics(model)
-        key = structure_key("gauss_newton", model, hierarchy, self.settings.curvature)
+        key = structure_key("gauss_newton", model, hierarchy, self.settings.curvature, self.settings.codegen)
         functions, meta = load_or_build("gauss_newton", key, self._build_functions)
         named = dict(zip(meta["names"], functions))
         self.n_levels = int(meta["n_levels"])
         self._curved: list[int] = list(meta["curved"])
+        self._normal = bool(meta["normal"])
         compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
         self._levels_fn = BufferedFunction(compile_(named["levels"]))
         self._curv_fn = BufferedFunction(compile_(named["curvature"])) if "curvature" in named else None
@@ -140,6 +141,7 @@ class HierarchicalGaussNewton:
         self._constraints_fn: ca.Function | None = named.get("constraints")
         self._row_hessians: list[BufferedFunction | bool | None] = [None] * int(meta.get("n_rows", 0))
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
+        self._task_parameters = TaskParameters(model, hierarchy)
         self._lb, self._ub = solver_bounds(model, hierarchy)
         self._fixed = self._lb >= self._ub
         #: the inequalities the last step held, and where it held them
@@ -160,6 +162,10 @@ class HierarchicalGaussNewton:
         ``task_objectives``: (q, p) -> each task's objective (reach flags).
         """
         model, hierarchy = self.model, self.hierarchy
+        # compiled, J'J and J'r come out of the Function, formed on the Jacobian's sparsity
+        # (LinearisedLevel.normal: about half the dense product's time); in CasADi's SX virtual
+        # machine that costs more than NumPy's dense product, which then forms them
+        normal = self.settings.codegen
         sym = symbolic_levels(self.kin, hierarchy)
         q = sym.q
         outputs = []
@@ -169,7 +175,10 @@ class HierarchicalGaussNewton:
             w = ca.vertcat(*[t.weights for t in level_terms if t.residual.numel()])
             r_weighted = ca.sqrt(w) * r
             weighted.append(r_weighted)
-            outputs += [ca.densify(r_weighted), ca.densify(ca.jacobian(r_weighted, q))]
+            jac = ca.jacobian(r_weighted, q)
+            outputs += [ca.densify(r_weighted), ca.densify(jac)]
+            if normal:
+                outputs += [ca.densify(ca.mtimes(jac.T, jac)), ca.densify(ca.mtimes(jac.T, r_weighted))]
         cons = hierarchy.constraints
         h = self.kin.point_constraint_residuals(q) if cons.point_constraints and model.point_constraints else ca.SX(0, 1)
         c_all = sym.inequalities
@@ -192,7 +201,8 @@ class HierarchicalGaussNewton:
         if g_all.numel():
             functions["constraints"] = ca.Function("casmocap_gn_constraints", [q, p], [g_all])
         functions["task_objectives"] = task_objectives_function(sym)
-        meta = {"names": list(functions), "n_levels": len(sym.terms), "curved": curved, "n_rows": g_all.shape[0]}
+        meta = {"names": list(functions), "n_levels": len(sym.terms), "curved": curved, "n_rows": g_all.shape[0],
+                "normal": normal}
         return list(functions.values()), meta
 
     # -- helpers ----------------------------------------------------------------------------------
@@ -213,8 +223,12 @@ class HierarchicalGaussNewton:
 
     def _evaluate(self, q: NDArray, p: NDArray) -> Point:
         out = self._levels_fn(q, p)
-        levels = [LinearisedLevel(out[2 * k][:, 0], out[2 * k + 1]) for k in range(self.n_levels)]
-        eq, eq_jac, ineq, ineq_jac = out[2 * self.n_levels:]
+        if self._normal:
+            levels = [LinearisedLevel(out[4 * k][:, 0], out[4 * k + 1], normal=out[4 * k + 2], gradient=out[4 * k + 3][:, 0])
+                      for k in range(self.n_levels)]
+        else:
+            levels = [LinearisedLevel(out[2 * k][:, 0], out[2 * k + 1]) for k in range(self.n_levels)]
+        eq, eq_jac, ineq, ineq_jac = out[(4 if self._normal else 2) * self.n_levels:]
         return Point(q, levels, eq[:, 0], eq_jac, ineq[:, 0], ineq_jac, p, VIOLATION_DEAD_ZONE * self.settings.feasibility_tol)
 
     def _curvature(self, point: Point, p: NDArray) -> dict[int, NDArray]:
@@ -234,7 +248,7 @@ class HierarchicalGaussNewton:
         1e-4 of the Gauss-Newton curvature (it then changes the steps by less than that)."""
         curvature = self._curvature(point, p)
         relative = max(
-            (float(np.max(np.abs(s_k))) / max(float(np.max(np.sum(point.levels[k].jacobian**2, axis=0))), 1e-300)
+            (float(np.max(np.abs(s_k))) / max(float(np.max(np.diag(point.levels[k].normal))), 1e-300)
              for k, s_k in curvature.items()),
             default=0.0,
         )
@@ -292,7 +306,7 @@ class HierarchicalGaussNewton:
             # top level's Lagrangian adds -sum mu_i hess(c_i), with the multipliers mu of the
             # level-0 rows at this step (the top level's model gradient = rows' mu)
             top = levels[0]
-            grad = top.jacobian.T @ (top.residual + top.jacobian @ dq)
+            grad = top.model_gradient(dq)
             if top.curvature is not None:
                 grad = grad + top.curvature @ dq
             mu = np.linalg.lstsq(eq_rows[:, free].T, grad[free], rcond=None)[0]
@@ -300,7 +314,7 @@ class HierarchicalGaussNewton:
             weights[: point.eq.size] = mu[: point.eq.size]
             weights[point.eq.size + np.flatnonzero(used)] = mu[point.eq.size:]
             c_curv = self._weighted_row_hessians(q, point.p, weights)
-            lagrangian = LinearisedLevel(top.residual, top.jacobian, top.curvature, -c_curv)
+            lagrangian = replace(top, coupling=-c_curv)
             levels = [lagrangian, *levels[1:]]
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
         if self._coupling_on and len(levels) > 1:
@@ -388,7 +402,7 @@ class HierarchicalGaussNewton:
         # has no curvature along it: only the others couple
         exact = [j for j in range(len(levels) - 1) if j in self._curved
                  and levels[j].residual.size and levels[j].residual @ levels[j].residual <= floor
-                 and not structural_null_space(levels[j].jacobian, free, self.settings.rank_tol)]
+                 and not structural_null_space(levels[j], free, self.settings.rank_tol)]
         if not exact:
             return None
         sizes = [point.levels[k].residual.size for k in self._curved]
@@ -399,7 +413,7 @@ class HierarchicalGaussNewton:
             level = levels[k]
             if not higher or not level.residual.size:
                 continue
-            grad = level.jacobian.T @ (level.residual + level.jacobian @ dq)
+            grad = level.model_gradient(dq)
             if level.curvature is not None:
                 grad = grad + level.curvature @ dq
             rows = np.vstack([levels[j].jacobian for j in higher])
@@ -413,7 +427,7 @@ class HierarchicalGaussNewton:
             values = dict(zip(self._curved, self._curv_fn(point.q, point.p, u)))
             term = np.sum([values[j] for j in higher], axis=0)
             coupling = -term if level.coupling is None else level.coupling - term
-            out[k] = LinearisedLevel(level.residual, level.jacobian, level.curvature, coupling)
+            out[k] = replace(level, coupling=coupling)
         return out
 
     # -- solve ------------------------------------------------------------------------------------
@@ -434,7 +448,7 @@ class HierarchicalGaussNewton:
         t0 = time.perf_counter()
         deadline = np.inf if budget_ms is None else t0 + budget_ms * 1e-3
         st = self.settings
-        p_tasks = task_parameters(self.model, self.hierarchy, frame)
+        p_tasks = self._task_parameters(frame)
         p = np.concatenate([p_tasks, constraint_parameters(self.hierarchy, frame, q_initial)])
         point = self._evaluate(np.clip(np.asarray(q_initial, dtype=float), self._lb, self._ub), p)
         merit = point.merit()
@@ -573,5 +587,5 @@ class HierarchicalGaussNewton:
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """F_1..F_K at posture q for this frame."""
         q = np.asarray(q, dtype=float)
-        p = np.concatenate([task_parameters(self.model, self.hierarchy, frame), constraint_parameters(self.hierarchy, frame, q)])
+        p = np.concatenate([self._task_parameters(frame), constraint_parameters(self.hierarchy, frame, q)])
         return self._evaluate(q, p).objectives

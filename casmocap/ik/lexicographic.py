@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from casmocap.hierarchy import Hierarchy, constraint_parameters, symbolic_levels, task_parameters
+from casmocap.hierarchy import Hierarchy, TaskParameters, constraint_parameters, symbolic_levels
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_nlp
@@ -254,6 +254,7 @@ class LexicographicSolver:
             for k in range(len(hierarchy.levels))
         ]
         self._lb, self._ub = solver_bounds(model, hierarchy)
+        self._task_parameters = TaskParameters(model, hierarchy)
         self._warm: list[_WarmStart | None] = [None] * len(self._levels)
 
     @property
@@ -262,7 +263,7 @@ class LexicographicSolver:
 
     def task_parameters(self, frame: FrameData) -> NDArray[np.float64]:
         """Numeric parameters of every task for one frame, in hierarchy order."""
-        return task_parameters(self.model, self.hierarchy, frame)
+        return self._task_parameters(frame)
 
     def objectives(self, q: NDArray[np.float64], frame: FrameData) -> NDArray[np.float64]:
         """F_1..F_K at posture q for this frame."""

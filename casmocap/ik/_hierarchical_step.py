@@ -69,10 +69,16 @@ class LinearisedLevel:
         if self.gradient is None:
             self.gradient = self.jacobian.T @ self.residual
 
+    @property
+    def jtj(self) -> NDArray[np.float64]:
+        """``J' J`` (n_q, n_q)."""
+        assert self.normal is not None  # set by __post_init__
+        return self.normal
+
     def model_gradient(self, dq: NDArray[np.float64]) -> NDArray[np.float64]:
         """Gauss-Newton gradient of the model at ``q + dq``: ``J' (r + J dq)``."""
-        assert self.normal is not None and self.gradient is not None
-        return self.gradient + self.normal @ dq
+        assert self.gradient is not None  # set by __post_init__
+        return self.gradient + self.jtj @ dq
 
 
 def _newton_system(
@@ -155,8 +161,7 @@ def _principal(m: NDArray, mask: NDArray) -> NDArray:
 def structural_null_space(level: LinearisedLevel, free: NDArray[np.bool_], rank_tol: float) -> bool:
     """Whether the null space of the level's Jacobian on the free variables is spanned by the
     variables it does not depend on (zero columns): the other columns linearly independent."""
-    assert level.normal is not None
-    n = _principal(level.normal, free)
+    n = _principal(level.jtj, free)
     norms = np.diag(n)
     threshold = rank_tol**2 * float(norms.sum())
     observed = norms > threshold
@@ -175,9 +180,7 @@ def _selected_level(
     cheaper for 47 variables. Returns (step on the selected variables, which ones the level
     observes), or None where the eigendecomposition is needed.
     """
-    assert level.normal is not None
-    everything = selected.size == dq.size
-    n = level.normal if everything else _principal(level.normal, selected)
+    n = level.jtj if selected.size == dq.size else _principal(level.jtj, selected)
     norms = np.diag(n)
     scale = float(norms.sum())
     if scale <= 0.0:
@@ -241,9 +244,8 @@ def hierarchical_step(
             basis = np.eye(dq.size)[:, selected]
         if basis.shape[1] == 0:
             break
-        assert level.normal is not None
         gp = basis.T @ level.model_gradient(dq)
-        evals, evecs = np.linalg.eigh(basis.T @ level.normal @ basis)
+        evals, evecs = np.linalg.eigh(basis.T @ level.jtj @ basis)
         top = float(evals[-1])
         if top <= 0.0:
             continue  # the level does not depend on the free directions

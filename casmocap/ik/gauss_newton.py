@@ -248,7 +248,7 @@ class HierarchicalGaussNewton:
         1e-4 of the Gauss-Newton curvature (it then changes the steps by less than that)."""
         curvature = self._curvature(point, p)
         relative = max(
-            (float(np.max(np.abs(s_k))) / max(float(np.max(np.diag(point.levels[k].normal))), 1e-300)
+            (float(np.max(np.abs(s_k))) / max(float(np.max(np.diag(point.levels[k].jtj))), 1e-300)
              for k, s_k in curvature.items()),
             default=0.0,
         )

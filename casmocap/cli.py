@@ -449,9 +449,21 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     output = _output(args.output, [".html", ".htm"], "an HTML page")
     write_report(output, args.motion, args.model, markers_path=args.markers, reference_path=args.reference,
-                 records_path=args.records)
+                 records_path=args.records, viewer=not args.no_viewer, environment_path=args.environment)
     if not args.quiet:
         print(f"wrote {output}")
+    return 0
+
+
+# -- view -------------------------------------------------------------------------------------
+def _cmd_view(args: argparse.Namespace) -> int:
+    from casmocap.viewer import write_viewer
+
+    output = _output(args.output, [".html", ".htm"], "an HTML page")
+    write_viewer(output, args.motion, args.model, markers_path=args.markers, environment_path=args.environment,
+                 proxies_path=args.proxies, records_path=args.records)
+    if not args.quiet:
+        print(f"wrote {output} (open it in a browser; no network needed)")
     return 0
 
 
@@ -736,9 +748,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--markers", help="the marker data, for the marker errors per frame and per marker")
     p.add_argument("--reference", help="a reference motion (OpenSim's result, ground truth) to overlay")
     p.add_argument("--records", help="the per-frame record (default: MOTION's .frames.csv)")
+    p.add_argument("--environment", metavar="SCENE.toml", help="the scene's obstacles, drawn in the 3D viewer")
+    p.add_argument("--no-viewer", action="store_true", help="leave the 3D viewer out of the report (about 0.5 MB smaller)")
     p.add_argument("-o", "--output", required=True, help="REPORT.html")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("view", help="a 3D viewer of a solved motion in one HTML page (three.js, no network needed)")
+    p.add_argument("motion", help=".mot of the solve (its .frames.csv beside it gives the flags per frame)")
+    p.add_argument("--model", required=True, help=".osim file or 'human[:HEIGHT]'")
+    p.add_argument("--markers", help="the marker data: drawn with the model's markers and the error between them")
+    p.add_argument("--environment", metavar="SCENE.toml", help="the scene's obstacles")
+    p.add_argument("--proxies", metavar="PROXIES.toml", help="proxies added to the model's (drawn with them)")
+    p.add_argument("--records", help="the per-frame record (default: MOTION's .frames.csv)")
+    p.add_argument("-o", "--output", required=True, help="VIEW.html")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("batch", help="a session of trials in parallel, resumable (manifest.json in OUT)")
     p.add_argument("session", nargs="?", help="session manifest (TOML) or a folder of OpenSim IK setups")

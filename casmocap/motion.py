@@ -153,3 +153,22 @@ class Motion:
     def as_dict(self, frame: int) -> dict[str, float]:
         """Coordinate values of one frame, by name."""
         return {n: float(v) for n, v in zip(self.names, self.values[frame])}
+
+
+def nearest_samples(times: ArrayLike, sample_times: ArrayLike) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    """Pair each of ``times`` with the sample of ``sample_times`` (increasing) nearest to it.
+
+    Returns (index into ``sample_times``, matched): a time is matched when its nearest sample is
+    within half the samples' median interval (another time range or rate leaves it unmatched).
+    """
+    t = np.asarray(times, dtype=float)
+    st = np.asarray(sample_times, dtype=float)
+    if st.size == 0:
+        return np.zeros(t.size, dtype=np.intp), np.zeros(t.size, dtype=bool)
+    if st.size == 1:
+        return np.zeros(t.size, dtype=np.intp), np.isclose(t, st[0], rtol=0.0, atol=1e-9)
+    k = np.clip(np.searchsorted(st, t), 1, st.size - 1)
+    k = np.where(np.abs(st[k - 1] - t) <= np.abs(st[k] - t), k - 1, k).astype(np.intp)
+    half = 0.5 * float(np.median(np.diff(st)))
+    return k, np.abs(st[k] - t) <= half + 1e-9
+

@@ -9,8 +9,11 @@ marker data and a reference motion (OpenSim's result, or ground truth):
   kinematics) and per marker (RMS over the trial);
 - every rotational coordinate over time, its joint limits shaded, the reference overlaid, with the
   RMS difference to the reference in a table;
-- the record's flags over time (which frames were flagged, and why);
-- a summary: frames, success rate, marker error statistics, inputs with their sha256, versions.
+- the record's flags over time (which frames were flagged, and why), each level's objective per
+  frame, the joint limits active and, for a solve with a scene, the smallest clearance and the
+  penetration per frame;
+- a summary: frames, success rate, marker error statistics, inputs with their sha256, versions;
+- the 3D viewer of :mod:`casmocap.viewer` in a frame at the top (``viewer=False`` leaves it out).
 """
 
 from __future__ import annotations
@@ -35,9 +38,57 @@ def _png(fig: Any) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def _column(records: list[dict[str, str]], name: str) -> np.ndarray:
+    out = []
+    for r in records:
+        try:
+            out.append(float(r.get(name) or "nan"))
+        except ValueError:
+            out.append(float("nan"))
+    return np.array(out)
+
+
+def _record_sections(records: list[dict[str, str]], plt: Any) -> list[str]:
+    """Plots of the per-frame record: each level's objective, the active joint limits and, where
+    the solve had a scene, the smallest clearance and the penetration."""
+    out: list[str] = []
+    t = _column(records, "time")
+    levels = [k for k in records[0] if k.startswith("objective_L")]
+    if levels:
+        fig, ax = plt.subplots(figsize=(9, 3))
+        for k in levels:
+            v = _column(records, k)
+            ax.plot(t, np.where(v > 0, v, np.nan), label=f"level {k.removeprefix('objective_L')}")
+        ax.set_yscale("log")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("objective F_k")
+        ax.legend(fontsize=7)
+        out.append(f'<h2>Objective of each level per frame</h2><img alt="objectives per level" src="{_png(fig)}">')
+    limits = sorted({c for r in records for c in (r.get("active_limits") or "").split(";") if c})
+    if limits:
+        fig, ax = plt.subplots(figsize=(9, 0.35 * len(limits) + 1))
+        for y, name in enumerate(limits):
+            at = [tk for tk, r in zip(t, records) if name in (r.get("active_limits") or "").split(";")]
+            ax.scatter(at, [y] * len(at), s=6)
+        ax.set_yticks(range(len(limits)), limits)
+        ax.set_xlabel("time [s]")
+        out.append(f'<h2>Joint limits active</h2><img alt="active limits" src="{_png(fig)}">')
+    if "min_clearance_mm" in records[0]:
+        fig, ax = plt.subplots(figsize=(9, 3))
+        ax.plot(t, _column(records, "min_clearance_mm"), label="smallest clearance")
+        ax.plot(t, _column(records, "penetration_mm"), label="penetration")
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("[mm]")
+        ax.legend(fontsize=7)
+        out.append(f'<h2>Clearance from the scene</h2><img alt="clearance" src="{_png(fig)}">')
+    return out
+
+
 def build_report(
     motion_path: str | Path, model_path: str, *, markers_path: str | Path | None = None,
     reference_path: str | Path | None = None, records_path: str | Path | None = None,
+    viewer: bool = True, environment_path: str | Path | None = None,
 ) -> str:
     """The report's HTML text (see the module docstring).
 
@@ -58,6 +109,7 @@ def build_report(
     from casmocap.io import read_markers, read_motion
     from casmocap.io.records import read_rows_csv
     from casmocap.model.loading import load_model
+    from casmocap.motion import nearest_samples
 
     model = load_model(model_path)
     motion = read_motion(motion_path, rotational=model)
@@ -78,8 +130,11 @@ def build_report(
         fk = markers_along_motion(model, motion)
         names = [n for n in fk.names if n in data.names]
         measured = data.select(tuple(names))
-        idx = np.array([int(np.argmin(np.abs(data.times - tk))) for tk in t])
-        err = np.linalg.norm(fk.select(tuple(names)).positions - measured.positions[idx], axis=2) * 1e3  # mm
+        idx, near = nearest_samples(t, data.times)
+        at = np.where(near[:, None, None], measured.positions[idx], np.nan) if len(t) else measured.positions[:0]
+        err = np.linalg.norm(fk.select(tuple(names)).positions - at, axis=2) * 1e3  # mm
+        if not near.all():
+            summary.append(("marker data", f"{int((~near).sum())} of {len(t)} frames of the motion have no marker sample at their time"))
         with np.errstate(invalid="ignore"):
             rms_frame = np.sqrt(np.nanmean(err**2, axis=1))
             max_frame = np.nanmax(np.where(np.isfinite(err), err, -np.inf), axis=1)
@@ -107,6 +162,13 @@ def build_report(
         sections.append(f'<h2>Marker error per marker</h2><img alt="marker error per marker" src="{_png(fig)}">')
     # coordinates
     reference = read_motion(reference_path, rotational=model) if reference_path is not None else None
+    if reference is not None:
+        # paired by time (the nearest reference frame within half its interval), never interpolated
+        # across or extrapolated beyond it
+        ref_idx, ref_near = nearest_samples(t, reference.times)
+        summary.append(("reference frames paired by time",
+                        f"{int(ref_near.sum())} of {len(t)}" + ("" if ref_near.all() else
+                        f" ({int((~ref_near).sum())} frames of the motion have none: left out of the differences)")))
     rot = [i for i, n in enumerate(model.q_names) if model.coordinate(n).is_rotational]
     diffs: list[tuple[str, float]] = []
     if rot:
@@ -120,10 +182,10 @@ def build_report(
             if c.clamped and np.isfinite(c.range).all() and max(abs(c.range[0]), abs(c.range[1])) < 2 * np.pi:
                 ax.axhspan(np.degrees(c.range[0]), np.degrees(c.range[1]), color="0.92", zorder=0)
             ax.plot(t, np.degrees(q[:, i]), lw=1.2, label="solved")
-            if reference is not None and name in reference.names:
-                ref = np.interp(t, reference.times, reference.column(name))
+            if reference is not None and name in reference.names and ref_near.any():
+                ref = np.where(ref_near, reference.column(name)[ref_idx], np.nan)
                 ax.plot(t, np.degrees(ref), lw=1.0, ls="--", label="reference")
-                diffs.append((name, float(np.degrees(np.sqrt(np.mean((q[:, i] - ref) ** 2))))))
+                diffs.append((name, float(np.degrees(np.sqrt(np.nanmean((q[:, i] - ref) ** 2))))))
             ax.set_title(name, fontsize=8)
             ax.tick_params(labelsize=7)
         for k in range(len(rot), rows_n * cols):
@@ -148,6 +210,15 @@ def build_report(
             ax.set_yticks(range(len(kinds)), kinds)
             ax.set_xlabel("time [s]")
             sections.append(f'<h2>Flags over time</h2><img alt="flags" src="{_png(fig)}">')
+    if viewer and motion.n_frames:
+        from casmocap.viewer import viewer_page
+
+        page = viewer_page(motion_path, model_path, markers_path=markers_path, environment_path=environment_path,
+                           records_path=records_file if records else None)
+        sections.insert(0, "<h2>3D view</h2><iframe title='3D view' style='width:100%;height:560px;border:0' "
+                           f"srcdoc=\"{html.escape(page, quote=True)}\"></iframe>")
+    if records:
+        sections += _record_sections(records, plt)
     inputs = [("motion", motion_path), ("model", model_path), ("markers", markers_path), ("reference", reference_path),
               ("record", records_file if records else None)]
     for label, path in inputs:

@@ -128,6 +128,13 @@ def test_end_to_end_small_subset(registry, tmp_path):
     for problem in ("sine-1d", "planar-2link", "human-walk"):
         assert f"## {problem}" in markdown
     assert markdown.count("| opensim-ik | no |") == 3
+    # the same tables as one self-contained page, with each problem's plot embedded
+    page = (tmp_path / "summary.html").read_text()
+    assert "http://" not in page and "https://" not in page
+    for problem in ("sine-1d", "planar-2link", "human-walk"):
+        assert f"<h2>{problem}</h2>" in page
+        assert f'alt="{problem}: tracking error' in page  # its plot
+    assert page.count("<td>opensim-ik</td><td>no</td>") == 3
     frames = _read_csv(tmp_path / "frames.csv")
     assert len(frames) == 3 * 4 * len(LEXICOGRAPHIC)
     if any(p.suffix == ".png" for p in written):

@@ -7,6 +7,8 @@ each core (trimesh is positive inside: negated here).
 
 from __future__ import annotations
 
+import json
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -403,6 +405,19 @@ def test_casmocap_ik_environment_and_proxies(tmp_path, sunk):
     assert "heel_r" in [p.name for p in contacts.proxies]
     q = q_from_motion(model, read_motion(out, rotational=model))
     assert min(contacts.clearances(row).min() for row in q) >= -1e-5  # .mot keeps 6 decimals of degrees
+    # what there is to look at: the report plots the clearance, the viewer draws the scene and proxies
+    assert main(["report", str(out), "--model", "human", "--environment", str(tmp_path / "floor.toml"),
+                 "-o", str(tmp_path / "walk.html"), "--quiet"]) == 0
+    page = (tmp_path / "walk.html").read_text()
+    assert "Clearance from the scene" in page and "Objective of each level per frame" in page
+    from casmocap.viewer import viewer_page
+
+    trial = viewer_page(out, "human", environment_path=tmp_path / "floor.toml", proxies_path=tmp_path / "extra.toml")
+    data = json.loads(trial.split('id="trial">', 1)[1].split("</script>", 1)[0])
+    (slab,) = data["obstacles"]
+    assert slab["kind"] == "mesh" and len(slab["vertices"]) == 3 * len(scene.obstacles[0].mesh.vertices)
+    assert "heel_r" in [p["name"] for p in data["proxies"]]
+    assert data["flags"] is not None and len(data["flags"]) == len(rows)
     # where the proxies are along the motion
     assert main(["fk", "--model", "human", "--motion", str(out), "-o", str(tmp_path / "fk.trc"),
                  "--proxies-out", str(tmp_path / "proxies.csv"), "--quiet"]) == 0

@@ -1,11 +1,14 @@
 """The results of a comparison as files: summary tables, per-frame figures and plots.
 
-:func:`write_results` writes ``summary.csv``, ``summary.md``, ``frames.csv`` and one PNG per problem
-(when matplotlib is installed) into a folder.
+:func:`write_results` writes ``summary.csv``, ``summary.md``, ``frames.csv``, one PNG per problem
+(when matplotlib is installed) and ``summary.html`` (the tables with each problem's plots embedded:
+one self-contained page) into a folder.
 """
 
 from __future__ import annotations
 
+import base64
+import html
 import platform
 from dataclasses import replace
 from pathlib import Path
@@ -48,6 +51,30 @@ def summary_markdown(comparison: Comparison) -> str:
         lines += ["| " + " | ".join(_cell(r[c]).replace("|", "/") for c in columns) + " |"
                   for r in rows if r["problem"] == problem]  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def summary_html(comparison: Comparison, plots: dict[str, Path]) -> str:
+    """The summary as one self-contained HTML page: per problem its table and its plot (the PNG
+    embedded as a data URL: nothing is fetched when it opens)."""
+    columns = SUMMARY_COLUMNS[1:]
+    rows = comparison.rows()
+    esc = html.escape
+    parts = [f"<p>Machine: {esc(platform.platform())}, Python {esc(platform.python_version())}. Times are per frame "
+             "on this machine; errors from the model's forward kinematics of each returned posture (see summary.md).</p>"]
+    parts += [f"<ul>{''.join(f'<li>{esc(n)}</li>' for n in comparison.notes)}</ul>"] if comparison.notes else []
+    for problem in dict.fromkeys(str(r["problem"]) for r in rows):
+        head = "".join(f"<th>{esc(c)}</th>" for c in columns)
+        body = "".join("<tr>" + "".join(f"<td>{esc(_cell(r[c]))}</td>" for c in columns) + "</tr>"
+                       for r in rows if str(r["problem"]) == problem)
+        parts.append(f"<h2>{esc(problem)}</h2><p>{esc(comparison.descriptions.get(problem, ''))}</p>"
+                     f"<table><tr>{head}</tr>{body}</table>")
+        if problem in plots:
+            data = base64.b64encode(plots[problem].read_bytes()).decode("ascii")
+            parts.append(f'<img alt="{esc(problem)}: tracking error and time per frame" src="data:image/png;base64,{data}">')
+    style = ("body{font-family:sans-serif;margin:2em;color:#222}table{border-collapse:collapse}"
+             "td,th{border:1px solid #ccc;padding:2px 6px;font-size:12px;text-align:left}img{max-width:100%}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>IK method comparison</title><style>{style}</style>"
+            f"</head><body><h1>IK method comparison</h1>{''.join(parts)}</body></html>\n")
 
 
 def frame_rows(comparison: Comparison) -> list[dict[str, object]]:
@@ -109,7 +136,7 @@ def write_plots(comparison: Comparison, folder: Path) -> list[Path]:
 
 
 def write_results(comparison: Comparison, folder: str | Path, *, plots: bool = True) -> list[Path]:
-    """Write ``summary.csv``, ``summary.md``, ``frames.csv`` and the plots into ``folder``."""
+    """Write ``summary.csv``, ``summary.md``, ``frames.csv``, ``summary.html`` and the plots into ``folder``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     notes = list(comparison.notes)
@@ -122,4 +149,6 @@ def write_results(comparison: Comparison, folder: str | Path, *, plots: bool = T
     md_path = folder / "summary.md"
     write_text_atomic(md_path, summary_markdown(comparison))
     frames_path = write_rows_csv(folder / "frames.csv", frame_rows(comparison))
-    return [csv_path, md_path, frames_path, *pngs]
+    html_path = folder / "summary.html"
+    write_text_atomic(html_path, summary_html(comparison, {p.stem: p for p in pngs}))
+    return [csv_path, md_path, frames_path, html_path, *pngs]

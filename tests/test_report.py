@@ -54,3 +54,31 @@ def test_report_renders_in_a_headless_browser(tmp_path, data_dir):
     blue = (np.abs(pixels - np.array([0.12, 0.47, 0.71])) < 0.08).all(axis=2)  # matplotlib's first colour
     rows = np.flatnonzero(blue.any(axis=1))
     assert rows.size > 200 and rows.max() > 1500  # the plots are drawn, down the page
+
+
+def test_report_pairs_a_reference_by_time_and_says_what_it_lacks(tmp_path, data_dir):
+    """A reference covering half of the trial is paired frame by frame where it has frames and
+    said to lack the others: never extrapolated."""
+    import numpy as np
+
+    from casmocap.io import read_motion, write_motion
+    from casmocap.model.osim import load_osim
+    from casmocap.motion import Motion
+    from casmocap.report import build_report
+
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    model_path = folder / "subject01.osim"
+    out = tmp_path / "walk.mot"
+    assert main(["ik", str(folder / "trials" / "walk2" / "markers.trc"), "--model", str(model_path), "--end", "3.6",
+                 "-o", str(out), "--quiet"]) == 0
+    model = load_osim(model_path)
+    motion = read_motion(out, rotational=model)
+    half = motion.n_frames // 2
+    shifted = np.array(motion.values, dtype=float)[:half]
+    shifted[:, motion.names.index("hip_flexion_r")] += np.radians(1.0)  # 1 deg off where it exists
+    reference = tmp_path / "ref.mot"
+    write_motion(reference, Motion(motion.names, motion.times[:half], shifted), rotational=model)
+    page = build_report(out, str(model_path), reference_path=reference, viewer=False)
+    assert f"{half} of {motion.n_frames} ({motion.n_frames - half} frames of the motion have none" in page
+    row = re.search(r"<td>hip_flexion_r</td><td>([0-9.]+)</td>", page)
+    assert row is not None and abs(float(row.group(1)) - 1.0) < 1e-3  # the paired frames only

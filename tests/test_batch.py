@@ -207,3 +207,62 @@ def test_batch_through_scheduler_and_worker_processes(tmp_path, data_dir):
 
         connect(f"tcp://127.0.0.1:{port}", timeout_s=2.0)
     assert time.perf_counter() - t < 15.0
+
+
+def _pool_workers() -> list[int]:
+    """This process's children that are multiprocessing spawn workers (not its resource tracker)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmdline = f.read().replace(b"\0", b" ")
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == os.getpid() and b"multiprocessing" in cmdline and b"resource_tracker" not in cmdline:
+            out.append(int(entry))
+    return out
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's worker through /proc (Linux)")
+def test_a_killed_worker_loses_no_trial(tmp_path, data_dir):
+    """The pool's worker is killed (SIGKILL, as the kernel's out-of-memory killer does) while it
+    solves: the trials it held are solved again one by one, every trial ends done, and the .mot
+    files equal those of an undisturbed run."""
+    import signal
+    import threading
+    import time
+
+    session = _session(tmp_path, data_dir, end=4.4)
+    quiet = tmp_path / "quiet"
+    assert run_batch(session, quiet, workers=1).failed == ()
+    killed: list[int] = []
+
+    def kill_the_worker() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            manifest = tmp_path / "out" / "manifest.json"
+            running = manifest.is_file() and '"running"' in manifest.read_text()
+            workers = _pool_workers()
+            if running and workers:
+                time.sleep(1.0)  # into the solve (the worker's imports take about that)
+                for pid in _pool_workers():
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+            time.sleep(0.05)
+
+    lines: list[str] = []
+    killer = threading.Thread(target=kill_the_worker, daemon=True)
+    killer.start()
+    result = run_batch(session, tmp_path / "out", workers=1, progress=lines.append)
+    killer.join(timeout=5)
+    assert killed, "no worker was seen to kill"
+    assert any("a worker process died" in line for line in lines), lines
+    assert result.failed == () and set(result.solved) == {"s01", "s02", "gait2392"}
+    entries = {e["name"]: e for e in json.loads((tmp_path / "out" / "manifest.json").read_text())["trials"]}
+    assert {e["status"] for e in entries.values()} == {"done"}
+    for name in ("s01", "s02", "gait2392"):
+        assert (tmp_path / "out" / f"{name}.mot").read_bytes() == (quiet / f"{name}.mot").read_bytes()

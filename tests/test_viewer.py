@@ -217,3 +217,26 @@ def test_the_report_embeds_the_viewer_and_it_runs_there(solved, tmp_path):
     plain = tmp_path / "plain.html"
     assert main(["report", str(mot), "--model", str(model), "--no-viewer", "-o", str(plain), "--quiet"]) == 0
     assert "<iframe" not in plain.read_text() and plain.stat().st_size < report.stat().st_size / 2
+
+
+def test_viewer_of_opensims_own_result_on_the_gait2392_walk(data_dir):
+    """OpenSim's IK output (degrees) for its Gait2392 walk: the page's model markers sit on the
+    measured ones to within the IK's centimetre residuals, frame by frame."""
+    folder = data_dir / "osim-gait2392-walk"
+    page = viewer_page(folder / "OutputReference" / "subject01_walk1_ik.mot", folder / "subject01_simbody.osim",
+                       markers_path=folder / "subject01_walk1.trc")
+    trial, blocks = _trial(page), _blocks(page)
+    n, nm = trial["n_frames"], len(trial["marker_names"])
+    measured = np.frombuffer(blocks["array-measured"], "<f4").reshape(n, nm, 3)
+    model = np.frombuffer(blocks["array-model_markers"], "<f4").reshape(n, nm, 3)
+    gap = np.linalg.norm(measured - model, axis=2)
+    seen = np.isfinite(gap)
+    # the stored IK result runs to 4.0 s, the marker file to 2.5 s: frames past its end have no
+    # measured markers (nothing drawn), those within it have those the file has
+    from casmocap.io import read_markers
+
+    data = read_markers(folder / "subject01_walk1.trc")
+    within = np.array(trial["times"]) <= data.times[-1] + 1e-9
+    in_file = np.array([m in data.names for m in trial["marker_names"]])  # the walk lacks the static-only markers
+    assert within.sum() > 100 and seen[np.ix_(within, in_file)].all() and not seen[~within].any() and not seen[:, ~in_file].any()
+    assert np.median(gap[seen]) < 0.03  # metres: the IK's residuals, not a wrong unit or frame

@@ -140,6 +140,7 @@ class HierarchicalGaussNewton:
         # held on its boundary (most rows never are); False where the row is linear
         self._constraints_fn: ca.Function | None = named.get("constraints")
         self._row_hessians: list[BufferedFunction | bool | None] = [None] * int(meta.get("n_rows", 0))
+        self._row_hessian_values: dict[int, list[tuple[bytes, NDArray]]] = {}
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._task_parameters = TaskParameters(model, hierarchy)
         self._lb, self._ub = solver_bounds(model, hierarchy)
@@ -359,13 +360,31 @@ class HierarchicalGaussNewton:
             self._row_hessians[i] = f
         return f if isinstance(f, BufferedFunction) else None
 
+    def _row_hessian_at(self, i: int, q: NDArray, p: NDArray) -> NDArray | None:
+        """Level-0 row i's Hessian at (q, p), or None where the row is linear. The last value of
+        few values of each row are kept: a step asks for the same rows at the same points several
+        times (the active-set passes, the constraints' curvature, the ratio test, the
+        corrections; 8 calls per distinct point on the floor-mesh walk)."""
+        f = self._row_hessian(i)
+        if f is None:
+            return None
+        key = q.tobytes() + p.tobytes()
+        kept = self._row_hessian_values.setdefault(i, [])
+        for k, value in kept:
+            if k == key:
+                return value
+        value = f(q, p)[0]
+        kept.insert(0, (key, value))
+        del kept[4:]  # the points of one step: the current one, the trial point, corrections
+        return value
+
     def _weighted_row_hessians(self, q: NDArray, p: NDArray, weights: NDArray) -> NDArray:
         """``sum_i w_i hess(g_i)`` over the level-0 rows with a non-zero weight."""
         out = np.zeros((self.model.n_q, self.model.n_q))
         for i in np.flatnonzero(weights):
-            f = self._row_hessian(int(i))
-            if f is not None:
-                out += weights[i] * f(q, p)[0]
+            h_i = self._row_hessian_at(int(i), q, p)
+            if h_i is not None:
+                out += weights[i] * h_i
         return out
 
     def _lowest_along(self, point: Point, dq: NDArray) -> NDArray:
@@ -375,9 +394,9 @@ class HierarchicalGaussNewton:
         h = np.zeros_like(c)
         first = point.eq.size
         for i in np.flatnonzero(c + g < 0):  # only where the linearisation crosses
-            f = self._row_hessian(first + int(i))
-            if f is not None:
-                h[i] = dq @ f(point.q, point.p)[0] @ dq
+            h_i = self._row_hessian_at(first + int(i), point.q, point.p)
+            if h_i is not None:
+                h[i] = dq @ h_i @ dq
         end = c + g + 0.5 * h
         t = np.where(h > 0, -g / np.where(h > 0, h, 1.0), 2.0)
         inner = np.where((t > 0) & (t < 1), c + 0.5 * g * t, np.inf)  # c - g^2 / (2 h)

@@ -38,6 +38,33 @@ def _png(fig: Any) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def _settings_rows(motion_path: str | Path, model: Any) -> list[tuple[str, str]]:
+    """The solve's settings from the ``casmocap=`` line that ``casmocap ik`` writes in the .mot
+    header (:func:`casmocap.session.solve_settings`)."""
+    import json
+
+    from casmocap.io.mot import read_mot_with_report
+
+    if Path(motion_path).suffix.lower() not in (".mot", ".sto"):
+        return []
+    header = dict(read_mot_with_report(motion_path, rotational=model).report.header)
+    try:
+        settings = json.loads(header["casmocap"])
+        levels = settings.pop("levels")
+    except (KeyError, ValueError, TypeError, AttributeError):
+        return [("solver settings", "not recorded in the motion file (it was not written by casmocap ik)")]
+    rows = [("solved by", f"casmocap {settings.pop('version', '?')}, {settings.pop('method', '?')}"
+                          + (", compiled functions" if settings.pop("codegen", False) else ""))]
+    for k, level in enumerate(levels, start=1):
+        tasks = ", ".join(level.get("tasks", []))
+        rows.append((f"level {k}: {level.get('name', '')}",
+                     f"{tasks} (tolerance {level.get('absolute_tolerance')} + {level.get('relative_tolerance')} relative)"))
+    chosen = {k: v for k, v in settings.items() if v not in (None, False)}
+    if chosen:
+        rows.append(("settings", ", ".join(f"{k} = {v}" for k, v in sorted(chosen.items()))))
+    return rows
+
+
 def _column(records: list[dict[str, str]], name: str) -> np.ndarray:
     out = []
     for r in records:
@@ -120,6 +147,7 @@ def build_report(
     sections: list[str] = []
     summary: list[tuple[str, str]] = [("frames", str(motion.n_frames)),
                                       ("time", f"{t[0]:.3f} - {t[-1]:.3f} s" if len(t) else "-")]
+    summary += _settings_rows(motion_path, model)
     if records:
         ok = [r.get("success") == "1" for r in records]
         summary.append(("solved", f"{sum(ok)} of {len(ok)} ({100 * sum(ok) / max(len(ok), 1):.1f} %)"))

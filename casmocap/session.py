@@ -12,10 +12,12 @@ weighted marker and coordinate tasks) plus level 0.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -70,6 +72,29 @@ class IKRun:
     environment: str | Path | None = None
     proxies: str | Path | None = None
     self_collision: bool = False
+
+
+#: the IKRun fields that decide the solution (not where the files are, nor --jobs: chunks give the
+#: sequential solve)
+_SOLVE_FIELDS = ("start", "end", "units", "axes", "relabel", "reject_outliers", "single_level", "pelvis_feet",
+                 "codegen", "method", "hessian", "self_collision")
+
+
+def solve_settings(run: IKRun, hierarchy: Hierarchy) -> dict[str, Any]:
+    """What decided a solve, as written in the header of the .mot it makes (key ``casmocap``,
+    JSON): the casmocap version, the run's solver settings, the hierarchy (its levels' tasks and
+    tolerances) and the names of the hierarchy, setup, scene and proxies files."""
+    from casmocap import __version__
+
+    out: dict[str, Any] = {"version": __version__}
+    out.update({f: getattr(run, f) for f in _SOLVE_FIELDS})
+    for f in ("setup", "hierarchy", "environment", "proxies"):
+        value = getattr(run, f)
+        out[f] = Path(value).name if value is not None else None
+    out["levels"] = [{"name": level.name, "tasks": [t.name for t in level.tasks],
+                      "absolute_tolerance": level.absolute_tolerance, "relative_tolerance": level.relative_tolerance}
+                     for level in hierarchy.levels]
+    return out
 
 
 @dataclass(frozen=True)
@@ -260,7 +285,7 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
     motion = replace(recon.motion, source=str(output))
     records_file = output.with_name(output.stem + ".frames.csv")
     with atomic_outputs([output, records_file]) as (tmp_motion, tmp_records):  # written as a pair
-        write_motion(tmp_motion, motion, rotational=model)
+        write_motion(tmp_motion, motion, rotational=model, info=[("casmocap", json.dumps(solve_settings(run, hierarchy)))])
         write_rows_csv(tmp_records, [r.as_row() for r in recon.records])
     if relabel_notes:
         recon = replace(recon, notes=tuple(recon.notes) + tuple(relabel_notes))

@@ -297,3 +297,20 @@ def test_opensim_reads_what_we_write(tmp_path: Path) -> None:
     expected[:, rotational] = np.degrees(expected[:, rotational])
     assert np.allclose(values, expected, rtol=1e-15, atol=0)
     assert np.array_equal(seen["times"], original.times)
+
+
+def test_write_mot_info_lines_read_back_and_bad_ones_are_refused(tmp_path):
+    from casmocap.errors import FileFormatError
+    from casmocap.io.mot import read_mot_with_report, write_mot
+    from casmocap.motion import Motion
+
+    motion = Motion(("a",), [0.0, 0.01], [[0.1], [0.2]])
+    path = tmp_path / "m.mot"
+    write_mot(path, motion, rotational=[], info=[("casmocap", '{"method": "gauss-newton", "x": "a=b"}')])
+    read = read_mot_with_report(path, rotational=[])
+    assert dict(read.report.header)["casmocap"] == '{"method": "gauss-newton", "x": "a=b"}'
+    assert read.motion.values.tolist() == [[0.1], [0.2]]
+    for key, value in (("", "v"), ("a=b", "v"), ("k", "two\nlines"), ("endheader", "")):
+        with pytest.raises(FileFormatError, match="cannot be written"):
+            write_mot(tmp_path / "bad.mot", motion, rotational=[], info=[(key, value)])
+    assert not (tmp_path / "bad.mot").exists()

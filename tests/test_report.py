@@ -21,6 +21,8 @@ def test_report_of_a_solved_walk(tmp_path, data_dir):
     assert len(images) >= 4  # errors per frame, per marker, joint angles, flags
     assert "http://" not in page and "https://" not in page  # nothing fetched when it opens
     assert "hip_flexion_r" in page and "solved" in page and "sha256" in page
+    # the solve's settings, from the casmocap= line casmocap ik wrote in the .mot's header
+    assert "casmocap 0.1.0, gauss-newton" in page and "level 2: hold" in page and "end = 3.6" in page
     rms = re.search(r"coordinate RMS against the reference, mean</th><td>([0-9.e-]+) deg", page)
     assert rms is not None and float(rms.group(1)) < 1e-6  # the exact model: the solve is the truth
     assert main(["report", str(out), "--model", str(model), "-o", str(tmp_path / "x.txt"), "--quiet"]) == 2

@@ -368,6 +368,7 @@ def write_mot(
     rotational: RotationalSpec = None,
     model: Model | None = None,
     name: str = "Coordinates",
+    info: Sequence[tuple[str, str]] = (),
 ) -> None:
     """Write a motion as an OpenSim version-1 .mot file, atomically.
 
@@ -379,10 +380,16 @@ def write_mot(
         rotational: which columns are rotational (as for :func:`read_mot`).
         model: shorthand for ``rotational=model``.
         name: the first header line.
+        info: more ``key=value`` header lines (after OpenSim's own; OpenSim ignores keys it does
+            not know), e.g. the settings of the solve that made the motion.
 
     Raises:
-        FileFormatError: a column name is empty, holds a tab or line break, or is ``time``.
+        FileFormatError: a column name is empty, holds a tab or line break, or is ``time``; an
+            ``info`` key is empty or holds ``=`` or a line break, or a value holds a line break.
     """
+    for key, value in info:
+        if not key or "=" in key or any(c in key + value for c in "\r\n") or key.strip().lower() == "endheader":
+            raise FileFormatError(path, f"header line {key!r}={value!r} cannot be written")
     for column in motion.names:
         if not column or any(c in column for c in "\t\r\n") or column.lower() == "time":
             raise FileFormatError(path, f"column name {column!r} cannot be written")
@@ -397,6 +404,7 @@ def write_mot(
         f"nRows={motion.n_frames}",
         f"nColumns={len(motion.names) + 1}",
         f"inDegrees={'yes' if in_degrees else 'no'}",
+        *(f"{key}={value}" for key, value in info),
         "endheader",
         "\t".join(("time", *motion.names)),
     ]

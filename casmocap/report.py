@@ -6,7 +6,8 @@ opened. From the solved motion, its per-frame record (``OUT.frames.csv``, when b
 marker data and a reference motion (OpenSim's result, or ground truth):
 
 - marker error per frame (RMS and maximum, from the record or recomputed with the model's forward
-  kinematics) and per marker (RMS over the trial);
+  kinematics; which marker is the worst, and on how many frames) and per marker (RMS over the
+  trial);
 - every rotational coordinate over time, its joint limits shaded, the reference overlaid, with the
   RMS difference to the reference in a table;
 - the record's flags over time (which frames were flagged, and why), each level's objective per
@@ -167,13 +168,17 @@ def build_report(
             rms_frame = np.sqrt(np.nanmean(err**2, axis=1))
             max_frame = np.nanmax(np.where(np.isfinite(err), err, -np.inf), axis=1)
             per_marker = {n: float(np.sqrt(np.nanmean(err[:, j] ** 2))) for j, n in enumerate(names)}
+        seen = np.isfinite(err).any(axis=1)
+        worst_frame = [names[int(np.nanargmax(row))] if ok else "" for row, ok in zip(err, seen)]
         summary.append(("marker RMS, median / max over frames", f"{np.nanmedian(rms_frame):.2f} / {np.nanmax(rms_frame):.2f} mm"))
     elif records:
         rms_frame = np.array([float(r.get("marker_rms_mm") or "nan") for r in records])
         max_frame = np.array([float(r.get("marker_max_mm") or "nan") for r in records])
+        worst_frame = [r.get("worst_marker") or "" for r in records]
         summary.append(("marker RMS, median / max over frames", f"{np.nanmedian(rms_frame):.2f} / {np.nanmax(rms_frame):.2f} mm"))
     else:
         rms_frame = max_frame = None
+        worst_frame = []
     if rms_frame is not None and max_frame is not None:
         fig, ax = plt.subplots(figsize=(9, 3))
         ax.plot(t[: len(rms_frame)], rms_frame, label="RMS")
@@ -182,6 +187,15 @@ def build_report(
         ax.set_ylabel("marker error [mm]")
         ax.legend()
         sections.append(f'<h2>Marker error per frame</h2><img alt="marker error per frame" src="{_png(fig)}">')
+        counts: dict[str, int] = {}
+        for name in worst_frame:
+            if name:
+                counts[name] = counts.get(name, 0) + 1
+        if counts:  # which marker is the frame's worst, and how often
+            top = sorted(counts.items(), key=lambda kv: -kv[1])[:10]
+            cells = "".join(f"<tr><td>{html.escape(n)}</td><td>{c}</td></tr>" for n, c in top)
+            sections.append("<h3>Worst marker of the frame</h3><table><tr><th>marker</th><th>frames</th></tr>"
+                            f"{cells}</table>")
     if per_marker:
         order = sorted(per_marker, key=lambda n: -per_marker[n])
         fig, ax = plt.subplots(figsize=(9, max(3, 0.18 * len(order))))

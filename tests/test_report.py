@@ -21,6 +21,17 @@ def test_report_of_a_solved_walk(tmp_path, data_dir):
     assert len(images) >= 4  # errors per frame, per marker, joint angles, flags
     assert "http://" not in page and "https://" not in page  # nothing fetched when it opens
     assert "hip_flexion_r" in page and "solved" in page and "sha256" in page
+    worst = re.search(r"<h3>Worst marker of the frame</h3><table><tr><th>marker</th><th>frames</th></tr>(.*?)</table>", page)
+    assert worst is not None
+    table = re.findall(r"<td>([^<]+)</td><td>(\d+)</td>", worst.group(1))
+    from casmocap.io.records import read_rows_csv
+    from casmocap.model.osim import load_osim
+
+    # every frame has one worst marker (the exact model: which one is round-off, so only counted)
+    n_frames = len(read_rows_csv(out.with_name("walk.frames.csv")))
+    counts = [int(c) for _, c in table]
+    assert counts == sorted(counts, reverse=True) and {n for n, _ in table} <= set(load_osim(model).marker_names)
+    assert sum(counts) == n_frames or (len(table) == 10 and sum(counts) < n_frames)
     # the solve's settings, from the casmocap= line casmocap ik wrote in the .mot's header
     assert "casmocap 0.1.0, gauss-newton" in page and "level 2: hold" in page and "end = 3.6" in page
     rms = re.search(r"coordinate RMS against the reference, mean</th><td>([0-9.e-]+) deg", page)

@@ -91,15 +91,22 @@ def test_embedded_positions_are_the_model_forward_kinematics(solved):
     assert len(trial["segments"]) == sum(1 for jt in model.joints if jt.parent != "ground")
 
 
-def test_non_finite_frames_are_gaps_not_zeros(solved, tmp_path):
-    mot, model_path, _ = solved
+def _with_gaps(mot: Path, model_path: Path, out: Path, gaps: dict[int, slice | int]) -> tuple[Path, Motion, np.ndarray]:
+    """``mot`` written again to ``out`` with NaN at ``gaps`` (frame -> columns)."""
     model = load_osim(model_path)
     motion = read_motion(mot, rotational=model)
     values = np.array(motion.values, dtype=float)
-    values[3, :] = np.nan
-    values[4, 2] = np.nan  # one coordinate is enough: no posture for that frame
-    broken = tmp_path / "broken.mot"
-    write_motion(broken, Motion(motion.names, motion.times, values, motion.source), rotational=model)
+    for frame, columns in gaps.items():
+        values[frame, columns] = np.nan
+    write_motion(out, Motion(motion.names, motion.times, values, motion.source), rotational=model)
+    return out, motion, values
+
+
+def test_non_finite_frames_are_gaps_not_zeros(solved, tmp_path):
+    mot, model_path, _ = solved
+    # frame 3 all NaN; frame 4 one coordinate NaN: enough for no posture on that frame
+    broken, motion, values = _with_gaps(mot, model_path, tmp_path / "broken.mot", {3: slice(None), 4: 2})
+    model = load_osim(model_path)
     page = viewer_page(broken, model_path)
     trial, blocks = _trial(page), _blocks(page)
     origins = np.frombuffer(blocks["array-origins"], "<f4").reshape(trial["n_frames"], -1, 3)
@@ -188,12 +195,7 @@ def test_the_browser_draws_the_skeleton_where_the_page_says_and_the_slider_moves
 
 def test_the_browser_leaves_non_finite_frames_empty(solved, tmp_path):
     mot, model_path, _ = solved
-    model = load_osim(model_path)
-    motion = read_motion(mot, rotational=model)
-    values = np.array(motion.values, dtype=float)
-    values[2, :] = np.nan
-    broken = tmp_path / "broken.mot"
-    write_motion(broken, Motion(motion.names, motion.times, values, motion.source), rotational=model)
+    broken, _, _ = _with_gaps(mot, model_path, tmp_path / "broken.mot", {2: slice(None)})
     view = tmp_path / "broken.html"
     assert main(["view", str(broken), "--model", str(model_path), "-o", str(view), "--quiet"]) == 0
     with Browser() as browser:

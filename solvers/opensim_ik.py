@@ -40,9 +40,19 @@ class OpenSimIKEntrant:
         except opensim_peer.OpenSimPeerError as exc:
             return str(exc)
         if python is None:
-            return ("no OpenSim environment: run solvers.opensim_peer.ensure_opensim_env() once "
-                    f"(pip install {opensim_peer.OPENSIM_REQUIREMENT} in a venv of its own)")  # fmt: skip
+            return ("no OpenSim environment: `casmocap compare` creates it unless --no-install "
+                    f"(pip install {opensim_peer.OPENSIM_REQUIREMENT} in a venv of its own), or give --opensim-python")  # fmt: skip
         return True
+
+    def prepare(self, progress) -> None:
+        """Find OpenSim's environment, or create it (``casmocap compare`` calls this once)."""
+        if opensim_peer.find_opensim_python() is not None:
+            return
+        venv = opensim_peer.default_opensim_venv()
+        progress(f"{self.name}: no OpenSim environment yet: creating {venv} with "
+                 f"pip install {opensim_peer.OPENSIM_REQUIREMENT} (once; a few minutes)")
+        python = opensim_peer.ensure_opensim_env(venv)
+        progress(f"{self.name}: OpenSim {opensim_peer.opensim_version(python)} ready in {venv}")
 
     def run(self, problem: ProblemData) -> EntrantResult:
         files = problem.files

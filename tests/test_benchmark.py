@@ -286,3 +286,32 @@ def test_compare_finds_its_problems_from_any_folder(tmp_path, monkeypatch, capsy
     assert "problems:" in out and "solvers:" in out
     assert compare_main(["--list", "--problems", str(tmp_path / "none")]) != 0
     assert "none" in capsys.readouterr().err
+
+
+def test_compare_finds_or_creates_the_opensim_environment_and_can_be_told_not_to(tmp_path, monkeypatch, capsys):
+    """With no OpenSim environment and --no-install, nothing is installed and the OpenSim rows say
+    how to get one; --opensim-python must name a file; with OpenSim's python given (where this
+    machine has one), OpenSim's IK tool runs as an entrant."""
+    from casmocap.benchmark.cli import compare_main
+
+    monkeypatch.setenv("CASMOCAP_OPENSIM_PYTHON", "")  # unset for the test (compare_main sets it; undone after)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # no venv there
+    out = tmp_path / "results"
+    args = ["--problems", str(PROBLEMS), "--solvers", str(SOLVERS), "-p", "gait2392-walk", "-s", "opensim-ik",
+            "--max-frames", "3", "--no-plots", "-o", str(out)]
+    assert compare_main([*args, "--no-install"]) == 0
+    (row,) = _read_csv(out / "summary.csv")
+    assert row["supported"] == "no" and "--no-install" in row["note"] and "--opensim-python" in row["note"]
+    assert not (tmp_path / "cache").exists()  # nothing was created
+    assert compare_main([*args, "--opensim-python", str(tmp_path / "no-python")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    from solvers.opensim_peer import default_opensim_venv
+
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    python = default_opensim_venv() / "bin" / "python"
+    if not python.is_file():
+        pytest.skip("no OpenSim environment on this machine to run the entrant with")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # the option alone must find it
+    assert compare_main([*args, "--opensim-python", str(python)]) == 0
+    (row,) = _read_csv(out / "summary.csv")
+    assert row["supported"] == "yes" and float(row["success_rate"]) == 1.0 and int(row["frames"]) == 3

@@ -43,6 +43,11 @@ def compare_main(argv: Sequence[str] | None = None) -> int:
         "--max-frames", type=int, help="solve only the first frames of each problem"
     )
     parser.add_argument("--no-plots", action="store_true", help="write no PNG")
+    parser.add_argument("--opensim-python", metavar="PYTHON",
+                        help="the python of an existing environment with OpenSim (default: $CASMOCAP_OPENSIM_PYTHON, "
+                             "else casmocap's own, created on first use)")
+    parser.add_argument("--no-install", action="store_true",
+                        help="install nothing: an entrant whose environment is missing (OpenSim) is a row that says so")
     parser.add_argument(
         "--list", action="store_true", help="list problems and solvers, run nothing"
     )
@@ -60,8 +65,27 @@ def compare_main(argv: Sequence[str] | None = None) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         print("casmocap compare: --max-frames must be >= 1", file=sys.stderr)
         return 2
-    comparison = compare(problems, entrants, max_frames=args.max_frames,
-                         progress=lambda line: print(line, file=sys.stderr, flush=True))  # fmt: skip
+    if args.opensim_python is not None:
+        import os
+        from pathlib import Path
+
+        if not Path(args.opensim_python).expanduser().is_file():
+            print(f"casmocap compare: --opensim-python {args.opensim_python}: no such file", file=sys.stderr)
+            return 2
+        os.environ["CASMOCAP_OPENSIM_PYTHON"] = str(Path(args.opensim_python).expanduser())
+    say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+    if not args.no_install:
+        # an entrant may need an environment of its own (OpenSim's IK tool: a venv with opensim):
+        # its ``prepare(progress)`` finds or creates it once, before the problems are solved; a
+        # failure is said, and the entrant's rows then give the reason it cannot run
+        for entrant in entrants:
+            prepare = getattr(entrant, "prepare", None)
+            if callable(prepare):
+                try:
+                    prepare(say)
+                except Exception as exc:  # the reason goes in the log; the rows say unsupported
+                    say(f"{entrant.name}: could not prepare its environment: {exc}")
+    comparison = compare(problems, entrants, max_frames=args.max_frames, progress=say)
     for path in write_results(comparison, args.output, plots=not args.no_plots):
         print(f"wrote {path}")
     return 0

@@ -164,7 +164,12 @@ class EntrantResult:
 
 @runtime_checkable
 class Entrant(Protocol):
-    """One method in one configuration."""
+    """One method in one configuration.
+
+    An entrant that needs an environment of its own (OpenSim's IK tool: a venv with opensim) may
+    also have ``prepare(progress)``: ``casmocap compare`` calls it once before solving, unless
+    ``--no-install``, to find or create that environment (``progress`` takes a line to print).
+    """
 
     name: str
 

@@ -4,8 +4,9 @@ Nothing is downloaded. The trial is generated on the spot (seeded): a walking mo
 47-DOF human, its markers by forward kinematics, 1 mm of Gaussian noise and a gap in one marker.
 Files written to the output folder: ``truth.mot`` (ground-truth coordinates), ``markers.trc``
 (the noisy markers, as a lab would export them), ``reconstructed.mot`` and
-``reconstructed.frames.csv`` (the per-frame record). The report compares the reconstruction with
-the ground truth.
+``reconstructed.frames.csv`` (the per-frame record) and ``view.html`` (the 3D viewer of the
+reconstruction with its markers: open it in a browser). The report compares the reconstruction
+with the ground truth.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 from casmocap.fk import q_from_motion
 from casmocap.io import read_markers, write_markers, write_motion
+from casmocap.io.atomic import write_text_atomic
 from casmocap.io.records import write_rows_csv
 from casmocap.model.human import human
 from casmocap.reconstruct import TrialReconstructor
@@ -41,6 +43,11 @@ def run_demo(output: Path, *, n_frames: int = 60, seed: int = 0, progress: bool 
     result = reconstructor.run(markers, progress=progress)
     write_motion(output / "reconstructed.mot", result.motion, rotational=model)
     write_rows_csv(output / "reconstructed.frames.csv", [r.as_row() for r in result.records])
+    from casmocap.viewer import build_viewer, viewer_data
+
+    page = build_viewer(viewer_data(model, result.motion, markers=markers, flags=[";".join(r.flags) for r in result.records]),
+                        "casmocap demo: the reconstructed walk")
+    write_text_atomic(output / "view.html", page)
 
     q_true = q_from_motion(model, truth)
     err = result.q - q_true
@@ -54,7 +61,7 @@ def run_demo(output: Path, *, n_frames: int = 60, seed: int = 0, progress: bool 
         f"casmocap demo: built-in human ({model.n_q} DOF, {len(model.markers)} markers), "
         f"{n_frames} frames of synthetic walking at {rate:g} Hz, 1 mm noise, "
         f"gap in {gap_marker}",
-        f"wrote {output}/: truth.mot markers.trc reconstructed.mot reconstructed.frames.csv",
+        f"wrote {output}/: truth.mot markers.trc reconstructed.mot reconstructed.frames.csv view.html",
         f"solved {sum(r.success for r in result.records)}/{len(result.records)} frames, "
         f"median {np.median(walls):.2f} ms/frame (default hierarchy: all markers, then hold the posture; fast path)",
         f"joint-angle error vs ground truth: mean RMS {rot_deg.mean():.3f} deg, "

@@ -117,8 +117,9 @@ def test_demo_runs_and_reports_error_against_truth(tmp_path, capsys):
     assert main(["demo", "-o", str(tmp_path / "demo"), "--frames", "12", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "joint-angle error vs ground truth" in out
-    for name in ("truth.mot", "markers.trc", "reconstructed.mot", "reconstructed.frames.csv"):
+    for name in ("truth.mot", "markers.trc", "reconstructed.mot", "reconstructed.frames.csv", "view.html"):
         assert (Path(tmp_path / "demo") / name).is_file()
+    assert 'id="array-measured"' in (tmp_path / "demo" / "view.html").read_text()  # the viewer, with the markers
     records = read_rows_csv(tmp_path / "demo" / "reconstructed.frames.csv")
     assert len(records) == 12 and all(r["success"] == "1" for r in records)
 

@@ -125,6 +125,10 @@ class Browser:
     def screenshot(self) -> bytes:
         return base64.b64decode(self.command("Page.captureScreenshot", {"format": "png"})["data"])
 
+    def move(self, x: float, y: float) -> None:
+        """Move the mouse (no button) to (x, y) [CSS pixels]."""
+        self.command("Input.dispatchMouseEvent", {"type": "mouseMoved", "x": x, "y": y})
+
     def drag(self, start: tuple[float, float], end: tuple[float, float], steps: int = 8) -> None:
         """Press the left mouse button at ``start``, move to ``end``, release (CSS pixels)."""
         x0, y0 = start

@@ -175,6 +175,16 @@ def test_the_browser_draws_the_skeleton_where_the_page_says_and_the_slider_moves
         assert len(joints) == len(_trial(view.read_text())["bodies"])
         assert hits >= 0.8 * len(joints)  # a dot where the page projected each joint (a few hide others)
         assert yellow.sum() < 0.02 * yellow.size  # and not everywhere
+        # the pointer on the root body's origin names it (or a body whose origin is drawn there too)
+        trial = _trial(view.read_text())
+        screen = json.loads(first["joints"])
+        x, y = screen[trial["view"]["root"]]
+        browser.move(x, y)
+        label = browser.wait_for("document.getElementById('status').dataset.hover")
+        near = {f"{trial['bodies'][b]} (body origin)" for b, p in enumerate(screen) if p and abs(p[0] - x) <= 4 and abs(p[1] - y) <= 4}
+        assert label in near, (label, near)
+        browser.move(5, 5)  # the empty corner: no name
+        browser.wait_for("document.getElementById('status').dataset.hover === ''")
         # the slider dragged with the mouse, as a user does: another frame, the skeleton moved on screen
         left, top, width, height = browser.evaluate(
             "(r => [r.left, r.top, r.width, r.height])(document.getElementById('frame').getBoundingClientRect())")

@@ -4,8 +4,8 @@
 writes a page that any current browser opens without network access: the skeleton (a segment from
 each body's parent to the body, a dot at each body origin), the experimental markers, the model's
 markers and the error line between each pair, the body proxies and the scene's obstacles, with a
-time slider, play/pause (space bar) and a camera that orbits (drag), pans (right drag) and zooms
-(wheel); the camera follows the body along the floor unless told not to. The page's address sets
+time slider, play/pause (space bar), the name under the pointer (a body, a marker and its error)
+and a camera that orbits (drag), pans (right drag) and zooms (wheel); the camera follows the body along the floor unless told not to. The page's address sets
 where it starts: ``#frame=K`` (0-based), ``hide=proxies,grid`` (layers off), ``follow=0``,
 ``play=1``.
 
@@ -244,6 +244,7 @@ _STYLE = (
     "#layers label{margin-right:10px;white-space:nowrap}#title{position:absolute;top:6px;left:10px;opacity:.8}"
     "#error{display:none;position:absolute;top:40%;left:10%;right:10%;padding:1em;background:#5a1e1e;color:#fff}"
     "button{min-width:4.5em}"
+    "#tip{display:none;position:absolute;pointer-events:none;padding:2px 6px;background:#000c;border-radius:3px}"
 )
 
 
@@ -263,7 +264,7 @@ def build_viewer(data: dict[str, Any], title: str = "casmocap viewer") -> str:
     t = html.escape(title)
     return (
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{t}</title><style>{_STYLE}</style></head><body>"
-        f"<canvas id='view'></canvas><div id='title'>{t}</div><div id='error'></div>"
+        f"<canvas id='view'></canvas><div id='title'>{t}</div><div id='error'></div><div id='tip'></div>"
         "<div id='bar'><div class='row'><button id='play'>play</button>"
         "<input id='frame' type='range' min='0' max='0' value='0' step='1' aria-label='frame'></div>"
         "<div class='row'><span id='info'></span></div><div class='row' id='layers'></div></div>"

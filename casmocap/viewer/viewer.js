@@ -142,6 +142,8 @@ export function start(THREE, OrbitControls, data, status) {
     layer("grid").add(grid);
   }
 
+  const markerError = new Float64Array(data.marker_names.length);
+
   // -- frames ----------------------------------------------------------------------------------
   const read = (name, frame, count, k) => {
     const a = arrays[name];
@@ -174,6 +176,7 @@ export function start(THREE, OrbitControls, data, status) {
     const nm = data.marker_names.length;
     const errors = errorGeometry ? errorGeometry.attributes.position.array : null;
     let sq = 0, seen = 0, worst = -1, worstName = "";
+    markerError.fill(Number.NaN);
     for (let m = 0; m < nm; m++) {
       const pm = arrays.measured ? read("measured", frame, nm, m) : null;
       const pk = arrays.model_markers ? read("model_markers", frame, nm, m) : null;
@@ -182,6 +185,7 @@ export function start(THREE, OrbitControls, data, status) {
       if (errors && finite(pm) && finite(pk)) {
         errors.set([...pm, ...pk], seen * 6);
         const e = Math.hypot(pm[0] - pk[0], pm[1] - pk[1], pm[2] - pk[2]);
+        markerError[m] = e;
         sq += e * e;
         seen += 1;
         if (e > worst) { worst = e; worstName = data.marker_names[m]; }
@@ -261,6 +265,27 @@ export function start(THREE, OrbitControls, data, status) {
     label.append(box, " " + name);
     toggles.append(label);
   }
+
+  // the name under the pointer: a body's origin, a measured or a model marker (with its error)
+  const tip = document.getElementById("tip");
+  const mm = (e) => Number.isFinite(e) ? `, ${(1e3 * e).toFixed(1)} mm from its pair` : "";
+  joints.forEach((m, b) => { m.userData.label = () => `${data.bodies[b]} (body origin)`; });
+  measured.forEach((m, k) => { m.userData.label = () => `${data.marker_names[k]} (measured${mm(markerError[k])})`; });
+  modelled.forEach((m, k) => { m.userData.label = () => `${data.marker_names[k]} (model${mm(markerError[k])})`; });
+  const raycaster = new THREE.Raycaster();
+  const pointer = new THREE.Vector2();
+  canvas.addEventListener("pointermove", (e) => {
+    const r = canvas.getBoundingClientRect();
+    pointer.set(((e.clientX - r.left) / r.width) * 2 - 1, -((e.clientY - r.top) / r.height) * 2 + 1);
+    raycaster.setFromCamera(pointer, camera);
+    const shown = [...joints, ...measured, ...modelled].filter((m) => m.visible && m.parent.visible);
+    const hit = raycaster.intersectObjects(shown, false)[0];
+    tip.textContent = hit ? hit.object.userData.label() : "";
+    tip.style.display = hit ? "block" : "none";
+    tip.style.left = `${e.clientX - r.left + 12}px`;
+    tip.style.top = `${e.clientY - r.top + 12}px`;
+    status.dataset.hover = tip.textContent;
+  });
 
   const controls = new OrbitControls(camera, canvas);
   controls.target.set(...data.view.target);

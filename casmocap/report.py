@@ -39,16 +39,11 @@ def _png(fig: Any) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _settings_rows(motion_path: str | Path, model: Any) -> list[tuple[str, str]]:
+def _settings_rows(header: dict[str, str]) -> list[tuple[str, str]]:
     """The solve's settings from the ``casmocap=`` line that ``casmocap ik`` writes in the .mot
     header (:func:`casmocap.session.solve_settings`)."""
     import json
 
-    from casmocap.io.mot import read_mot_with_report
-
-    if Path(motion_path).suffix.lower() not in (".mot", ".sto"):
-        return []
-    header = dict(read_mot_with_report(motion_path, rotational=model).report.header)
     try:
         settings = json.loads(header["casmocap"])
         levels = settings.pop("levels")
@@ -134,34 +129,37 @@ def build_report(
 
     from casmocap.batch import sha256, versions
     from casmocap.fk import markers_along_motion, q_from_motion
-    from casmocap.io import read_markers, read_motion
+    from casmocap.io import MOTION_SUFFIXES, read_markers, read_motion
+    from casmocap.io.mot import read_mot_with_report
     from casmocap.io.records import read_rows_csv
     from casmocap.model.loading import load_model
     from casmocap.motion import nearest_samples
+    from casmocap.viewer import paired_markers, record_flags, records_beside
 
     model = load_model(model_path)
-    motion = read_motion(motion_path, rotational=model)
+    if Path(motion_path).suffix.lower() not in MOTION_SUFFIXES:
+        read_motion(motion_path)  # the reader's typed error for a file that is no motion
+    read = read_mot_with_report(motion_path, rotational=model)
+    motion = read.motion
     q = q_from_motion(model, motion)
     t = motion.times
-    records_file = Path(records_path) if records_path else Path(motion_path).with_name(Path(motion_path).stem + ".frames.csv")
+    records_file = records_beside(motion_path, records_path)
     records = read_rows_csv(records_file) if records_file.is_file() else []
     sections: list[str] = []
     summary: list[tuple[str, str]] = [("frames", str(motion.n_frames)),
                                       ("time", f"{t[0]:.3f} - {t[-1]:.3f} s" if len(t) else "-")]
-    summary += _settings_rows(motion_path, model)
+    summary += _settings_rows(dict(read.report.header))
     if records:
         ok = [r.get("success") == "1" for r in records]
         summary.append(("solved", f"{sum(ok)} of {len(ok)} ({100 * sum(ok) / max(len(ok), 1):.1f} %)"))
     # marker errors
     per_marker: dict[str, float] = {}
-    if markers_path is not None:
-        data = read_markers(markers_path)
+    data = read_markers(markers_path) if markers_path is not None else None
+    if data is not None:
         fk = markers_along_motion(model, motion)
         names = [n for n in fk.names if n in data.names]
-        measured = data.select(tuple(names))
-        idx, near = nearest_samples(t, data.times)
-        at = np.where(near[:, None, None], measured.positions[idx], np.nan) if len(t) else measured.positions[:0]
-        err = np.linalg.norm(fk.select(tuple(names)).positions - at, axis=2) * 1e3  # mm
+        _, near = nearest_samples(t, data.times)
+        err = np.linalg.norm(fk.select(tuple(names)).positions - paired_markers(data, t, names), axis=2) * 1e3  # mm
         if not near.all():
             summary.append(("marker data", f"{int((~near).sum())} of {len(t)} frames of the motion have no marker sample at their time"))
         with np.errstate(invalid="ignore"):
@@ -172,8 +170,7 @@ def build_report(
         worst_frame = [names[int(np.nanargmax(row))] if ok else "" for row, ok in zip(err, seen)]
         summary.append(("marker RMS, median / max over frames", f"{np.nanmedian(rms_frame):.2f} / {np.nanmax(rms_frame):.2f} mm"))
     elif records:
-        rms_frame = np.array([float(r.get("marker_rms_mm") or "nan") for r in records])
-        max_frame = np.array([float(r.get("marker_max_mm") or "nan") for r in records])
+        rms_frame, max_frame = _column(records, "marker_rms_mm"), _column(records, "marker_max_mm")
         worst_frame = [r.get("worst_marker") or "" for r in records]
         summary.append(("marker RMS, median / max over frames", f"{np.nanmedian(rms_frame):.2f} / {np.nanmax(rms_frame):.2f} mm"))
     else:
@@ -253,10 +250,16 @@ def build_report(
             ax.set_xlabel("time [s]")
             sections.append(f'<h2>Flags over time</h2><img alt="flags" src="{_png(fig)}">')
     if viewer and motion.n_frames:
-        from casmocap.viewer import viewer_page
+        from casmocap.viewer import build_viewer, viewer_data
 
-        page = viewer_page(motion_path, model_path, markers_path=markers_path, environment_path=environment_path,
-                           records_path=records_file if records else None)
+        # from what the report has read already: the model, the motion, the markers, the record
+        scene = None
+        if environment_path is not None:
+            from casmocap.collision import load_scene
+
+            scene = load_scene(environment_path)
+        page = build_viewer(viewer_data(model, motion, markers=data, scene=scene, flags=record_flags(records, motion)),
+                            f"casmocap: {Path(motion_path).name} on {model.name}")
         sections.insert(0, "<h2>3D view</h2><iframe title='3D view' style='width:100%;height:560px;border:0' "
                            f"srcdoc=\"{html.escape(page, quote=True)}\"></iframe>")
     if records:

@@ -59,25 +59,22 @@ class LinearisedLevel:
     coupling: NDArray[np.float64] | None = None
     #: ``J' J`` (n_q, n_q) and ``J' r`` (n_q,), where the evaluation gave them (the fast path's
     #: CasADi Function forms them on the Jacobian's sparsity, several times cheaper than a dense
-    #: product of a marker Jacobian, whose rows depend on one chain each); else formed here
+    #: product of a marker Jacobian, whose rows depend on one chain each); else formed here when
+    #: first needed
     normal: NDArray[np.float64] | None = None
     gradient: NDArray[np.float64] | None = None
 
-    def __post_init__(self) -> None:
-        if self.normal is None:
-            self.normal = self.jacobian.T @ self.jacobian
-        if self.gradient is None:
-            self.gradient = self.jacobian.T @ self.residual
-
     @property
     def jtj(self) -> NDArray[np.float64]:
-        """``J' J`` (n_q, n_q)."""
-        assert self.normal is not None  # set by __post_init__
+        """``J' J`` (n_q, n_q), formed on first use (a trial point that is rejected needs none)."""
+        if self.normal is None:
+            self.normal = self.jacobian.T @ self.jacobian
         return self.normal
 
     def model_gradient(self, dq: NDArray[np.float64]) -> NDArray[np.float64]:
         """Gauss-Newton gradient of the model at ``q + dq``: ``J' (r + J dq)``."""
-        assert self.gradient is not None  # set by __post_init__
+        if self.gradient is None:
+            self.gradient = self.jacobian.T @ self.residual
         return self.gradient + self.jtj @ dq
 
 

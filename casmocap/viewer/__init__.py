@@ -276,6 +276,16 @@ def build_viewer(data: dict[str, Any], title: str = "casmocap viewer") -> str:
     )
 
 
+def records_beside(motion_path: str | Path, records_path: str | Path | None = None) -> Path:
+    """The per-frame record of a solved motion: ``records_path``, else ``OUT.frames.csv`` beside ``OUT.mot``."""
+    return Path(records_path) if records_path else Path(motion_path).with_name(Path(motion_path).stem + ".frames.csv")
+
+
+def record_flags(rows: Sequence[dict[str, str]], motion: Motion) -> list[str] | None:
+    """Each frame's flags from the record's rows, or None where the record is not this motion's."""
+    return [r.get("flags") or "" for r in rows] if rows and len(rows) == motion.n_frames else None
+
+
 def viewer_page(
     motion_path: str | Path, model_path: str | Path, *, markers_path: str | Path | None = None,
     environment_path: str | Path | None = None, proxies_path: str | Path | None = None,
@@ -304,13 +314,9 @@ def viewer_page(
         from casmocap.collision import load_proxies
 
         proxies = load_proxies(proxies_path, model)
-    records_file = Path(records_path) if records_path else Path(motion_path).with_name(Path(motion_path).stem + ".frames.csv")
-    flags = None
-    if records_file.is_file():
-        rows = read_rows_csv(records_file)
-        if len(rows) == motion.n_frames:
-            flags = [r.get("flags") or "" for r in rows]
-    data = viewer_data(model, motion, markers=markers, scene=scene, proxies=proxies, flags=flags)
+    records_file = records_beside(motion_path, records_path)
+    rows = read_rows_csv(records_file) if records_file.is_file() else []
+    data = viewer_data(model, motion, markers=markers, scene=scene, proxies=proxies, flags=record_flags(rows, motion))
     return build_viewer(data, f"casmocap: {Path(motion_path).name} on {model.name}")
 
 

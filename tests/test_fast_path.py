@@ -25,8 +25,10 @@ from casmocap.hierarchy import (
     Inequality,
     Level,
     default_marker_hierarchy,
+    pelvis_feet_hierarchy,
     single_level,
 )
+from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step
 from casmocap.ik.gauss_newton import HierarchicalGaussNewton
 from casmocap.ik.lexicographic import LexicographicSolver
 from casmocap.io import read_markers
@@ -73,6 +75,43 @@ def test_default_hierarchy_does_not_spend_the_marker_levels_tolerance(generic):
     f_two = np.array([r.objectives[0] for r in two.records])
     # the level's tolerance would allow 1e-4 relative; the fast path keeps the optimum
     np.testing.assert_allclose(f_two, f_one, rtol=1e-10)
+
+
+def test_a_direction_the_higher_level_curves_along_stays_with_it():
+    """Level 1 (one residual, two variables) sees only q0 + q1 to first order, but its residual
+    curvature makes its objective curve along q0 - q1 too: that direction is level 1's (its
+    Newton step there), not free for level 2, which would raise level 1 at second order."""
+    r1 = np.array([0.3])
+    j1 = np.array([[1.0, 1.0]])
+    s1 = np.diag([0.2, 0.2])  # sum_i r_i hess(r_i): positive along q0 - q1
+    top = LinearisedLevel(r1, j1, curvature=s1)
+    low = LinearisedLevel(np.array([0.0, 0.0]) - np.array([1.0, -1.0]), np.eye(2))  # wants +1, -1
+    free = np.ones(2, dtype=bool)
+    # a rank deficiency in the observed variables (no zero column): the eigendecomposition path
+    dq = hierarchical_step([top, low], free, np.zeros(2), 0.0, 1e-7)
+    newton = -np.linalg.solve(j1.T @ j1 + s1, j1.T @ r1)  # level 1's own Newton step
+    np.testing.assert_allclose(dq, newton, atol=1e-12)
+    # without the curvature (Gauss-Newton, an exact fit) q0 - q1 is level 1's null space: level 2's
+    gauss = hierarchical_step([LinearisedLevel(r1, j1), low], free, np.zeros(2), 0.0, 1e-7)
+    assert gauss[0] - gauss[1] == pytest.approx(2.0)
+    assert gauss[0] + gauss[1] == pytest.approx(-0.3)
+
+
+def test_pelvis_feet_first_converges_where_the_knees_are_straight(data_dir):
+    """Gait2392 walk, stance frames with straight knees: the feet and pelvis markers barely fix
+    the leg's flexion chain, the residuals' curvature does. The fast path converges in a few
+    iterations without IPOPT and keeps the first level at its optimum (IPOPT's or better)."""
+    folder = data_dir / "osim-gait2392-walk"
+    model = load_osim(folder / "subject01_simbody.osim")
+    markers = read_markers(folder / "subject01_walk1.trc").slice_time(0.5, 0.7)
+    h = pelvis_feet_hierarchy(model, [m for m in model.marker_names if m in markers.names])
+    fast = TrialReconstructor(model, h).run(markers)
+    slow = TrialReconstructor(model, h, method="ipopt").run(markers)
+    assert all(r.success and "fallback" not in r.flags for r in fast.records)
+    assert max(r.iterations for r in fast.records[1:]) <= 12  # the first frame includes the root fit
+    f_fast = np.array([r.objectives[0] for r in fast.records])
+    f_slow = np.array([r.objectives[0] for r in slow.records])
+    assert np.all(f_fast <= f_slow * (1 + 1e-6))
 
 
 def test_curvature_equals_finite_differences_of_the_jacobian(generic):

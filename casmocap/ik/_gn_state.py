@@ -58,6 +58,8 @@ class Point:
         feasible: a repair of 1e-10 m must not outrank the levels (a step that trades a level-1
         loss for such a repair, and the next one the repair back for a level-1 gain, would be
         accepted in turn for ever)."""
+        if not (self.eq.size or self.ineq.size):
+            return 0.0
         dz = self.dead_zone
         eq = np.maximum(np.abs(self.eq) - dz, 0.0)
         ineq = np.maximum(-self.ineq - dz, 0.0)
@@ -65,8 +67,10 @@ class Point:
 
     def merit(self) -> NDArray[np.float64]:
         """(violation, F_1, ..., F_K): what the lexicographic judge compares."""
-        return np.concatenate([[self.violation], self.objectives])
+        return np.array([self.violation, *(float(lv.residual @ lv.residual) for lv in self.levels)])
 
     def max_violation(self) -> float:
+        if not (self.eq.size or self.ineq.size):
+            return 0.0
         parts = [np.abs(self.eq), np.maximum(-self.ineq, 0.0)]
         return float(max((float(x.max()) for x in parts if x.size), default=0.0))

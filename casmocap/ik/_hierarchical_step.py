@@ -15,14 +15,17 @@ below. In the other directions (its range) the level takes a Newton step on ``H_
 curvature is given (quadratic convergence where its optimum is not zero, as on real marker data),
 else a Gauss-Newton step.
 
-The range/null split is first order on purpose. Second-order terms in the null space (the
-hierarchical Newton method of Pfeiffer, Escande, Gergondet & Kheddar, IEEE Trans. Control Syst.
-Technol. 2023, includes them) come from the residuals, i.e. from marker noise and model mismatch:
-letting them claim a direction would let noise override a lower level's task there. What they
-cost the higher level is bounded by its tolerance delta_j, which the solver's step acceptance
-checks. Where the curvature would make a level's model less than half as convex as Gauss-Newton's
+Where a level's Jacobian is rank deficient on its free directions but its residual curvature is
+given, range and null space are those of the Newton model ``H_k`` (as in the hierarchical Newton
+method of Pfeiffer, Escande, Gergondet & Kheddar, IEEE Trans. Control Syst. Technol. 2023): a
+direction along which the level's objective curves at second order only (the feet's markers on a
+nearly straight knee) stays with the level, because a lower level moving along it would raise the
+level's objective at second order, by more than its tolerance delta_j (which the solver's step
+acceptance checks): with the first-order split such steps were rejected one after the other (27
+iterations, or IPOPT, instead of 6 on straight-knee frames of the Gait2392 walk, pelvis and feet
+first). Where the curvature would make a level's model less than half as convex as Gauss-Newton's
 in some direction (ill-conditioned levels, far from an optimum) the level takes the Gauss-Newton
-step instead. Each level's step is Levenberg-Marquardt damped by ``lam`` times its largest
+split and step instead. Each level's step is Levenberg-Marquardt damped by ``lam`` times its largest
 curvature. Where a level's null space is structural (the variables its residuals do not depend
 on), the step is found by Cholesky factorisations on the variables, without eigendecomposition.
 
@@ -89,7 +92,7 @@ def _newton_system(
     """
     if directions.ndim == 1:
         def project(m: NDArray) -> NDArray:
-            return m[np.ix_(directions, directions)]
+            return _principal(m, directions)
 
         def project_vec(v: NDArray) -> NDArray:
             return v[directions]
@@ -107,7 +110,7 @@ def _newton_system(
     system = gn
     if c_d is not None and level.coupling is not None:
         full = c_d if s_d is None else c_d + s_d
-        if _positive_definite(0.5 * gn + full) or _positive_definite(_shifted(gn + full, -damping)):
+        if _positive_definite(0.5 * gn + full) or _positive_definite_shifted(gn + full, -damping):
             terms = [level.coupling] if level.curvature is None else [level.coupling, level.curvature]
             system = gn + full
     if not terms and s_d is not None and level.curvature is not None and _positive_definite(0.5 * gn + s_d):
@@ -142,6 +145,15 @@ def _positive_definite(m: NDArray) -> bool:
     return m.shape[0] == 0 or int(lapack.dpotrf(m.T, lower=1, clean=0)[1]) == 0
 
 
+def _positive_definite_shifted(m: NDArray, shift: float) -> bool:
+    """Whether ``m + shift * I`` is positive definite (factorised in a copy, ``m`` unchanged)."""
+    if m.shape[0] == 0:
+        return True
+    a = m.copy()
+    a.flat[:: a.shape[0] + 1] += shift
+    return int(lapack.dpotrf(a.T, lower=1, clean=0, overwrite_a=1)[1]) == 0
+
+
 def _spd_solve(m: NDArray, b: NDArray) -> NDArray:
     """``m^-1 b`` for a symmetric positive definite ``m`` (Cholesky; LU where it is not)."""
     factor, info = lapack.dpotrf(m.T, lower=1, clean=0)
@@ -152,7 +164,8 @@ def _spd_solve(m: NDArray, b: NDArray) -> NDArray:
 
 def _principal(m: NDArray, mask: NDArray) -> NDArray:
     """The principal submatrix of ``m`` on ``mask`` (an index or boolean array)."""
-    return m[np.ix_(mask, mask)]
+    idx = np.flatnonzero(mask) if mask.dtype == bool else mask
+    return m[idx[:, None], idx]  # a broadcast index: np.ix_ costs more than the copy here
 
 
 def structural_null_space(level: LinearisedLevel, free: NDArray[np.bool_], rank_tol: float) -> bool:
@@ -162,7 +175,7 @@ def structural_null_space(level: LinearisedLevel, free: NDArray[np.bool_], rank_
     norms = np.diag(n)
     threshold = rank_tol**2 * float(norms.sum())
     observed = norms > threshold
-    return not observed.any() or _positive_definite(_shifted(_principal(n, observed), -threshold))
+    return not observed.any() or _positive_definite_shifted(_principal(n, observed), -threshold)
 
 
 def _selected_level(
@@ -177,21 +190,57 @@ def _selected_level(
     cheaper for 47 variables. Returns (step on the selected variables, which ones the level
     observes), or None where the eigendecomposition is needed.
     """
-    n = level.jtj if selected.size == dq.size else _principal(level.jtj, selected)
-    norms = np.diag(n)
+    jtj = level.jtj
+    everything = selected.size == dq.size
+    norms = jtj.diagonal() if everything else jtj.diagonal()[selected]
     scale = float(norms.sum())
     if scale <= 0.0:
         return np.zeros(selected.size), np.zeros(selected.size, dtype=bool)
     threshold = rank_tol**2 * scale  # trace >= largest eigenvalue: a slightly stricter test
     observed = norms > threshold
-    m = n if observed.all() else _principal(n, observed)
-    if not _positive_definite(_shifted(m, -threshold)):
+    if observed.all():
+        idx = selected
+        m = jtj if everything else _principal(jtj, idx)
+    else:
+        idx = selected[observed]
+        m = _principal(jtj, idx)
+    if not _positive_definite_shifted(m, -threshold):
         return None
-    g = level.model_gradient(dq)[selected[observed]]
-    system, g = _newton_system(m, g, dq, level, selected[observed], lam * float(np.max(np.diag(m))))
+    g = level.model_gradient(dq)[idx]
+    system, g = _newton_system(m, g, dq, level, idx, lam * float(m.diagonal().max()))
     step = np.zeros(selected.size)
     step[observed] = -_spd_solve(system, g)
     return step, observed
+
+
+def _second_order_split(
+    level: LinearisedLevel, gn: NDArray, basis: NDArray, dq: NDArray, rank_tol: float
+) -> tuple[NDArray, NDArray, NDArray] | None:
+    """Eigendecomposition of a level's Newton model on an orthonormal ``basis``, where it is
+    admissible: (eigenvalues, eigenvectors, the curvature terms' part of the model gradient), or
+    None (no curvature, or one that makes the model less than half as convex as Gauss-Newton's
+    in some direction: the split then stays that of ``J'J``).
+
+    A level with a non-zero optimum curves along directions its Jacobian barely sees (a nearly
+    straight knee: the feet's markers fix the leg's length to first order only); there the
+    residual curvature decides what the level's objective does. Splitting range and null space
+    on ``J'J`` alone would give such a direction to the levels below, whose steps along it would
+    then raise this level at second order by more than its tolerance (steps rejected one after
+    the other, linear convergence); on the Newton model it stays with the level, as the tolerance
+    rule asks (a lower level moves the higher one's objective only within its tolerance).
+    """
+    terms = [t for t in (level.curvature, level.coupling) if t is not None]
+    if not terms or gn.shape[0] == 0:
+        return None
+    extra = terms[0] if len(terms) == 1 else terms[0] + terms[1]
+    c = basis.T @ extra @ basis
+    scale = max(float(np.max(np.diag(gn))), 1e-300)
+    if float(np.linalg.eigvalsh(0.5 * gn + c)[0]) < -rank_tol**2 * scale:
+        return None
+    evals, evecs = np.linalg.eigh(gn + c)
+    if float(evals[-1]) <= 0.0:
+        return None
+    return evals, evecs, basis.T @ (extra @ dq)
 
 
 def hierarchical_step(
@@ -242,7 +291,20 @@ def hierarchical_step(
         if basis.shape[1] == 0:
             break
         gp = basis.T @ level.model_gradient(dq)
-        evals, evecs = np.linalg.eigh(basis.T @ level.jtj @ basis)
+        gn = basis.T @ level.jtj @ basis
+        newton = _second_order_split(level, gn, basis, dq, rank_tol)
+        if newton is not None:
+            # range and null space of the level's Newton model: directions along which its
+            # objective curves (at second order) belong to it, whatever its Jacobian's rank
+            evals, evecs, g_extra = newton
+            top = float(evals[-1])
+            observed = evals > rank_tol**2 * top
+            rng = evecs[:, observed]
+            z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ (gp + g_extra))
+            dq = dq + basis @ z
+            basis = basis @ evecs[:, ~observed]
+            continue
+        evals, evecs = np.linalg.eigh(gn)
         top = float(evals[-1])
         if top <= 0.0:
             continue  # the level does not depend on the free directions

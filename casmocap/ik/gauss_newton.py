@@ -73,6 +73,8 @@ class GaussNewtonSettings:
         stationary_step: steps below this are taken without judging them by the objectives
             (whose round-off cannot resolve them); three such steps end the iterations [rad or m].
         max_step: cap on the largest step component per iteration [rad or m].
+        damped_retries: a step beyond ``max_step`` is computed again with the damping raised
+            by the ratio (at most this many times) before it is cut to ``max_step``.
         damping: initial Levenberg-Marquardt damping, relative to the largest curvature.
         rank_tol: singular values below ``rank_tol`` times the largest one span a level's null
             space (directions the level leaves to the levels below).
@@ -95,6 +97,7 @@ class GaussNewtonSettings:
     step_tol: float = 1e-8
     stationary_step: float = 1e-6
     max_step: float = 0.5
+    damped_retries: int = 3
     damping: float = 1e-10
     rank_tol: float = 1e-7
     corrections: int = 3
@@ -265,6 +268,8 @@ class HierarchicalGaussNewton:
         """The hierarchical step with the level-0 active set (bounds, equalities, inequalities)."""
         q = point.q
         levels = point.levels if levels is None else levels
+        if not (point.eq.size or point.ineq.size):
+            return self._bounded_step(point, lam, levels)
         free = ~self._fixed
         dq0 = np.zeros_like(q)
         active = np.zeros(point.ineq.size, dtype=bool)
@@ -332,6 +337,28 @@ class HierarchicalGaussNewton:
                 blocking &= self._lowest_along(point, dq) < 0.0
             if blocking.any():
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
+        return dq
+
+    def _bounded_step(self, point: Point, lam: float, levels: list[LinearisedLevel]) -> NDArray:
+        """:meth:`_step` where level 0 has no rows (joint limits only): the same active set of
+        bounds, without the rows' bookkeeping (the common case of marker IK, per iteration)."""
+        q, lb, ub = point.q, self._lb, self._ub
+        free = ~self._fixed
+        dq0 = np.zeros_like(q)
+        dq = dq0
+        for _ in range(self.settings.active_set_passes):
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol)
+            q_new = q + dq
+            out = free & ((q_new < lb) | (q_new > ub))
+            if not out.any():
+                break
+            dq0[out] = np.clip(q_new[out], lb[out], ub[out]) - q[out]
+            free = free & ~out
+        if self._coupling_on and len(levels) > 1:
+            coupled = self._coupled_levels(point, levels, free, dq)
+            if coupled is not None:
+                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol)
+        self._held = (np.zeros(0, dtype=bool), point.ineq)
         return dq
 
     def _restore_rows(self, point: Point, rows: NDArray[np.bool_], targets: NDArray, limit: float) -> Point | None:
@@ -532,6 +559,20 @@ class HierarchicalGaussNewton:
                     converged = True
                     break
                 continue
+            for _ in range(st.damped_retries):
+                if biggest <= st.max_step:
+                    break
+                # a step beyond the quadratic model's reach is damped, not only cut: cutting keeps
+                # its direction, that of a direction the level's objective barely curves along
+                # (a nearly straight knee), in which the cut step is no descent either. Where the
+                # damping does not shrink it (a large move the bounds or the levels ask for), the
+                # step stays as it was
+                lam_damped = min(max(lam, 1e-9) * biggest / st.max_step, 1e6)
+                dq_damped = self._step(point, lam_damped)
+                size = float(np.max(np.abs(dq_damped))) if dq_damped.size else 0.0
+                if size > 0.5 * biggest:
+                    break
+                dq, biggest, lam = dq_damped, size, lam_damped
             if biggest > st.max_step:
                 dq *= st.max_step / biggest
             new = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)

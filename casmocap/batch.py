@@ -31,12 +31,14 @@ runs out of one output folder; the lock of a process that no longer runs is take
 
 from __future__ import annotations
 
+import asyncio
 import concurrent.futures as cf
 import glob as globlib
 import hashlib
 import json
 import multiprocessing
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -58,6 +60,10 @@ VALUE_KEYS = {"name": str, "start": float, "end": float, "units": str, "axes": s
               "single_level": bool, "pelvis_feet": bool, "method": str, "self_collision": bool}
 LOCK_NAME = ".casmocap-batch.lock"
 MANIFEST_NAME = "manifest.json"
+#: the running trials' frame counts are kept in this folder of the output while a batch runs
+PROGRESS_FOLDER = ".casmocap-progress"
+#: how often a batch reports the frames of its running trials [s]
+PROGRESS_S = 0.5
 
 
 class BatchError(CasmocapError):
@@ -202,13 +208,47 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _solve(settings: dict[str, Any], output: str) -> dict[str, Any]:
-    """Solve one trial (in a worker process) as ``casmocap ik`` does; return its figures."""
+def _frames_writer(path: Path) -> Callable[[int, int], None]:
+    """A per-frame progress function that keeps ``done total`` in ``path`` (replaced atomically,
+    at most every :data:`PROGRESS_S` / 2 and at the last frame)."""
+    from casmocap.io.atomic import write_text_atomic
+
+    last = [float("-inf")]
+
+    def frames(done: int, total: int) -> None:
+        now = time.monotonic()
+        if done < total and now - last[0] < PROGRESS_S / 2:
+            return
+        last[0] = now
+        try:
+            write_text_atomic(path, f"{done} {total}\n")
+        except OSError:  # progress is for show: a folder removed under it does not fail the trial
+            pass
+
+    return frames
+
+
+def read_frames(folder: Path, names: Sequence[str]) -> dict[str, tuple[int, int]]:
+    """(frames done, frames in all) of the named running trials, from their progress files in
+    ``folder`` (a trial that has not reported yet is absent)."""
+    out = {}
+    for name in names:
+        try:
+            done, total = (int(x) for x in (folder / name).read_text().split())
+        except (OSError, ValueError):
+            continue
+        out[name] = (done, total)
+    return out
+
+
+def _solve(settings: dict[str, Any], output: str, progress_file: str | None = None) -> dict[str, Any]:
+    """Solve one trial (in a worker process) as ``casmocap ik`` does; return its figures. With
+    ``progress_file``, the frames done are kept there as the trial goes (see :func:`read_frames`)."""
     from casmocap.session import IKRun, run_ik
 
     t0 = time.perf_counter()
     run = IKRun(output=output, **{k: v for k, v in settings.items() if k in IKRun.__dataclass_fields__})
-    summary = run_ik(run, progress=False)
+    summary = run_ik(run, progress=_frames_writer(Path(progress_file)) if progress_file else False)
     records = summary.reconstruction.records
     return {
         "wall_s": time.perf_counter() - t0, "frames": len(records),
@@ -297,6 +337,7 @@ def connect(scheduler: str, timeout_s: float = 10.0) -> Any:
 def run_batch(
     trials: Sequence[Trial] | str | Path, output: str | Path, *, workers: int | None = None, retry_failed: bool = True,
     progress: Callable[[str], None] | None = None, client: Any = None,
+    frames: Callable[[dict[str, tuple[int, int]]], None] | None = None,
 ) -> BatchResult:
     """Solve a session's trials in a local process pool, or on a Dask cluster (see the module
     docstring).
@@ -308,6 +349,10 @@ def run_batch(
         progress: called with a line per event (None: silent).
         client: a ``dask.distributed.Client``: the trials go to its cluster (whose workers must
             import this casmocap and read the session's files) instead of a local pool.
+        frames: called about every :data:`PROGRESS_S` with the running trials' (frames done,
+            frames in all), by name, and once more as each trial ends, with its last count (the
+            workers keep the counts in a folder of the output, removed at the end; a cluster's
+            workers write there as they write the outputs).
 
     Raises:
         BatchError: the output folder cannot be created or written, or another run holds it.
@@ -354,6 +399,17 @@ def run_batch(
                                                          default=str) + "\n")
 
         save()
+        progress_dir = out / PROGRESS_FOLDER
+        if frames is not None:
+            progress_dir.mkdir(exist_ok=True)
+
+        def progress_file(t: Trial) -> str | None:
+            return None if frames is None else str(progress_dir / t.name)
+
+        def tick(running: list[str]) -> None:
+            if frames is not None:
+                frames(read_frames(progress_dir, running))
+
         for name in skipped:
             say(f"{name}: up to date ({entries[name].get('status')})")
         n_workers = max(1, workers or os.cpu_count() or 1)
@@ -362,6 +418,8 @@ def run_batch(
         pending = list(todo)
 
         def finish(t: Trial, figures: dict[str, Any] | None, exc: BaseException | None) -> None:
+            if frames is not None:
+                (progress_dir / t.name).unlink(missing_ok=True)
             if exc is not None:  # a failed trial never stops the others
                 entries[t.name].update(status="failed", error={"type": type(exc).__name__, "message": str(exc)})
                 failed.append(t.name)
@@ -376,55 +434,73 @@ def run_batch(
             save()
 
         if client is not None:  # a Dask cluster: the same solve, its scheduler's workers
-            from dask.distributed import as_completed
+            from dask.distributed import wait as dask_wait
 
             futures = {}
             for t in pending:
                 entries[t.name]["status"] = "running"
-                futures[client.submit(_solve, t.settings, str(out / f"{t.name}.mot"), pure=False, key=f"casmocap-{t.name}-"
-                                      f"{os.getpid()}-{time.time_ns()}")] = t
+                futures[client.submit(_solve, t.settings, str(out / f"{t.name}.mot"), progress_file(t), pure=False,
+                                      key=f"casmocap-{t.name}-{os.getpid()}-{time.time_ns()}")] = t
             save()
-            for fut in as_completed(list(futures)):
-                t = futures[fut]
+            remaining = set(futures)
+            while remaining:
                 try:
-                    figures = fut.result()
-                except Exception as exc:  # the trial's error, or the cluster's (a worker killed)
-                    finish(t, None, exc)
-                else:
-                    finish(t, figures, None)
-            pending = []
-        one_by_one = False  # after a worker died: each trial in its own pool, to find the one that kills it
-        context = multiprocessing.get_context("spawn")
-        while pending:
-            batch, pending = (pending[:1], pending[1:]) if one_by_one else (pending, [])
-            with cf.ProcessPoolExecutor(max_workers=min(n_workers, len(batch)), mp_context=context) as pool:
-                futures = {}
-                for t in batch:
-                    entries[t.name]["status"] = "running"
-                    futures[pool.submit(_solve, t.settings, str(out / f"{t.name}.mot"))] = t
-                save()
-                for fut in cf.as_completed(futures):
+                    dask_wait(list(remaining), timeout=PROGRESS_S, return_when="FIRST_COMPLETED")
+                except (TimeoutError, asyncio.TimeoutError):
+                    pass
+                finished = [f for f in remaining if f.done()]
+                tick([futures[f].name for f in remaining])  # a finished trial: its last count
+                for fut in finished:
+                    remaining.discard(fut)
                     t = futures[fut]
                     try:
                         figures = fut.result()
-                    except cf.process.BrokenProcessPool:
-                        if one_by_one:  # this trial's own worker died: it is the one
-                            entries[t.name].update(status="failed", error={
-                                "type": "WorkerDied", "message": "the worker process died while solving this trial"})
-                            failed.append(t.name)
-                            say(f"{t.name}: failed: its worker process died")
-                        else:
-                            entries[t.name]["status"] = "pending"
-                            pending.append(t)
-                        save()
-                        continue
-                    except Exception as exc:
+                    except Exception as exc:  # the trial's error, or the cluster's (a worker killed)
                         finish(t, None, exc)
                     else:
                         finish(t, figures, None)
+            pending = []
+        one_by_one = False  # after a worker died: each trial in its own pool, to find the one that kills it
+        context = multiprocessing.get_context("spawn")
+        pool_futures: dict[cf.Future, Trial] = {}
+
+        def settle(fut: cf.Future) -> None:
+            t = pool_futures[fut]
+            try:
+                figures = fut.result()
+            except cf.process.BrokenProcessPool:
+                if one_by_one:  # this trial's own worker died: it is the one
+                    entries[t.name].update(status="failed", error={
+                        "type": "WorkerDied", "message": "the worker process died while solving this trial"})
+                    failed.append(t.name)
+                    say(f"{t.name}: failed: its worker process died")
+                else:
+                    entries[t.name]["status"] = "pending"
+                    pending.append(t)
+                save()
+            except Exception as exc:
+                finish(t, None, exc)
+            else:
+                finish(t, figures, None)
+
+        while pending:
+            batch, pending = (pending[:1], pending[1:]) if one_by_one else (pending, [])
+            with cf.ProcessPoolExecutor(max_workers=min(n_workers, len(batch)), mp_context=context) as pool:
+                pool_futures = {}
+                for t in batch:
+                    entries[t.name]["status"] = "running"
+                    pool_futures[pool.submit(_solve, t.settings, str(out / f"{t.name}.mot"), progress_file(t))] = t
+                save()
+                waiting = set(pool_futures)
+                while waiting:
+                    done, waiting = cf.wait(waiting, timeout=PROGRESS_S, return_when=cf.FIRST_COMPLETED)
+                    tick([pool_futures[f].name for f in (*done, *waiting)])  # a finished trial: its last count
+                    for fut in done:
+                        settle(fut)
             if pending and not one_by_one:
                 one_by_one = True
                 say(f"a worker process died: the {len(pending)} unfinished trials are solved one by one")
         return BatchResult(entries, tuple(solved), tuple(skipped), tuple(failed))
     finally:
+        shutil.rmtree(out / PROGRESS_FOLDER, ignore_errors=True)
         lock.unlink(missing_ok=True)

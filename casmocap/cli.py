@@ -488,23 +488,38 @@ def _cmd_batch(args: argparse.Namespace) -> int:
 
         client = connect(args.scheduler)
     finished = [0]
+    running: dict[str, tuple[int, int]] = {}
+    terminal = sys.stdout.isatty()
+
+    def bar() -> None:
+        """On a terminal, the bar over the trials and the frames of the running ones."""
+        width = 30
+        filled = width * finished[0] // max(len(trials), 1)
+        frames = "".join(f"; {name} {done}/{total}" for name, (done, total) in running.items())
+        print(f"\r\033[K[{'#' * filled}{'.' * (width - filled)}] {finished[0]}/{len(trials)} trials{frames}",
+              end="", flush=True)
 
     def report(line: str) -> None:
-        """Plain lines, and on a terminal a bar over the trials below them."""
+        """Plain lines, and on a terminal the bar below them."""
         if any(word in line for word in (": done in", ": failed:", ": up to date")):
             finished[0] += 1
-        if sys.stdout.isatty():
-            width = 30
-            filled = width * finished[0] // max(len(trials), 1)
-            print(f"\r\033[K{line}\n[{'#' * filled}{'.' * (width - filled)}] {finished[0]}/{len(trials)} trials",
-                  end="", flush=True)
+            running.pop(line.split(":")[0], None)
+        if terminal:
+            print(f"\r\033[K{line}")
+            bar()
         else:
             print(line)
 
+    def frames(counts: dict[str, tuple[int, int]]) -> None:
+        running.clear()
+        running.update(counts)
+        bar()
+
     try:
         result = run_batch(trials, args.output, workers=args.workers, retry_failed=not args.keep_failed,
-                           progress=None if args.quiet else report, client=client)
-        if not args.quiet and sys.stdout.isatty():
+                           progress=None if args.quiet else report, client=client,
+                           frames=frames if terminal and not args.quiet else None)
+        if not args.quiet and terminal:
             print()
     finally:
         if client is not None:

@@ -297,7 +297,7 @@ class TrialReconstructor:
         start: float | None = None,
         end: float | None = None,
         targets: Callable[[int, float], Mapping[str, Any]] | None = None,
-        progress: bool = False,
+        progress: bool | Callable[[int, int], None] = False,
         q_initial: NDArray | None = None,
         jobs: int = 1,
     ) -> Reconstruction:
@@ -305,7 +305,9 @@ class TrialReconstructor:
 
         Args:
             targets: per-frame explicit task targets ``(frame_index, time) -> {task: value}``.
-            progress: draw a progress bar on stderr.
+            progress: draw a progress bar on stderr; or a function called after each frame with
+                (frames done, frames in all) (after the last frame only where chunks of frames
+                are solved in parallel).
             q_initial: starting posture of the first frame (default: root fit from defaults).
             jobs: solve chunks of frames in this many processes (see :mod:`casmocap.chunks`:
                 the result equals the sequential solve).
@@ -326,7 +328,7 @@ class TrialReconstructor:
         start: float | None,
         end: float | None,
         targets: Callable[[int, float], Mapping[str, Any]] | None,
-        progress: bool,
+        progress: bool | Callable[[int, int], None],
         q_initial: NDArray | None,
         jobs: int,
     ) -> Reconstruction:
@@ -364,6 +366,8 @@ class TrialReconstructor:
             qs, records = self._solve_frames(data, traj.times, targets, FrameState(q_initial), progress)
         else:
             qs, records = self._solve_chunks(chunks, data, traj.times, targets, q_initial, notes)
+            if callable(progress):
+                progress(len(data), len(data))
         if suspect:
             records = [replace(r, flags=(*r.flags, "axes_suspected")) for r in records]
         qs = _unwrap(self.model, qs)
@@ -420,7 +424,7 @@ class TrialReconstructor:
         times: NDArray,
         targets: Callable[[int, float], Mapping[str, Any]] | None,
         state: FrameState,
-        progress: bool,
+        progress: bool | Callable[[int, int], None],
         first: int = 0,
     ) -> tuple[NDArray, list[FrameRecord]]:
         """Solve frames ``first..`` of ``data`` (n_frames, n_model_markers, 3) in order from
@@ -428,13 +432,14 @@ class TrialReconstructor:
         n = data.shape[0]
         qs = np.zeros((n - first, self.model.n_q))
         records: list[FrameRecord] = []
+        report = progress if callable(progress) else (_progress if progress else None)
         for i in range(first, n):
             result, record = self.step(state, i, float(times[i]), data[i], targets(i, float(times[i])) if targets else None)
             qs[i - first] = result.q
             records.append(record)
-            if progress:
-                _progress(i + 1 - first, n - first)
-        if progress:
+            if report is not None:
+                report(i + 1 - first, n - first)
+        if progress is True:
             sys.stderr.write("\n")
         return qs, records
 

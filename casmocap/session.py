@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -189,8 +189,13 @@ def _check_window(start: float | None, end: float | None, trajectories, source: 
                             f"no frame of {source}, whose frames run from {lo:g} to {hi:g} s")
 
 
-def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None = None) -> IKSummary:
-    """Load, reconstruct and write one trial. Returns a summary; raises typed errors on bad input."""
+def run_ik(
+    run: IKRun, *, progress: bool | Callable[[int, int], None] = True, settings: IpoptSettings | None = None
+) -> IKSummary:
+    """Load, reconstruct and write one trial. Returns a summary; raises typed errors on bad input.
+
+    ``progress``: a bar on stderr, or a function of (frames done, frames in all) (see
+    :meth:`casmocap.reconstruct.TrialReconstructor.run`)."""
     setup = read_ik_setup(run.setup) if run.setup is not None else None
     model_spec = run.model or (setup.model_file if setup is not None else None)
     marker_spec = run.markers or (setup.marker_file if setup is not None else None)
@@ -281,7 +286,8 @@ def run_ik(run: IKRun, *, progress: bool = True, settings: IpoptSettings | None 
                                        reject_outliers=run.reject_outliers)
     if run.jobs < 1:
         raise CasmocapError(f"--jobs {run.jobs}: give a number of processes >= 1")
-    recon = reconstructor.run(trajectories, start=start, end=end, progress=progress and run.jobs == 1, jobs=run.jobs)
+    bar = progress if callable(progress) or run.jobs == 1 else False  # no bar over parallel chunks
+    recon = reconstructor.run(trajectories, start=start, end=end, progress=bar, jobs=run.jobs)
     motion = replace(recon.motion, source=str(output))
     records_file = output.with_name(output.stem + ".frames.csv")
     with atomic_outputs([output, records_file]) as (tmp_motion, tmp_records):  # written as a pair

@@ -155,6 +155,32 @@ name = "b"
     return path
 
 
+def _frame_counts(folder, names):
+    return {n: len((folder / f"{n}.frames.csv").read_text().splitlines()) - 1 for n in names}
+
+
+def _check_frames_reported(seen, counts):
+    """Every report names running trials with 0 < done <= total frames; each trial's last one
+    is its whole count."""
+    assert seen, "no frames reported"
+    last = {}
+    for report in seen:
+        for name, (done, total) in report.items():
+            assert total == counts[name] and 0 < done <= total
+            assert done >= last.get(name, 0)  # the count of a trial never goes back
+            last[name] = done
+    assert last == counts
+
+
+def test_batch_reports_the_frames_of_its_running_trials(tmp_path, data_dir):
+    session = _session(tmp_path, data_dir)
+    seen = []
+    result = run_batch(read_manifest(session), tmp_path / "out", workers=2, frames=lambda c: seen.append(dict(c)))
+    assert result.ok
+    _check_frames_reported(seen, _frame_counts(tmp_path / "out", ("s01", "s02", "gait2392")))
+    assert not (tmp_path / "out" / ".casmocap-progress").exists()  # the counts are gone with the batch
+
+
 def test_batch_on_a_local_dask_cluster_equals_the_pool(tmp_path, data_dir):
     distributed = pytest.importorskip("distributed")
     session = _small_session(tmp_path, data_dir)
@@ -162,10 +188,12 @@ def test_batch_on_a_local_dask_cluster_equals_the_pool(tmp_path, data_dir):
 
     local = casmocap.run_batch(session, tmp_path / "pool", workers=2)  # a manifest path, through the top-level name
     assert local.ok
+    seen = []
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
-        result = run_batch(read_manifest(session), tmp_path / "dask", client=client)
+        result = run_batch(read_manifest(session), tmp_path / "dask", client=client, frames=lambda c: seen.append(dict(c)))
     assert result.ok and set(result.solved) == {"a", "b"}
+    _check_frames_reported(seen, _frame_counts(tmp_path / "dask", ("a", "b")))
     for name in ("a", "b"):
         assert (tmp_path / "dask" / f"{name}.mot").read_bytes() == (tmp_path / "pool" / f"{name}.mot").read_bytes()
 
@@ -266,3 +294,33 @@ def test_a_killed_worker_loses_no_trial(tmp_path, data_dir):
     assert {e["status"] for e in entries.values()} == {"done"}
     for name in ("s01", "s02", "gait2392"):
         assert (tmp_path / "out" / f"{name}.mot").read_bytes() == (quiet / f"{name}.mot").read_bytes()
+
+
+def test_batch_on_a_terminal_draws_the_frames_of_its_trials(tmp_path, data_dir, repo_root):
+    """`casmocap batch` with its output on a terminal (a pseudo-terminal here): the bar below the
+    plain lines names the trials and their frames."""
+    import pty
+    import subprocess
+    import sys
+
+    session = _small_session(tmp_path, data_dir)
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "casmocap.cli", "batch", str(session), "-o", str(tmp_path / "out"),
+                             "--workers", "2"], stdout=follower, stderr=subprocess.PIPE, cwd=repo_root)
+    os.close(follower)
+    chunks = []
+    while True:
+        try:
+            data = os.read(leader, 4096)
+        except OSError:  # the terminal closed with the process
+            break
+        if not data:
+            break
+        chunks.append(data)
+    assert proc.wait(timeout=120) == 0, proc.stderr.read().decode() if proc.stderr else ""
+    os.close(leader)
+    text = b"".join(chunks).decode()
+    counts = _frame_counts(tmp_path / "out", ("a", "b"))
+    for name, n in counts.items():
+        assert f"{name} {n}/{n}" in text  # its last count, on the bar
+    assert "2/2 trials" in text and "a: done in" in text

@@ -235,7 +235,8 @@ def _second_order_split(
     extra = terms[0] if len(terms) == 1 else terms[0] + terms[1]
     c = basis.T @ extra @ basis
     scale = max(float(np.max(np.diag(gn))), 1e-300)
-    if float(np.linalg.eigvalsh(0.5 * gn + c)[0]) < -rank_tol**2 * scale:
+    # positive semi-definite up to the rank threshold: a Cholesky factorisation, not eigenvalues
+    if not _positive_definite_shifted(0.5 * gn + c, rank_tol**2 * scale):
         return None
     evals, evecs = np.linalg.eigh(gn + c)
     if float(evals[-1]) <= 0.0:

@@ -8,13 +8,18 @@ The session: the Arnold2013 subjects' walks on their own and on the generic mode
 Gait2392 IK setup and its gait10dof walk (each trial repeated under another name: 12 trials). Printed: the
 batch's wall time with 1 and 2 workers (fresh output folders, in one run), the sum of the same
 trials run one by one as `casmocap ik` commands, the batch on a local Dask cluster (2 worker
-processes, started before the clock), and whether every output equals the single run's (the .mot
-byte for byte).
+processes, started before the clock), whether every output equals the single run's (the .mot
+byte for byte), and a resume: the 2-worker batch run as a ``casmocap batch`` process that is
+killed (SIGKILL to it and its workers) once half the trials are done, then run again: which
+trials the rerun redid, its wall time, and whether the outputs equal the uninterrupted batch's.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -78,6 +83,7 @@ def main() -> int:
             same &= out.read_bytes() == (work / "out2" / f"{trial.name}.mot").read_bytes() \
                 == (work / "outdask" / f"{trial.name}.mot").read_bytes()
         single = time.perf_counter() - t
+        resume = killed_and_resumed(session, work / "killed", work / "out2", len(trials))
     print(f"### `casmocap batch`: {len(trials)} trials\n")
     print("| run | wall [s] | speed-up against 1 worker | against the single commands |")
     print("|---|---|---|---|")
@@ -87,7 +93,41 @@ def main() -> int:
     print(f"| batch on a local Dask cluster, 2 worker processes | {walls['dask']:.1f} | {walls[1] / walls['dask']:.2f}x "
           f"| {single / walls['dask']:.2f}x |")
     print(f"\nevery .mot (pool and Dask) equal to the single run's: {same}")
+    print("\n| resume after a kill | trials done before the kill | left running or pending | redone by the rerun "
+          "| skipped by the rerun | rerun wall [s] | outputs equal the uninterrupted batch's |")
+    print("|---|---|---|---|---|---|---|")
+    print(f"| 2 workers, killed at half | {resume['done_before']} | {resume['unfinished']} | {resume['redone']} "
+          f"| {resume['skipped']} | {resume['wall']:.1f} | {resume['same']} |")
     return 0
+
+
+def killed_and_resumed(session: Path, out: Path, reference: Path, n_trials: int) -> dict:
+    """Run ``casmocap batch`` (2 workers) as a process, kill it and its workers once half the
+    trials are done, rerun it; what the rerun redid and whether the outputs equal ``reference``'s."""
+    cmd = [sys.executable, "-m", "casmocap.cli", "batch", str(session), "-o", str(out), "--workers", "2", "--quiet"]
+    proc = subprocess.Popen(cmd, start_new_session=True)  # its own process group: the workers die with it
+    manifest = out / "manifest.json"
+    statuses: list[str] = []
+    while proc.poll() is None:
+        try:
+            statuses = [e["status"] for e in json.loads(manifest.read_text())["trials"]]
+        except (OSError, ValueError, KeyError):
+            statuses = []
+        if statuses.count("done") >= n_trials // 2:
+            os.killpg(proc.pid, signal.SIGKILL)
+            break
+        time.sleep(0.05)
+    proc.wait()
+    statuses = [e["status"] for e in json.loads(manifest.read_text())["trials"]]
+    done_before = statuses.count("done")
+    t = time.perf_counter()
+    result = run_batch(read_manifest(session), out, workers=2)
+    wall = time.perf_counter() - t
+    assert result.ok, result.failed
+    same = all((out / f"{name}.mot").read_bytes() == (reference / f"{name}.mot").read_bytes()
+               for name in result.entries)
+    return {"done_before": done_before, "unfinished": n_trials - done_before, "redone": len(result.solved),
+            "skipped": len(result.skipped), "wall": wall, "same": same}
 
 
 if __name__ == "__main__":

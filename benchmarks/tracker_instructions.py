@@ -2,6 +2,7 @@
 per-frame work that the machine's load does not change (the same count whatever runs beside it).
 
     python benchmarks/tracker_instructions.py [--tree PATH] [--frames 100]
+    python benchmarks/tracker_instructions.py --gait2392 [--tree PATH] [--frames 40]
 
 Replays Arnold2013 subject01's walk through :class:`casmocap.Tracker` (64 markers, the default
 hierarchy) twice under callgrind, once with 0 frames after the first two and once with
@@ -10,6 +11,10 @@ and the first frames excluded. ``--tree`` runs another checkout of casmocap (e.g
 made with ``git worktree add``) for a comparison; each tree gets its own warm function cache (the
 first, uncounted run fills it). Needs valgrind (``apt-get install valgrind``); a run takes a few
 minutes (Python under callgrind is about 50 times slower).
+
+``--gait2392``: instead, the trial driver on OpenSim's Gait2392 walk (its scaled model, 14-20 mm
+marker residuals: real curvature) from frame 50, with the single level and with pelvis/feet first
+(SX VM only).
 """
 
 from __future__ import annotations
@@ -40,12 +45,29 @@ for p in stream[:2 + n]:
 """
 
 
-def count(tree: Path, cache: Path, frames: int, codegen: bool, data: Path) -> int:
+GAIT = """
+import sys
+from pathlib import Path
+from casmocap.hierarchy import pelvis_feet_hierarchy, single_level
+from casmocap.io import read_markers
+from casmocap.model.osim import load_osim
+from casmocap.reconstruct import TrialReconstructor
+n, kind, data = int(sys.argv[1]), sys.argv[2], Path(sys.argv[3]) / "osim-gait2392-walk"
+model = load_osim(data / "subject01_simbody.osim")
+markers = read_markers(data / "subject01_walk1.trc")
+used = [m for m in model.marker_names if m in markers.names]
+rec = TrialReconstructor(model, (single_level if kind == "single" else pelvis_feet_hierarchy)(model, used))
+rec.run(markers, start=float(markers.times[50]), end=float(markers.times[52 + n]))
+"""
+
+
+def count(tree: Path, cache: Path, frames: int, codegen: bool | str, data: Path, script: str = REPLAY) -> int:
     env = dict(os.environ, PYTHONPATH=str(tree), CASMOCAP_CACHE=str(cache))
+    mode = codegen if isinstance(codegen, str) else ("1" if codegen else "0")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "callgrind.out"
-        done = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-c", REPLAY,
-                               str(frames), "1" if codegen else "0", str(data)], env=env, capture_output=True, text=True)
+        done = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-c", script,
+                               str(frames), mode, str(data)], env=env, capture_output=True, text=True)
     found = re.search(r"Collected : (\d+)", done.stderr)
     if done.returncode != 0 or found is None:
         raise RuntimeError(done.stderr[-2000:])
@@ -55,12 +77,23 @@ def count(tree: Path, cache: Path, frames: int, codegen: bool, data: Path) -> in
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tree", default=str(Path(__file__).resolve().parents[1]), help="checkout of casmocap to measure")
-    parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--frames", type=int, default=None, help="frames counted (default 100; 40 with --gait2392)")
+    parser.add_argument("--gait2392", action="store_true", help="the Gait2392 walk through the trial driver instead")
     parser.add_argument("--data", default=os.environ.get("CASMOCAP_DATA", str(Path(__file__).resolve().parents[1].parent / "shared" / "data")))
     args = parser.parse_args()
     tree, data = Path(args.tree).resolve(), Path(args.data)
     cache = Path(tempfile.mkdtemp(prefix="casmocap-cg-cache-"))
     env = dict(os.environ, PYTHONPATH=str(tree), CASMOCAP_CACHE=str(cache))
+    if args.gait2392:
+        frames = args.frames or 40
+        print(f"tree: {tree}\n\n| Gait2392 walk, hierarchy | instructions per frame [millions] |\n|---|---|")
+        for kind in ("single", "pelvis_feet"):
+            subprocess.run([sys.executable, "-c", GAIT, "1", kind, str(data)], env=env, check=True)  # fill the cache
+            base = count(tree, cache, 0, kind, data, GAIT)
+            full = count(tree, cache, frames, kind, data, GAIT)
+            print(f"| {kind.replace('_', '/')} | {(full - base) / frames / 1e6:.2f} |")
+        return 0
+    args.frames = args.frames or 100
     for codegen in ("0", "1"):  # fill the cache (functions, compiled libraries) outside the count
         subprocess.run([sys.executable, "-c", REPLAY, "1", codegen, str(data)], env=env, check=True)
     print(f"tree: {tree}\n\n| functions | instructions per frame [millions] |\n|---|---|")

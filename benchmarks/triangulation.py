@@ -247,13 +247,18 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--quick", action="store_true", help="fewer synthetic frames")
+    parser.add_argument("--sections", default="all",
+                        help="comma list of pose2sim, synthetic, linear, matching, bundle, throughput")
     args = parser.parse_args()
-    pose2sim_section(args.data)
-    synthetic_section(args.quick)
-    linear_section(args.quick)
-    matching_section(args.quick)
-    bundle_section(args.data)
-    throughput_section()
+    sections = {"pose2sim": lambda: pose2sim_section(args.data), "synthetic": lambda: synthetic_section(args.quick),
+                "linear": lambda: linear_section(args.quick), "matching": lambda: matching_section(args.quick),
+                "bundle": lambda: bundle_section(args.data), "throughput": throughput_section}
+    chosen = list(sections) if args.sections == "all" else args.sections.split(",")
+    unknown = [c for c in chosen if c not in sections]
+    if unknown:
+        parser.error(f"unknown sections {unknown}: choose from {', '.join(sections)}")
+    for name in chosen:
+        sections[name]()
     return 0
 
 

@@ -117,6 +117,30 @@ def test_undistortion_inverts_projection(fisheye):
     np.testing.assert_allclose(cam.undistort(cam.project(x)), xc[:, :2] / xc[:, 2:], atol=1e-12)
 
 
+@pytest.mark.parametrize("dist", [
+    [-0.25, 0.08, 1e-3, -5e-4],
+    [-0.25, 0.08, 1e-3, -5e-4, -0.02],
+    [-0.25, 0.08, 1e-3, -5e-4, -0.02, 0.01, -0.004, 0.002],  # rational
+    [-0.25, 0.08, 1e-3, -5e-4, -0.02, 0.01, -0.004, 0.002, 1e-3, -2e-4, 5e-4, 1e-4],  # thin prism
+    [-0.25, 0.08, 1e-3, -5e-4, -0.02, 0.01, -0.004, 0.002, 1e-3, -2e-4, 5e-4, 1e-4, 0.0, 0.0],
+    [-0.25, 0.08, 1e-3, -5e-4, -0.02, 0.01, -0.004, 0.002, 1e-3, -2e-4, 5e-4, 1e-4, 0.01, -0.02],  # tilted
+])
+def test_projection_equals_opencvs(dist):
+    """The projection evaluated in NumPy is OpenCV's model: cv2.projectPoints to round-off, with
+    every set of distortion coefficients OpenCV takes (the tilted sensor goes to OpenCV itself)."""
+    import cv2
+
+    rvec, tvec = look_at(np.array([3.0, 1.5, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    cam = Camera("c", (1920, 1080), [[1400, 0.5, 960], [0, 1380, 540], [0, 0, 1]], dist, rvec, tvec)
+    x = _points(np.random.default_rng(1), 2000)
+    x[7] = np.nan
+    reference = cv2.projectPoints(np.nan_to_num(x).reshape(-1, 1, 3), cam.rvec, cam.tvec, cam.matrix, cam.distortion)[0]
+    got = cam.project(x)
+    assert np.isnan(got[7]).all()
+    ok = np.isfinite(x).all(axis=1)
+    np.testing.assert_allclose(got[ok], reference.reshape(-1, 2)[ok], rtol=0, atol=1e-9)
+
+
 # -- triangulation ----------------------------------------------------------------------------
 @settings(max_examples=15, deadline=None)
 @given(n_cameras=st.integers(2, 10), seed=st.integers(0, 10_000))

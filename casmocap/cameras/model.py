@@ -5,8 +5,14 @@ Rodrigues vector ``rvec``: world to camera, as OpenCV's ``projectPoints``, anipo
 store it), then to pixels by the intrinsic matrix ``K`` and the distortion coefficients
 (``k1, k2, p1, p2[, k3[, k4, k5, k6]]`` for the pinhole model, ``k1..k4`` for the fisheye model):
 https://docs.opencv.org/4.x/d9/d0c/group__calib3d.html . Projection and undistortion are
-OpenCV's (``cv2.projectPoints``, ``cv2.undistortPoints`` with an iteration criterion, and their
-``cv2.fisheye`` forms).
+OpenCV's model. For the pinhole model without a tilted sensor (up to 12 coefficients: radial
+``k1..k6`` as a rational function, tangential ``p1, p2``, thin prism ``s1..s4``) projection is
+evaluated here in NumPy from the model's formulas (the page above), equal to ``cv2.projectPoints``
+to round-off (tested) and about 5 times faster on thousands of points, where OpenCV's call was the
+largest single cost of triangulating (the final reprojection errors). The tilted-sensor model (14
+coefficients) and the fisheye model are projected by OpenCV; undistortion is OpenCV's everywhere
+(``cv2.undistortPoints`` with an iteration criterion, and the ``cv2.fisheye`` forms): a Newton
+iteration written in NumPy measured slower than its loop.
 """
 
 from __future__ import annotations
@@ -71,12 +77,46 @@ class Camera:
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         return np.asarray(p @ self.rotation.T + self.tvec)
 
+    @property
+    def _numpy_model(self) -> bool:
+        """Whether projection and undistortion are evaluated here (pinhole, no tilted sensor)."""
+        d = self.distortion
+        return not self.fisheye and (d.size in (4, 5, 8, 12) or (d.size == 14 and not d[12:].any()))
+
+    def _coefficients(self) -> tuple[float, ...]:
+        """(k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4), zeros where the file has fewer."""
+        d = np.zeros(12)
+        d[: min(self.distortion.size, 12)] = self.distortion[:12]
+        return tuple(float(v) for v in d)
+
+    def distort(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(n, 2) normalised image coordinates -> (n, 2) distorted ones (pinhole model without
+        tilt; see the module docstring)."""
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = self._coefficients()
+        a, b = xy[:, 0], xy[:, 1]
+        r2 = a * a + b * b
+        radial = (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        ab2 = 2.0 * a * b
+        xd = a * radial + p1 * ab2 + p2 * (r2 + 2.0 * a * a) + r2 * (s1 + r2 * s2)
+        yd = b * radial + p1 * (r2 + 2.0 * b * b) + p2 * ab2 + r2 * (s3 + r2 * s4)
+        return np.stack([xd, yd], axis=1)
+
     def project(self, points: ArrayLike) -> NDArray[np.float64]:
         """(n, 3) world points [m] -> (n, 2) pixels (NaN in, NaN out)."""
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         out = np.full((len(p), 2), np.nan)
         ok = np.isfinite(p).all(axis=1)
-        if ok.any():
+        if ok.any() and self._numpy_model:
+            xc = (p if ok.all() else p[ok]) @ self.rotation.T + self.tvec
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d = self.distort(xc[:, :2] / xc[:, 2:3])
+            k = self.matrix
+            # fx, fy, cx, cy only: OpenCV's projection ignores the skew entry of K, and so does this
+            uv = np.stack([k[0, 0] * d[:, 0] + k[0, 2], k[1, 1] * d[:, 1] + k[1, 2]], axis=1)
+            if ok.all():
+                return uv
+            out[ok] = uv
+        elif ok.any():
             obj = p[ok].reshape(-1, 1, 3)
             if self.fisheye:
                 img, _ = cv2.fisheye.projectPoints(obj, self.rvec, self.tvec, self.matrix, self.distortion[:4])
@@ -91,12 +131,14 @@ class Camera:
         out = np.full_like(px, np.nan)
         ok = np.isfinite(px).all(axis=1)
         if ok.any():
-            src = px[ok].reshape(-1, 1, 2)
+            src = (px if ok.all() else px[ok]).reshape(-1, 1, 2)
             criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, UNDISTORT_ITER, UNDISTORT_EPS)
             if self.fisheye:
                 und = cv2.fisheye.undistortPoints(src, self.matrix, self.distortion[:4], criteria=criteria)
             else:
                 und = cv2.undistortPoints(src, self.matrix, self.distortion, criteria=criteria)
+            if ok.all():
+                return np.asarray(und, dtype=float).reshape(-1, 2)
             out[ok] = np.asarray(und).reshape(-1, 2)
         return out
 

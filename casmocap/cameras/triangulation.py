@@ -127,13 +127,13 @@ def _dlt(poses: NDArray, xy: NDArray, w: NDArray) -> NDArray:
     # (c, n) layout: numpy's inner loops then run over the points, not over 4 coefficients
     u = np.nan_to_num(xy[..., 0]).T
     v = np.nan_to_num(xy[..., 1]).T
-    w2 = (w * w).T
+    wt = w.T
     p = poses[:, :, :, None]  # (c, 3, 4, 1)
-    ru = [u * p[:, 2, k] - p[:, 0, k] for k in range(4)]  # each (c, n)
-    rv = [v * p[:, 2, k] - p[:, 1, k] for k in range(4)]
+    ru = [(u * p[:, 2, k] - p[:, 0, k]) * wt for k in range(4)]  # each (c, n), weighted
+    rv = [(v * p[:, 2, k] - p[:, 1, k]) * wt for k in range(4)]
 
     def m(i: int, j: int) -> NDArray:
-        return np.sum((ru[i] * ru[j] + rv[i] * rv[j]) * w2, axis=0)
+        return np.einsum("cn,cn->n", ru[i], ru[j]) + np.einsum("cn,cn->n", rv[i], rv[j])
 
     return _solve3(m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2), -m(0, 3), -m(1, 3), -m(2, 3))
 
@@ -165,18 +165,19 @@ def _refine(poses: NDArray, xy: NDArray, w: NDArray, x: NDArray, iterations: int
     t = poses[:, :, 3]
     u_obs = np.nan_to_num(xy[..., 0]).T  # (c, n)
     v_obs = np.nan_to_num(xy[..., 1]).T
-    w2 = (w * w).T
+    wt = w.T
     for _ in range(iterations):
-        xc = np.tensordot(r, x.T, axes=(2, 0)) + t[:, :, None]  # (c, 3, n)
+        xc = np.matmul(r, np.ascontiguousarray(x.T)) + t[:, :, None]  # (c, 3, n); contiguous: a GEMM per camera
         z = xc[:, 2]
         z = np.where(np.abs(z) > 1e-12, z, 1e-12)
+        wz = wt / z  # the weights folded into the residuals and Jacobians: sums of plain products below
         u, v = xc[:, 0] / z, xc[:, 1] / z
-        ru, rv = u - u_obs, v - v_obs
-        ju = [(r[:, 0, j, None] - u * r[:, 2, j, None]) / z for j in range(3)]  # each (c, n)
-        jv = [(r[:, 1, j, None] - v * r[:, 2, j, None]) / z for j in range(3)]
+        ru, rv = (u - u_obs) * wt, (v - v_obs) * wt
+        ju = [(r[:, 0, j, None] - u * r[:, 2, j, None]) * wz for j in range(3)]  # each (c, n)
+        jv = [(r[:, 1, j, None] - v * r[:, 2, j, None]) * wz for j in range(3)]
 
         def s(a: NDArray, b: NDArray, c: NDArray, d: NDArray) -> NDArray:
-            return np.sum((a * b + c * d) * w2, axis=0)
+            return np.einsum("cn,cn->n", a, b) + np.einsum("cn,cn->n", c, d)
 
         step = -_solve3(s(ju[0], ju[0], jv[0], jv[0]), s(ju[0], ju[1], jv[0], jv[1]), s(ju[0], ju[2], jv[0], jv[2]),
                         s(ju[1], ju[1], jv[1], jv[1]), s(ju[1], ju[2], jv[1], jv[2]), s(ju[2], ju[2], jv[2], jv[2]),
@@ -252,7 +253,9 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     xy = np.full((n, n_c, 2), np.nan)
     for c, cam in enumerate(rig.cameras):
         rows = seen[:, c]
-        if rows.any():
+        if rows.all():  # no boolean indexing where every point is seen (its copies cost more than the call)
+            xy[:, c] = cam.undistort(px[:, c])
+        elif rows.any():
             xy[rows, c] = cam.undistort(px[rows, c])
     seen &= np.isfinite(xy).all(axis=-1)
     poses = np.array([cam.pose for cam in rig.cameras])  # (c, 3, 4)
@@ -358,11 +361,13 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     centres = np.array([cam.centre for cam in rig.cameras])
     ok = np.isfinite(x).all(axis=1)
     if ok.any():
-        rays = x[ok][:, None, :] - centres[None, :, :]
-        rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-        cos = np.abs(np.matmul(rays, rays.transpose(0, 2, 1)))  # lines: opposite rays are parallel too
-        pair_used = used[ok][:, :, None] & used[ok][:, None, :]
-        min_cos = np.where(pair_used, cos, 1.0).min(axis=(1, 2))
+        rays = x[ok][:, None, :] - centres[None, :, :]  # (n_ok, c, 3)
+        rays /= np.sqrt(np.einsum("nci,nci->nc", rays, rays))[..., None]
+        used_ok = used[ok]
+        min_cos = np.ones(rays.shape[0])  # over the pairs of cameras used; 1 (parallel) with fewer than 2
+        for i, j in combinations(range(n_c), 2):  # elementwise per pair: a batched 3x3 product costs more
+            cos = np.abs(np.einsum("ni,ni->n", rays[:, i], rays[:, j]))  # lines: opposite rays are parallel too
+            min_cos = np.where(used_ok[:, i] & used_ok[:, j], np.minimum(min_cos, cos), min_cos)
         parallel = min_cos > np.cos(np.radians(st.min_ray_angle_deg))
         idx = np.flatnonzero(ok)[parallel]
         x[idx] = np.nan
@@ -372,8 +377,12 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     ok = np.isfinite(x).all(axis=1)
     for c, cam in enumerate(rig.cameras):
         rows = ok & used[:, c]
-        if rows.any():
-            err_px[rows, c] = np.linalg.norm(cam.project(x[rows]) - px[rows, c], axis=1)
+        if rows.all():
+            d = cam.project(x) - px[:, c]
+            err_px[:, c] = np.sqrt(np.einsum("ni,ni->n", d, d))
+        elif rows.any():
+            d = cam.project(x[rows]) - px[rows, c]
+            err_px[rows, c] = np.sqrt(np.einsum("ni,ni->n", d, d))
     sq = np.where(used & ok[:, None], err_px**2, 0.0)
     n_used = (used & ok[:, None]).sum(axis=1)
     rms = np.sqrt(sq.sum(axis=1) / np.maximum(n_used, 1))

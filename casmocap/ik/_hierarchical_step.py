@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import lapack
 
 
 @dataclass
@@ -136,13 +135,20 @@ def _shifted(m: NDArray, shift: float) -> NDArray:
     return out
 
 
-# LAPACK's Cholesky through scipy.linalg.lapack, not numpy.linalg: on matrices of a few dozen rows
-# numpy's wrapper costs 3-4 times the factorisation itself, and the step factorises several per
-# iteration. The matrices are symmetric: their transposes are the Fortran-ordered arrays LAPACK
-# takes without a copy.
+# NumPy's Cholesky, not SciPy's LAPACK wrappers: scipy.linalg.lapack calls dpotrf for a few
+# microseconds less per factorisation of these 20-40-variable systems (3 against 8 us), but
+# importing scipy.linalg costs about 0.15 s of every command's start-up (more than its calls save on
+# a trial of a thousand frames: about 0.1 ms per frame) and brings a second OpenBLAS for
+# single_threaded() to limit.
 def _positive_definite(m: NDArray) -> bool:
     """Whether the symmetric matrix ``m`` is positive definite (its Cholesky factorisation exists)."""
-    return m.shape[0] == 0 or int(lapack.dpotrf(m.T, lower=1, clean=0)[1]) == 0
+    if m.shape[0] == 0:
+        return True
+    try:
+        np.linalg.cholesky(m)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _positive_definite_shifted(m: NDArray, shift: float) -> bool:
@@ -151,15 +157,13 @@ def _positive_definite_shifted(m: NDArray, shift: float) -> bool:
         return True
     a = m.copy()
     a.flat[:: a.shape[0] + 1] += shift
-    return int(lapack.dpotrf(a.T, lower=1, clean=0, overwrite_a=1)[1]) == 0
+    return _positive_definite(a)
 
 
 def _spd_solve(m: NDArray, b: NDArray) -> NDArray:
-    """``m^-1 b`` for a symmetric positive definite ``m`` (Cholesky; LU where it is not)."""
-    factor, info = lapack.dpotrf(m.T, lower=1, clean=0)
-    if info != 0:
-        return np.linalg.solve(m, b)
-    return lapack.dpotrs(factor, b, lower=1)[0]
+    """``m^-1 b`` for a symmetric positive definite ``m`` (LU: NumPy has no Cholesky solve, and at
+    these sizes the factorisation is not where the time goes)."""
+    return np.linalg.solve(m, b)
 
 
 def _principal(m: NDArray, mask: NDArray) -> NDArray:

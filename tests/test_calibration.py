@@ -7,6 +7,8 @@ match it to the six digits it is printed with.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from casmocap.errors import FileFormatError, ModelError
 from casmocap.io import read_markers
 from casmocap.io.opensim_scale import read_marker_set, read_scale_set, read_scale_setup
 from casmocap.kinematics import Kinematics
+from casmocap.model.elements import Marker
 from casmocap.model.osim import load_osim
 from casmocap.motion import MarkerTrajectories
 
@@ -707,3 +710,47 @@ def test_per_axis_scaling_recovers_a_subject_scaled_per_axis(gait2354):
             assert fit.marker_rms_mm < 0.1 and worst < 0.01, worst
         else:
             assert worst > 0.03, worst
+
+
+def test_gauge_bodies_are_those_whose_joint_rotation_no_marker_decides(data_dir):
+    """Arnold2013's markers: the radii (pronation: markers on the radius, none on the hand) and
+    nothing else; a marker on the hand takes the right radius out (the hand's markers then see the
+    pronation through the wrist)."""
+    from casmocap.calibration.joint_fit import gauge_bodies
+
+    model = load_osim(data_dir / "nimble-arnold2013-synthetic" / "unscaled_generic.osim")
+    used = list(model.marker_names)
+    assert gauge_bodies(model, used) == ("radius_r", "radius_l")
+    hand = Marker("RHAND", "hand_r", np.array([0.0, -0.05, 0.02]))
+    with_hand = replace(model, markers=(*model.markers, hand))
+    assert gauge_bodies(with_hand, [*used, "RHAND"]) == ("radius_l",)
+    # without the right forearm's markers the radius has none (no gauge there), and the ulna's
+    # are the only ones below the elbow: its flexion becomes the gauge
+    assert {m.body for m in model.markers if m.name.startswith("RFA")} == {"radius_r"}
+    assert gauge_bodies(model, [m for m in used if not m.startswith("RFA")]) == ("ulna_r", "radius_l")
+
+
+def test_the_gauge_of_the_forearm_is_held_by_its_landmarks(data_dir):
+    """The joint fit on subject01's walk (6 frames) from the generic model: holding the radius's
+    anatomical markers (the gauge, by default) brings the fitted frames' pronation closer to the
+    truth than the offset prior alone, which leaves it to whatever the data's noise-free residuals
+    of the generic places say."""
+    from casmocap.calibration.joint_fit import JointFitSettings, fit_scales_and_offsets
+    from casmocap.hierarchy import single_level
+    from casmocap.io import read_motion
+    from casmocap.reconstruct import TrialReconstructor
+
+    base = data_dir / "nimble-arnold2013-synthetic"
+    generic = load_osim(base / "unscaled_generic.osim")
+    walk = read_markers(base / "subject01" / "trials" / "walk2" / "markers.trc")
+    truth = read_motion(base / "subject01" / "coordinates.sto")
+    frames = list(np.linspace(0, len(walk.times) - 1, 6).round().astype(int))
+    used = [m for m in generic.marker_names if m in walk.names]
+    start = np.asarray(TrialReconstructor(generic, single_level(generic, used)).run(walk).q)[frames]
+    errors = {}
+    for hold in (True, False):
+        fit = fit_scales_and_offsets(generic, generic, {}, walk, start, frames, settings=JointFitSettings(hold_gauge=hold))
+        errors[hold] = max(
+            float(np.degrees(np.sqrt(np.mean((fit.q[:, generic.q_index(n)] - truth.column(n)[frames]) ** 2))))
+            for n in ("pro_sup_r", "pro_sup_l"))
+    assert errors[True] < 0.7 * errors[False]

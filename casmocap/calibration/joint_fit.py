@@ -56,6 +56,12 @@ class JointFitSettings:
         held: markers held at their scaled generic places (by ``fixed_prior``) whatever
             ``hold_fixed`` says: e.g. the virtual markers of functional joint centres
             (:mod:`casmocap.calibration.functional`), or landmarks a user trusts.
+        hold_gauge: the ``fixed`` markers of bodies whose rotation about their joint no marker
+            data determines (:func:`gauge_bodies`) are held at their scaled generic places (by
+            ``fixed_prior``): there the fit has an exact gauge (the body's markers turned about
+            the joint's axis with the coordinate turned back leave every marker where it was),
+            which only the offset prior decides. Measured on the Arnold2013 subjects' forearms
+            (BENCHMARKS.md section 8): pronation 15.4 -> 8.8 deg RMS on subject01.
         symmetric: mirror bodies (``_r``/``_l``) share a factor.
         per_axis: body groups (a body's name, or ``<name>_rl`` for a mirrored pair when
             ``symmetric``) scaled by one factor per axis of the body's frame instead of one
@@ -70,6 +76,7 @@ class JointFitSettings:
     hold_fixed: bool = False
     fixed_prior: float = 1e3
     held: tuple[str, ...] = ()
+    hold_gauge: bool = True
     symmetric: bool = True
     per_axis: tuple[str, ...] | bool = ()
     max_iter: int = 300
@@ -89,6 +96,39 @@ class JointFit:
     iterations: int
     status: str
     groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+
+def gauge_bodies(model: Model, markers: Sequence[str]) -> tuple[str, ...]:
+    """Bodies whose rotation about their joint the markers cannot determine in a fit of marker
+    offsets: the child of a joint with one free coordinate, a rotation about a constant axis by
+    the coordinate itself, whose subtree carries markers (of ``markers``) on that child only.
+    Turning the child's marker offsets about the axis by an angle and the coordinate back by it
+    leaves every marker where it was on every frame, whatever the postures: an exact gauge of the
+    fit (the forearm's pronation with markers on the radius and none on the hand)."""
+    used = set(markers)
+    on_body: dict[str, int] = {}
+    for m in model.markers:
+        if m.name in used:
+            on_body[m.body] = on_body.get(m.body, 0) + 1
+    children: dict[str, list[str]] = {}
+    for j in model.joints:
+        children.setdefault(j.parent, []).append(j.child)
+
+    def subtree_markers(body: str) -> int:
+        return on_body.get(body, 0) + sum(subtree_markers(c) for c in children.get(body, ()))
+
+    free = {c.name for c in model.coordinates if not c.locked and c.name in model.q_names}
+    out = []
+    for j in model.joints:
+        driven = [a for a in j.axes if a.coordinates and a.coordinates[0] in free]
+        if j.parent == GROUND or len(driven) != 1:
+            continue
+        axis = driven[0]
+        if axis.kind.value != "rotation" or axis.function is not None:
+            continue
+        if on_body.get(j.child, 0) and subtree_markers(j.child) == on_body[j.child]:
+            out.append(j.child)
+    return tuple(out)
 
 
 def _groups(model: Model, symmetric: bool) -> dict[str, tuple[str, ...]]:
@@ -189,6 +229,9 @@ def fit_scales_and_offsets(
     prior_c = ca.horzcat(*[S3[:, body_group[m.body]] * ca.DM(c0[:, i]) if m.body != GROUND else ca.DM(c0[:, i])
                           for i, m in enumerate(generic.markers)])
     held = set(st.held)
+    if st.hold_gauge:
+        gauge = set(gauge_bodies(generic, [n for j, n in enumerate(names) if w[j] > 0]))
+        held |= {m.name for m in generic.markers if m.fixed and m.body in gauge}
     alpha = ca.DM(np.array([[st.fixed_prior if ((m.fixed and st.hold_fixed) or m.name in held) else st.offset_prior
                              for m in generic.markers]]))
     objective += ca.sumsqr((C - prior_c) * ca.repmat(ca.sqrt(alpha), 3, 1))

@@ -324,3 +324,15 @@ def test_batch_on_a_terminal_draws_the_frames_of_its_trials(tmp_path, data_dir, 
     for name, n in counts.items():
         assert f"{name} {n}/{n}" in text  # its last count, on the bar
     assert "2/2 trials" in text and "a: done in" in text
+
+
+def test_an_output_folder_that_cannot_be_made_is_an_error_before_any_trial(tmp_path, data_dir, capsys):
+    """OUT below a file (no folder can be made there, whoever runs it): a typed error naming the
+    folder, exit status 2, and no trial solved."""
+    session = _small_session(tmp_path, data_dir)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(BatchError, match="cannot create the output folder"):
+        run_batch(read_manifest(session), blocker / "out", workers=1)
+    assert main(["batch", str(session), "-o", str(blocker / "out"), "--quiet"]) == 2
+    assert "a_file/out" in capsys.readouterr().err

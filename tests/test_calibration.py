@@ -731,8 +731,8 @@ def test_gauge_bodies_are_those_whose_joint_rotation_no_marker_decides(data_dir)
 
 
 def test_the_gauge_of_the_forearm_is_held_by_its_landmarks(data_dir):
-    """The joint fit on subject01's walk (6 frames) from the generic model: holding the radius's
-    anatomical markers (the gauge, by default) brings the fitted frames' pronation closer to the
+    """The joint fit on subject01's walk (6 frames) from the generic model, per-axis factors:
+    holding the radius's anatomical markers (the gauge, by default) brings the fitted frames' pronation closer to the
     truth than the offset prior alone, which leaves it to whatever the data's noise-free residuals
     of the generic places say."""
     from casmocap.calibration.joint_fit import JointFitSettings, fit_scales_and_offsets
@@ -749,7 +749,8 @@ def test_the_gauge_of_the_forearm_is_held_by_its_landmarks(data_dir):
     start = np.asarray(TrialReconstructor(generic, single_level(generic, used)).run(walk).q)[frames]
     errors = {}
     for hold in (True, False):
-        fit = fit_scales_and_offsets(generic, generic, {}, walk, start, frames, settings=JointFitSettings(hold_gauge=hold))
+        fit = fit_scales_and_offsets(generic, generic, {}, walk, start, frames,
+                                     settings=JointFitSettings(hold_gauge=hold, per_axis=True))
         errors[hold] = max(
             float(np.degrees(np.sqrt(np.mean((fit.q[:, generic.q_index(n)] - truth.column(n)[frames]) ** 2))))
             for n in ("pro_sup_r", "pro_sup_l"))

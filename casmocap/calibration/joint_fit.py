@@ -56,9 +56,9 @@ class JointFitSettings:
         held: markers held at their scaled generic places (by ``fixed_prior``) whatever
             ``hold_fixed`` says: e.g. the virtual markers of functional joint centres
             (:mod:`casmocap.calibration.functional`), or landmarks a user trusts.
-        hold_gauge: the ``fixed`` markers of bodies whose rotation about their joint no marker
-            data determines (:func:`gauge_bodies`) are held at their scaled generic places (by
-            ``fixed_prior``): there the fit has an exact gauge (the body's markers turned about
+        hold_gauge: the ``fixed`` markers of bodies scaled per axis whose rotation about their
+            joint no marker data determines (:func:`gauge_bodies`) are held at their scaled
+            generic places (by ``fixed_prior``): there the fit has an exact gauge (the body's markers turned about
             the joint's axis with the coordinate turned back leave every marker where it was),
             which only the offset prior decides. Measured on the Arnold2013 subjects' forearms
             (BENCHMARKS.md section 8): pronation 15.4 -> 8.8 deg RMS on subject01.
@@ -230,7 +230,11 @@ def fit_scales_and_offsets(
                           for i, m in enumerate(generic.markers)])
     held = set(st.held)
     if st.hold_gauge:
-        gauge = set(gauge_bodies(generic, [n for j, n in enumerate(names) if w[j] > 0]))
+        # only where the body is scaled per axis: a landmark at its uniformly scaled generic place
+        # is not the subject's (held there, it drags the segment's one factor: measured on the
+        # Arnold2013 subjects, segment lengths 2.6 -> 4.3 % and 4.5 -> 7.5 % off)
+        group_of = {b: k for k, bodies in groups.items() for b in bodies}
+        gauge = {b for b in gauge_bodies(generic, [n for j, n in enumerate(names) if w[j] > 0]) if unknown[group_of[b]]}
         held |= {m.name for m in generic.markers if m.fixed and m.body in gauge}
     alpha = ca.DM(np.array([[st.fixed_prior if ((m.fixed and st.hold_fixed) or m.name in held) else st.offset_prior
                              for m in generic.markers]]))

@@ -109,12 +109,18 @@ def test_mutated_c3d_files_isolated(data_dir, tmp_path):
     assert out["refused"] + out["read"] == max(CASES // 10, 10)
 
 
+#: cases of the long run per file (CASMOCAP_FUZZ_LONG_CASES for the text files,
+#: CASMOCAP_FUZZ_LONG_C3D for the C3D file, whose isolated parse costs about 0.35 s each)
+LONG_TEXT = int(os.environ.get("CASMOCAP_FUZZ_LONG_CASES", "3000"))
+LONG_C3D = int(os.environ.get("CASMOCAP_FUZZ_LONG_C3D", "1000"))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name, suffix, cases", [
-    ("osim-core-c3d/test_walking.trc", ".trc", 3000),
-    ("osim-gait2392-walk/subject01_walk1.trc", ".trc", 3000),
-    ("osim-core-c3d/test_walking.c3d", ".c3d", 1000),
-    ("osim-gait2392-walk/subject01_simbody.osim", ".osim", 1000),
+    ("osim-core-c3d/test_walking.trc", ".trc", LONG_TEXT),
+    ("osim-gait2392-walk/subject01_walk1.trc", ".trc", LONG_TEXT),
+    ("osim-core-c3d/test_walking.c3d", ".c3d", LONG_C3D),
+    ("osim-gait2392-walk/subject01_simbody.osim", ".osim", max(LONG_TEXT // 3, 1)),
 ])
 def test_mutated_files_long_run(data_dir, tmp_path, name, suffix, cases):
     from casmocap.io import read_markers

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -124,22 +125,34 @@ def relabel_section(data: Path) -> None:
             lo = int(rng.integers(1, n_f - 40))
             hi = lo + int(rng.integers(20, 40))
             swapped[lo:hi, [a, b]] = swapped[lo:hi, [b, a]]
-        cases.append(("3 swaps of 20-40 frames", swapped, base.positions))
+        cases.append(("3 swaps of 20-40 frames", swapped, base.positions, False))
         noisy = add_noise(base, 1e-3, rng)[0].positions if "synthetic" in label else base.positions
         shuffled = noisy.copy()
         for k in range(1, n_f):
             shuffled[k] = shuffled[k, rng.permutation(n_m)]
             shuffled[k, rng.random(n_m) < 0.1] = np.nan
         cases.append(("every label shuffled after frame 0, 10 % missing" + (", 1 mm noise" if "synthetic" in label else ""),
-                      shuffled, noisy))
-        for fault, positions, truth_pos in cases:
-            trial = MarkerTrajectories(names, base.times, positions, base.source, base.rate)
+                      shuffled, noisy, False))
+        # no label at all: the first frame shuffled too and the points named *0, *1, ... (an
+        # unlabelled C3D's): `casmocap label --unlabelled` finds the skeleton from nothing
+        anonymous = shuffled.copy()
+        anonymous[0] = anonymous[0, rng.permutation(n_m)]
+        cases.append(("no labels: every frame shuffled, 10 % missing" + (", 1 mm noise" if "synthetic" in label else "")
+                      + " (--unlabelled)", anonymous, noisy, True))
+        for fault, positions, truth_pos, unlabelled in cases:
+            point_names = tuple(f"*{i}" for i in range(n_m)) if unlabelled else names
+            trial = MarkerTrajectories(point_names, base.times, positions, base.source, base.rate)
             t = time.perf_counter()
-            lab = relabel(model, trial)
+            lab = relabel(model, trial, unlabelled=unlabelled)
             ms = (time.perf_counter() - t) / n_f * 1e3
-            order = [names.index(n) for n in lab.trajectories.names]
-            truth = truth_pos[:, order]
-            present = np.isfinite(positions[:, order]).all(axis=2)
+            if unlabelled:  # the result has every model marker; those of the data are scored
+                lab = replace(lab, trajectories=lab.trajectories.select(names))
+                present = np.isfinite(positions).all(axis=2)
+                truth = truth_pos
+            else:
+                order = [names.index(n) for n in lab.trajectories.names]
+                truth = truth_pos[:, order]
+                present = np.isfinite(positions[:, order]).all(axis=2)
             precision, recall = _scores(lab, truth, present)
             print(f"| {label} | {fault} | {n_f} | {precision:.4f} | {recall:.4f} | {ms:.1f} |")
 

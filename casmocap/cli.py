@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from casmocap.errors import CasmocapError, FileFormatError
+from casmocap.errors import CasmocapError, FileFormatError, MarkerError
 
 MARKER_SUFFIXES = {".trc", ".c3d"}
 
@@ -547,7 +547,12 @@ def _cmd_label(args: argparse.Namespace) -> int:
     options: dict[str, Any] = {}
     if Path(args.markers).suffix.lower() == ".c3d" and not args.in_process:
         options["isolate"] = True
-    lab = relabel(model, read_markers(args.markers, **options), gate_m=args.gate * 1e-3)
+    data = read_markers(args.markers, **options)
+    if not args.unlabelled and not set(model.marker_names) & set(data.names):
+        raise MarkerError(f"{args.markers}: none of its labels ({', '.join(data.names[:4])}, ...) is a marker of "
+                          f"model '{model.name}' ({', '.join(model.marker_names[:4])}, ...): if its points are "
+                          "unlabelled, add --unlabelled", markers=())
+    lab = relabel(model, data, gate_m=args.gate * 1e-3, unlabelled=args.unlabelled)
     rows = [{"frame": f, "time": float(lab.trajectories.times[f]), "label": new, "was": old}
             for f, c in enumerate(lab.changed) for new, old in c]
     rows += [{"frame": f, "time": float(lab.trajectories.times[f]), "label": "", "was": old}
@@ -797,6 +802,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help=".osim file or 'human[:HEIGHT]'")
     p.add_argument("--gate", type=float, default=50.0, help="a point farther than this from a predicted marker "
                    "is not that marker [mm] (default 50)")
+    p.add_argument("--unlabelled", action="store_true",
+                   help="the file's labels mean nothing (an unlabelled C3D's *12 points): the first frame is "
+                        "labelled from nothing, the output's markers are the model's")
     p.add_argument("--in-process", action="store_true", help="parse a C3D in this process")
     p.add_argument("-o", "--output", required=True, help="relabelled .trc or .c3d (and OUTPUT.labels.csv)")
     p.add_argument("--quiet", action="store_true")

@@ -245,3 +245,35 @@ def test_label_command_on_a_real_walk_with_a_swap(tmp_path, data_dir):
     np.testing.assert_array_equal(fixed.positions, walk.select(fixed.names).positions)
     rows = read_rows_csv(str(out) + ".labels.csv")
     assert {int(r["frame"]) for r in rows if r["label"]} == set(range(40, 80))
+
+
+def test_label_command_from_nothing_on_a_real_walk(tmp_path, data_dir, capsys):
+    """OpenSim's Gait2392 walk (real markers, its subject model), 0.5-1.0 s, every label removed
+    and the points shuffled on every frame (named *0, *1, ... as an unlabelled C3D's): `casmocap
+    label --unlabelled` finds the skeleton in the first frame and labels the points of every frame;
+    no point gets a wrong label, and nearly all get theirs. Without --unlabelled the file is
+    refused with the hint."""
+    from casmocap.io import write_markers
+    from casmocap.model.osim import load_osim
+    from casmocap.motion import MarkerTrajectories
+
+    folder = data_dir / "osim-gait2392-walk"
+    model = load_osim(folder / "subject01_simbody.osim")
+    walk = read_markers(folder / "subject01_walk1.trc").slice_time(0.5, 1.0)
+    names = tuple(m for m in model.marker_names if m in walk.names)
+    positions = walk.select(names).positions
+    rng = np.random.default_rng(3)
+    shuffled = np.stack([p[rng.permutation(len(names))] for p in positions])
+    anonymous = MarkerTrajectories(tuple(f"*{i}" for i in range(len(names))), walk.times, shuffled, None, walk.rate)
+    write_markers(tmp_path / "unlabelled.trc", anonymous)
+    out = tmp_path / "labelled.trc"
+    assert main(["label", str(tmp_path / "unlabelled.trc"), "--model", str(folder / "subject01_simbody.osim"),
+                 "-o", str(out), "--quiet"]) == 2
+    assert "--unlabelled" in capsys.readouterr().err
+    assert main(["label", str(tmp_path / "unlabelled.trc"), "--model", str(folder / "subject01_simbody.osim"),
+                 "--unlabelled", "-o", str(out), "--quiet"]) == 0
+    got = read_markers(out).select(names).positions
+    labelled = np.isfinite(got).all(axis=2)
+    right = labelled & (np.linalg.norm(got - positions, axis=2) < 1e-4)  # the TRC's precision
+    assert right.sum() == labelled.sum()  # precision 1
+    assert right.sum() >= 0.9 * np.isfinite(positions).all(axis=2).sum()  # recall

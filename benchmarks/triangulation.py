@@ -109,6 +109,7 @@ def synthetic_section(quick: bool) -> None:
     configs = [(n, 1.0, r, 2) for n in (4, 8, 12) for r in (0.0, 0.05, 0.1, 0.2, 0.3)]
     configs += [(n, 1.0, r, 3) for n in (4, 8, 12) for r in (0.2, 0.3)]
     configs += [(8, s, 0.2, 2) for s in (0.5, 2.0)]
+    contested: dict[tuple[int, float], tuple[Rig, np.ndarray]] = {}
     for n_cams, sigma, rate, min_cameras in configs:
         rig = ring_rig(n_cams, rng=rng)
         px = np.stack([c.project(x) for c in rig.cameras], axis=1) + rng.normal(0, sigma, (len(x), n_cams, 2))
@@ -127,6 +128,18 @@ def synthetic_section(quick: bool) -> None:
         print(f"| {n_cams} | {sigma:g} | {rate:.0%} | {min_cameras} | {np.isfinite(err).mean():.1%} | {np.nanmedian(err) * 1e3:.2f} "
               f"| {np.nanpercentile(err, 95) * 1e3:.2f} | {int(np.sum(err > GROSS_M))} | {np.nanmedian(e_o) * 1e3:.2f} "
               f"| {np.nanmedian(e_p) * 1e3:.1f} |")
+        if min_cameras == 2 and rate in (0.2, 0.3) and sigma == 1.0:
+            contested[(n_cams, rate)] = (rig, px)
+    print("\nTwo-camera points against the other cameras that see them (`max_pair_dissent`), min cameras 2, "
+          "the same rigs and detections as the rows above:\n")
+    print("| cameras | outliers | max pair dissent | reconstructed | median [mm] | gross (> 5 cm) |")
+    print("|---|---|---|---|---|---|")
+    for (n_cams, rate), (rig, px) in contested.items():
+        for dissent in (None, 1, 0):
+            res = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=6.0, max_pair_dissent=dissent))
+            err = np.linalg.norm(res.points - x, axis=1)
+            print(f"| {n_cams} | {rate:.0%} | {'none (default)' if dissent is None else dissent} | {np.isfinite(err).mean():.1%} "
+                  f"| {np.nanmedian(err) * 1e3:.2f} | {int(np.sum(err > GROSS_M))} |")
 
 
 def linear_section(quick: bool) -> None:

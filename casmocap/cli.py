@@ -275,7 +275,7 @@ def _cmd_triangulate(args: argparse.Namespace) -> int:
     try:
         settings = TriangulationSettings(
             min_cameras=args.min_cameras, max_reprojection_px=args.max_reprojection, min_confidence=args.min_confidence,
-            robust=args.robust, criterion=args.criterion)
+            robust=args.robust, criterion=args.criterion, max_pair_dissent=args.max_pair_dissent)
     except ValueError as exc:
         raise CasmocapError(str(exc)) from exc
     if not args.rate > 0:
@@ -742,6 +742,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-reprojection", type=float, default=15.0, metavar="PX",
                    help="a camera (or, with --criterion rms, a point) beyond this is an outlier [px] (default 15)")
     p.add_argument("--min-confidence", type=float, default=0.0, help="ignore detections below this confidence")
+    p.add_argument("--max-pair-dissent", type=int, metavar="N",
+                   help="refuse a point resting on two cameras when more than N other cameras that see it disagree "
+                        "(0: the strictest; default: never; for rigs of many cameras with gross outliers)")
     p.add_argument("--robust", choices=["ransac", "exclusion", "none"], default="ransac")
     p.add_argument("--criterion", choices=["each", "rms"], default="each",
                    help="each camera within --max-reprojection (default), or the point's RMS (Pose2Sim's rule)")

@@ -333,3 +333,29 @@ def test_pose2sim_balancing_trial_beside_pose2sim(data_dir, tmp_path):
     theirs_rms[used.sum(axis=2) == 0] = np.nan
     ok = np.isfinite(result.result.error_px[:, cols]) & np.isfinite(theirs_rms)
     assert np.median(result.result.error_px[:, cols][ok]) < np.median(theirs_rms[ok])
+
+
+def test_two_cameras_contested_by_the_others_can_be_refused():
+    """8 cameras, 20 % gross outliers, 1 px noise: with max_pair_dissent=0 no point rests on two
+    outliers that happen to agree (no gross error), at most a few percent more are refused, and a
+    refused point says why; the default keeps them (and so some gross errors)."""
+    from casmocap.cameras.triangulation import CONTESTED
+
+    rng = np.random.default_rng(5)
+    rig = ring_rig(8, rng=rng)
+    x = _points(rng, 4000)
+    px = _views(rig, x) + rng.normal(0, 1.0, (len(x), 8, 2))
+    missing = rng.random((len(x), 8)) < 0.2
+    outlier = (rng.random((len(x), 8)) < 0.2) & ~missing
+    px[outlier] += rng.uniform(-200, 200, (int(outlier.sum()), 2))
+    px[missing] = np.nan
+    default = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=6.0))
+    strict = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=6.0, max_pair_dissent=0))
+    gross = {k: int(np.sum(np.linalg.norm(r.points - x, axis=1) > 0.05)) for k, r in (("default", default), ("strict", strict))}
+    assert gross["strict"] == 0 < gross["default"]
+    kept = np.isfinite(strict.points).all(axis=1).mean()
+    assert kept >= 0.95 and kept >= np.isfinite(default.points).all(axis=1).mean() - 0.03
+    refused = np.isfinite(default.points).all(axis=1) & ~np.isfinite(strict.points).all(axis=1)
+    assert refused.any() and set(strict.reason[refused]) == {CONTESTED}
+    with pytest.raises(ValueError, match="max_pair_dissent"):
+        TriangulationSettings(max_pair_dissent=-1)

@@ -36,6 +36,7 @@ from casmocap.errors import FileFormatError
 TOO_FEW = "fewer cameras than min_cameras see it"
 NO_AGREEMENT = "no min_cameras cameras agree within max_reprojection_px"
 MINORITY = "fewer than min_agreement of the cameras that see it agree"
+CONTESTED = "two cameras agree on it and more than max_pair_dissent others that see it do not"
 BEHIND = "behind a camera"
 PARALLEL = "rays nearly parallel"
 #: points per block times cameras (bounds the memory of a call; larger blocks are faster)
@@ -61,6 +62,14 @@ class TriangulationSettings:
         min_agreement: fraction of the cameras that see a point that must agree on it: a point
             that most of its cameras contradict is not trusted (two outliers that happen to agree
             with each other, two cameras along an epipolar line), it is NaN.
+        max_pair_dissent: a point that rests on two cameras is refused where more than this many
+            other cameras that see it disagree (None: never). Two outliers that happen to agree
+            pass every other test; a third camera that sees the point elsewhere is the only
+            evidence against them. Measured on the 8-camera synthetic rig at 20 % outliers and
+            1 px noise: 5 gross errors in 9400 points with None, 1 with 1, none with 0 (96.6 %
+            still reconstructed); but on the 4-camera Pose2Sim keypoint trial 0 or 1 refuses
+            18-20 % of the points (contested pairs are common with 4 views of keypoints), hence
+            None by default (BENCHMARKS.md section 9).
         robust: ``ransac`` (pairs propose, the largest agreeing set wins), ``exclusion`` (drop
             the worst camera until all agree), or ``none`` (every camera that sees it).
         criterion: what must be within ``max_reprojection_px``: ``each`` camera's error (the
@@ -76,6 +85,7 @@ class TriangulationSettings:
     min_confidence: float = 0.0
     min_ray_angle_deg: float = 5.0
     min_agreement: float = 0.5
+    max_pair_dissent: int | None = None
     robust: str = "ransac"
     criterion: str = "each"
     refine: bool = True
@@ -88,6 +98,8 @@ class TriangulationSettings:
             raise ValueError(f"max_reprojection_px must be > 0, got {self.max_reprojection_px}")
         if self.criterion not in ("each", "rms"):
             raise ValueError(f"criterion must be each or rms, got {self.criterion!r}")
+        if self.max_pair_dissent is not None and self.max_pair_dissent < 0:
+            raise ValueError(f"max_pair_dissent must be >= 0 or None, got {self.max_pair_dissent}")
         if self.robust not in ("ransac", "exclusion", "none"):
             raise ValueError(f"robust must be ransac, exclusion or none, got {self.robust!r}")
 
@@ -353,6 +365,11 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     minority = np.isfinite(x).all(axis=1) & (used.sum(axis=1) < st.min_agreement * seen.sum(axis=1) - 1e-9)
     x[minority] = np.nan
     reason[minority] = MINORITY
+    if st.max_pair_dissent is not None:
+        n_used = used.sum(axis=1)
+        contested = np.isfinite(x).all(axis=1) & (n_used == 2) & (seen.sum(axis=1) - n_used > st.max_pair_dissent)
+        x[contested] = np.nan
+        reason[contested] = CONTESTED
     # checks on the solved points: in front of every camera used, rays not parallel
     _, z = _residuals(poses, xy, np.nan_to_num(x))
     behind = np.isfinite(x).all(axis=1) & np.any(used & (z <= 0), axis=1)

@@ -232,6 +232,7 @@ def initial_labels(model: Model, points: ArrayLike, names: tuple[str, ...] | Non
     rest = kin.markers(model.default_q())[rows]
     centre = pts[seen].mean(axis=0)
     driver = TrialReconstructor(model, single_level(model, names), check_plausibility=False)
+
     def assign_and_solve(predicted: NDArray, gate: float, q: NDArray | None) -> tuple[dict[int, int], NDArray | None]:
         cost = np.linalg.norm(predicted[:, None, :] - pts[None, seen, :], axis=2)
         cost = np.where(cost <= gate, cost, 1e6)

@@ -33,12 +33,23 @@ from casmocap.errors import MarkerError
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
+from casmocap.spatial import axis_vector, rotation_about_axis
 
 #: a point farther than this from a marker's predicted place is not that marker [m]
 GATE_M = 0.05
 #: a marker's offset from the model is learnt only when it moves by less than this per frame [m]
 OFFSET_STEP_M = 0.01
 EXTRAPOLATE = True
+
+
+def _gated_assignment(predicted: NDArray, points: NDArray, seen: NDArray[np.intp], gate_m: float) -> dict[int, int]:
+    """Marker (row of ``predicted``) -> point (index into ``points``, among ``seen``) by minimum
+    total distance, no pair farther apart than ``gate_m`` (the marker is then left without one)."""
+    cost = np.linalg.norm(predicted[:, None, :] - points[None, seen, :], axis=2)
+    big = 1e6
+    cost = np.where(cost <= gate_m, cost, big)
+    r, c = linear_sum_assignment(cost)
+    return {int(i): int(seen[j]) for i, j in zip(r, c) if cost[i, j] < big}
 
 
 @dataclass(frozen=True)
@@ -135,11 +146,7 @@ def relabel(
             seen2 = seen1 & np.isfinite(last[0]).all(axis=1)
             predicted[seen1] = last[1][seen1]
             predicted[seen2] = 2 * last[1][seen2] - last[0][seen2]
-            cost = np.linalg.norm(predicted[:, None, :] - points[None, seen, :], axis=2)
-            big = 1e6
-            cost = np.where(cost <= gate_m, cost, big)
-            r, c = linear_sum_assignment(cost)
-            assign = {int(i): int(seen[j]) for i, j in zip(r, c) if cost[i, j] < big}
+            assign = _gated_assignment(predicted, points, seen, gate_m)
         labelled = np.full((len(names), 3), np.nan)
         for marker, point in assign.items():
             labelled[marker] = points[point]
@@ -193,15 +200,6 @@ class InitialLabels:
     names: tuple[str, ...]
 
 
-def _rotation_about(axis: str, angle: float) -> NDArray[np.float64]:
-    c, s = np.cos(angle), np.sin(angle)
-    i = "xyz".index(axis)
-    j, k = (i + 1) % 3, (i + 2) % 3
-    r = np.eye(3)
-    r[j, j], r[j, k], r[k, j], r[k, k] = c, -s, s, c
-    return r
-
-
 def initial_labels(model: Model, points: ArrayLike, names: tuple[str, ...] | None = None) -> InitialLabels:
     """Label one frame's unlabelled points with the model's markers, from nothing.
 
@@ -234,10 +232,7 @@ def initial_labels(model: Model, points: ArrayLike, names: tuple[str, ...] | Non
     driver = TrialReconstructor(model, single_level(model, names), check_plausibility=False)
 
     def assign_and_solve(predicted: NDArray, gate: float, q: NDArray | None) -> tuple[dict[int, int], NDArray | None]:
-        cost = np.linalg.norm(predicted[:, None, :] - pts[None, seen, :], axis=2)
-        cost = np.where(cost <= gate, cost, 1e6)
-        i, j = linear_sum_assignment(cost)
-        assign = {int(a): int(seen[b]) for a, b in zip(i, j) if cost[a, b] < 1e6}
+        assign = _gated_assignment(predicted, pts, seen, gate)
         if len(assign) < 4:
             return assign, None
         row = np.full((len(model.marker_names), 3), np.nan)
@@ -257,7 +252,7 @@ def initial_labels(model: Model, points: ArrayLike, names: tuple[str, ...] | Non
     # every start solved once at the loosest gate; the best few refined with the tighter gates
     starts = []
     for yaw in YAWS_DEG:
-        r = _rotation_about(model.up_axis, np.radians(yaw))
+        r = rotation_about_axis(axis_vector(model.up_axis), np.radians(yaw))
         assign0, q0 = assign_and_solve((rest - rest.mean(axis=0)) @ r.T + centre, INITIAL_GATES_M[0], None)
         if q0 is not None:
             starts.append((score(assign0, q0)[0], q0))

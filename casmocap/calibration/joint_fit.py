@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from casmocap.calibration.scaling import scale_model, scaled_translation_axes
 from casmocap.errors import SolverError
 from casmocap.kinematics import _compose, joint_transform
-from casmocap.model.elements import GROUND
+from casmocap.model.elements import GROUND, AxisKind
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories
 
@@ -58,9 +58,9 @@ class JointFitSettings:
             (:mod:`casmocap.calibration.functional`), or landmarks a user trusts.
         hold_gauge: the ``fixed`` markers of bodies scaled per axis whose rotation about their
             joint no marker data determines (:func:`gauge_bodies`) are held at their scaled
-            generic places (by ``fixed_prior``): there the fit has an exact gauge (the body's markers turned about
-            the joint's axis with the coordinate turned back leave every marker where it was),
-            which only the offset prior decides. Measured on the Arnold2013 subjects' forearms
+            generic places (by ``fixed_prior``): there the fit has an exact gauge (the body's
+            markers turned about the joint's axis with the coordinate turned back leave every
+            marker where it was), which only the offset prior decides. Measured on the Arnold2013 subjects' forearms
             (BENCHMARKS.md section 8): pronation 15.4 -> 8.8 deg RMS on subject01.
         symmetric: mirror bodies (``_r``/``_l``) share a factor.
         per_axis: body groups (a body's name, or ``<name>_rl`` for a mirrored pair when
@@ -124,7 +124,7 @@ def gauge_bodies(model: Model, markers: Sequence[str]) -> tuple[str, ...]:
         if j.parent == GROUND or len(driven) != 1:
             continue
         axis = driven[0]
-        if axis.kind.value != "rotation" or axis.function is not None:
+        if axis.kind is not AxisKind.ROTATION or axis.function is not None:
             continue
         if on_body.get(j.child, 0) and subtree_markers(j.child) == on_body[j.child]:
             out.append(j.child)

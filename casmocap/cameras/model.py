@@ -79,7 +79,7 @@ class Camera:
 
     @property
     def _numpy_model(self) -> bool:
-        """Whether projection and undistortion are evaluated here (pinhole, no tilted sensor)."""
+        """Whether projection is evaluated here (pinhole, no tilted sensor; see the module docstring)."""
         d = self.distortion
         return not self.fisheye and (d.size in (4, 5, 8, 12) or (d.size == 14 and not d[12:].any()))
 

@@ -153,11 +153,7 @@ def _positive_definite(m: NDArray) -> bool:
 
 def _positive_definite_shifted(m: NDArray, shift: float) -> bool:
     """Whether ``m + shift * I`` is positive definite (factorised in a copy, ``m`` unchanged)."""
-    if m.shape[0] == 0:
-        return True
-    a = m.copy()
-    a.flat[:: a.shape[0] + 1] += shift
-    return _positive_definite(a)
+    return _positive_definite(_shifted(m, shift))
 
 
 def _spd_solve(m: NDArray, b: NDArray) -> NDArray:

@@ -388,8 +388,8 @@ class HierarchicalGaussNewton:
         return f if isinstance(f, BufferedFunction) else None
 
     def _row_hessian_at(self, i: int, q: NDArray, p: NDArray) -> NDArray | None:
-        """Level-0 row i's Hessian at (q, p), or None where the row is linear. The last value of
-        few values of each row are kept: a step asks for the same rows at the same points several
+        """Level-0 row i's Hessian at (q, p), or None where the row is linear. The last few values
+        of each row are kept: a step asks for the same rows at the same points several
         times (the active-set passes, the constraints' curvature, the ratio test, the
         corrections; 8 calls per distinct point on the floor-mesh walk)."""
         f = self._row_hessian(i)

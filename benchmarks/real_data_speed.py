@@ -24,6 +24,7 @@ Sections (every ratio compares figures measured in this same run):
 from __future__ import annotations
 
 import argparse
+import compileall
 import contextlib
 import json
 import math
@@ -345,6 +346,11 @@ def main() -> int:
         print("OpenSim venv not found: creating it (pip install opensim) ...", flush=True)
         opensim_peer.ensure_opensim_env()
     print(f"machine: {os.cpu_count()} cores; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}")
+    # casmocap's modules byte-compiled before any command is timed, as an installation from a
+    # wheel leaves them (and as OpenSim's Python package is installed): without it, in an
+    # environment that sets PYTHONDONTWRITEBYTECODE, every command compiles its sources again
+    # (about 0.1 s of its start-up)
+    compileall.compile_dir(ROOT / "casmocap", quiet=1)
     results: dict = {}
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)

@@ -22,7 +22,6 @@ solved in sequence and the notes say so.
 
 from __future__ import annotations
 
-import multiprocessing
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -99,6 +98,8 @@ def run_chunks(chunks: list[Chunk], solve: SpanSolver) -> list[tuple[NDArray[np.
         SolverError: a child failed (its error and traceback are in the message), naming the
             chunk's first frame.
     """
+    import multiprocessing  # here: a sequential solve does not pay for importing it
+
     context = multiprocessing.get_context("fork")
     children = []
     for chunk in chunks[1:]:
@@ -124,4 +125,6 @@ def run_chunks(chunks: list[Chunk], solve: SpanSolver) -> list[tuple[NDArray[np.
 
 
 def fork_available() -> bool:
+    import multiprocessing
+
     return "fork" in multiprocessing.get_all_start_methods()

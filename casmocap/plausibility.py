@@ -21,6 +21,7 @@ import warnings
 
 import numpy as np
 
+from casmocap._arrays import median, quantile
 from casmocap.errors import UnitsError
 from casmocap.kinematics import Kinematics
 from casmocap.model.model import Model
@@ -61,8 +62,8 @@ def size_ratio(model: Model, trajectories: MarkerTrajectories, kin: Kinematics |
         dd = np.linalg.norm(trajectories.positions[:, i] - trajectories.positions[:, j], axis=1)
         dd = dd[np.isfinite(dd)]
         if dd.size:
-            ratios.append(float(np.median(dd)) / d)
-    return float(np.median(ratios)) if ratios else None
+            ratios.append(median(dd) / d)
+    return median(ratios) if ratios else None
 
 
 def check_units(model: Model, trajectories: MarkerTrajectories, kin: Kinematics | None = None) -> list[str]:
@@ -98,7 +99,7 @@ def suspected_axes(model: Model, trajectories: MarkerTrajectories, kin: Kinemati
     at = (kin or Kinematics(model)).markers(model.default_q())
     up_index = "xyz".index(model.up_axis)
     heights = np.array([at[model.marker_names.index(m)][up_index] for m in names])
-    lo, hi = np.quantile(heights, [0.25, 0.75])
+    lo, hi = quantile(heights, 0.25), quantile(heights, 0.75)
     if hi - lo < 0.1:  # a model without height spread (a hand, a single limb) tells nothing
         return None
     cols = [trajectories.names.index(m) for m in names]

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from casmocap._arrays import median
 from casmocap.chunks import Chunk, fork_available, plan_chunks, run_chunks
 from casmocap.errors import MarkerError
 from casmocap.hierarchy import Hierarchy, default_marker_hierarchy, parameterised, single_level
@@ -33,7 +34,7 @@ from casmocap.model.elements import GROUND
 from casmocap.model.model import Model
 from casmocap.motion import MarkerTrajectories, Motion
 from casmocap.plausibility import check_units, suspected_axes
-from casmocap.tasks import CoordinateTask, FrameData, PostureTask
+from casmocap.tasks import CoordinateTask, FrameData, MarkerPositions, PostureTask
 from casmocap.threads import single_threaded
 
 if TYPE_CHECKING:
@@ -236,6 +237,8 @@ class TrialReconstructor:
             elif isinstance(task, PostureTask) and task.weight > 0:
                 self._held.update(task.selected(model))
         self._used_idx = np.array([model.marker_names.index(m) for m in self._used], dtype=int)
+        #: the row of each model marker in a frame's positions (shared by every frame's FrameData)
+        self._marker_index = {m: k for k, m in enumerate(model.marker_names)}
         # the coordinates that place the skeleton in the world (of the joints on the ground)
         self._root_coordinates: set[str] = {
             n for j in model.joints if j.parent == GROUND for n in j.coordinates if n in model.q_names}
@@ -458,7 +461,7 @@ class TrialReconstructor:
             budget_ms: time limit of the solve (fast path only); a frame cut short is flagged
                 ``time_budget`` and the next frame still starts from it.
         """
-        frame = FrameData(dict(zip(self.model.marker_names, positions)), dict(targets or {}), state.q_good)
+        frame = FrameData(MarkerPositions(self._marker_index, positions), dict(targets or {}), state.q_good)
         t0 = time.perf_counter()
         notes: list[str] = []
         if state.q_good is None:
@@ -500,7 +503,7 @@ class TrialReconstructor:
                 worst = bad[0]
                 positions = positions.copy()
                 positions[self.model.marker_names.index(worst)] = np.nan
-                frame = FrameData(dict(zip(self.model.marker_names, positions)), dict(targets or {}), state.q_good)
+                frame = FrameData(MarkerPositions(self._marker_index, positions), dict(targets or {}), state.q_good)
                 result = self._solve(frame, result.q, deadline)
                 rejected.append(worst)
             if rejected:
@@ -562,7 +565,7 @@ class TrialReconstructor:
         e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
         if not (e_mm > OUTLIER_MM).any():
             return []
-        limit = max(OUTLIER_MM, OUTLIER_FACTOR * float(np.median(e_mm)))
+        limit = max(OUTLIER_MM, OUTLIER_FACTOR * median(e_mm))
         far = [(ek, self._used[k]) for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
         return [name for _, name in sorted(far, reverse=True)]
 

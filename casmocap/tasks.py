@@ -20,7 +20,7 @@ Squared residuals are used throughout, never norms: the gradient of a norm is Na
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -34,6 +34,29 @@ from casmocap.model.model import Model
 from casmocap.spatial import axis_vector, rigid_fit, rotation_error_vector_sx
 
 PostureReference = Literal["rest", "previous"]
+
+
+class MarkerPositions(Mapping[str, NDArray[np.float64]]):
+    """Marker positions by name over one (n_markers, 3) array [m] (NaN = missing): a read-only
+    mapping that the trial loop builds per frame without a copy per marker; marker tasks read
+    their rows from the array directly (one indexing instead of a lookup per marker).
+
+    ``index`` maps each name to its row; it is built once per model and shared by every frame,
+    so that a task can keep its rows from one frame to the next.
+    """
+
+    def __init__(self, index: Mapping[str, int], positions: NDArray[np.float64]):
+        self.index = index
+        self.positions = positions
+
+    def __getitem__(self, name: str) -> NDArray[np.float64]:
+        return self.positions[self.index[name]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.index)
+
+    def __len__(self) -> int:
+        return len(self.index)
 
 
 @dataclass(frozen=True)
@@ -147,10 +170,19 @@ class MarkerTask(Task):
 
     def parameter_function(self, model: Model) -> Callable[[FrameData], NDArray[np.float64]]:
         names, weights, missing = self.markers, self.marker_weight_vector(), np.full(3, np.nan)
+        rows: list[Any] = [None, None, None]  # the index they were found in, their rows, the absent
 
         def values(frame: FrameData) -> NDArray[np.float64]:
-            get = frame.markers.get
-            targets = np.array([get(m, missing) for m in names], dtype=float)  # (n, 3)
+            markers = frame.markers
+            if isinstance(markers, MarkerPositions):
+                if rows[0] is not markers.index:
+                    found = np.array([markers.index.get(m, -1) for m in names], dtype=int)
+                    rows[:] = [markers.index, np.maximum(found, 0), found < 0]
+                targets = markers.positions[rows[1]].astype(float, copy=False)  # (n, 3), a copy
+                targets[rows[2]] = np.nan
+            else:
+                get = markers.get
+                targets = np.array([get(m, missing) for m in names], dtype=float)  # (n, 3)
             visible = ~np.isnan(targets).any(axis=1)
             targets[~visible] = 0.0  # weight 0 below; NaN * 0 would still be NaN
             return np.concatenate([targets.reshape(-1), weights * visible])

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import functools
 import sys
-from contextlib import AbstractContextManager
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from threadpoolctl import ThreadpoolController
 
@@ -32,9 +34,28 @@ def _controller() -> ThreadpoolController:
     return _controller_for("scipy.linalg" in sys.modules)
 
 
-def single_threaded() -> AbstractContextManager[object]:
-    """Context manager: BLAS and OpenMP pools limited to one thread inside, restored after."""
-    return _controller().limit(limits=1)
+#: per thread, the controller whose limit is in force (None outside :func:`single_threaded`)
+_inside = threading.local()
+
+
+@contextmanager
+def single_threaded() -> Iterator[None]:
+    """Context manager: BLAS and OpenMP pools limited to one thread inside, restored after.
+
+    Nested uses cost nothing (a trial's loop holds the limit and each frame's solve asks for it
+    again): the inner one only checks that the limit in force covers the pools loaded now.
+    """
+    controller = _controller()
+    if getattr(_inside, "controller", None) is controller:
+        yield
+        return
+    outer = getattr(_inside, "controller", None)
+    with controller.limit(limits=1):
+        _inside.controller = controller
+        try:
+            yield
+        finally:
+            _inside.controller = outer
 
 
 def blas_threads() -> int:

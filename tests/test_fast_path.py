@@ -191,6 +191,18 @@ def test_single_threaded_limits_blas():
         assert blas_threads() == 1
 
 
+def test_nested_single_threaded_keeps_the_limit_until_the_outer_one_ends():
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        with single_threaded():
+            with single_threaded():
+                assert blas_threads() == 1
+            assert blas_threads() == 1  # the inner exit does not lift the outer limit
+        assert blas_threads() == before
+
+
 _THREADS_SCRIPT = """
 import json, sys
 import numpy as np

@@ -17,7 +17,6 @@ import functools
 import hashlib
 import os
 import shutil
-import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable
@@ -65,6 +64,8 @@ def _compile(name: str, write_source: Callable[[str], object], directory: Path |
             return lib
         tmp_lib = Path(tmp, lib.name)
         cmd = [compiler, "-O1", "-fPIC", "-shared", str(source_path), "-o", str(tmp_lib), "-lm"]
+        import subprocess  # here: only a compilation needs it (its import is part of every start-up)
+
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
             warnings.warn(f"C compilation failed ({done.stderr[-400:]}); using the SX VM", stacklevel=3)

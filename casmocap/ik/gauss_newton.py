@@ -61,15 +61,40 @@ HOLD_M = 1e-9
 VIOLATION_DEAD_ZONE = 0.5
 
 
+#: the steps' contraction ratio must be below this for the distance to the limit to be estimated
+#: from it (a slower contraction is no evidence of convergence)
+MAX_CONTRACTION = 0.1
+
+
+def _within_tolerance(step: float, taken: list[float], tol: float) -> bool:
+    """Whether the posture after a step of size ``step`` is within ``tol`` of the limit of the
+    iterations, estimated from the sizes ``taken`` of the two steps before it.
+
+    Where the iterations contract with ratio ``rho < 1`` (the ratio of consecutive steps), the
+    distance from the point after a step ``s`` to the limit is at most ``rho / (1 - rho) * s``
+    (the geometric tail of the later steps; Newton's quadratic convergence only shrinks the later
+    ratios). The estimate is used where the last ratio is below MAX_CONTRACTION and the one before
+    it below 0.5 (the steps have contracted twice in a row: one step shortened by a bound is no
+    contraction). This ends a frame without the step that the bare test ``s <= tol`` would compute
+    at its last point (and without the curvature there), where the posture then moves by less
+    than ``tol``.
+    """
+    if step <= 0.0 or not all(0.0 < t < np.inf for t in taken):
+        return False
+    rho = step / taken[1]
+    return rho < MAX_CONTRACTION and taken[1] < 0.5 * taken[0] and step * rho / (1.0 - rho) <= tol
+
+
 @dataclass(frozen=True)
 class GaussNewtonSettings:
     """Settings of the hierarchical Newton path.
 
     Attributes:
         max_iter: iteration cap per frame; then IPOPT takes over.
-        step_tol: converged when the largest step component is below this [rad or m]; that last
-            step is taken (with quadratic convergence the posture is then within about
-            step_tol**2 of the optimum; with a lagged curvature within a quarter of step_tol).
+        step_tol: converged when the largest step component is below this [rad or m], or when
+            the steps contract so fast that the posture after the step is within this of the
+            limit of the iterations (estimated from the last steps' ratio, see ``_solve``); that
+            last step is taken.
         stationary_step: steps below this are taken without judging them by the objectives
             (whose round-off cannot resolve them); three such steps end the iterations [rad or m].
         max_step: cap on the largest step component per iteration [rad or m].
@@ -514,6 +539,8 @@ class HierarchicalGaussNewton:
         # curvature shows as linear convergence)
         cached = self._last_curvature if st.reuse_curvature else None
         previous_step = np.inf
+        # sizes of the last two steps taken one after the other (inf: none, or one cut short)
+        taken = [np.inf, np.inf]
         floor_steps = 0
         out_of_time = False
         while iterations < st.max_iter:
@@ -548,10 +575,17 @@ class HierarchicalGaussNewton:
                 point.q = np.clip(point.q + dq, self._lb, self._ub)
                 converged = True
                 break
+            if feasible and _within_tolerance(biggest, taken, st.step_tol):
+                # the step is still above the objectives' round-off: its point is evaluated, so
+                # that the objectives reported are those of the posture returned
+                point = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)
+                converged = True
+                break
             if biggest < st.stationary_step and feasible:
                 # below what the objectives resolve (their round-off hides a decrease of order
                 # curvature * dq^2), the quadratic model is exact to O(dq^3): take the step
                 floor_steps += 1
+                taken = [taken[1], biggest]
                 point = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)
                 merit = point.merit()
                 best = np.minimum(best, merit)
@@ -573,7 +607,8 @@ class HierarchicalGaussNewton:
                 if size > 0.5 * biggest:
                     break
                 dq, biggest, lam = dq_damped, size, lam_damped
-            if biggest > st.max_step:
+            cut = biggest > st.max_step
+            if cut:
                 dq *= st.max_step / biggest
             new = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)
             new_merit = new.merit()
@@ -581,6 +616,7 @@ class HierarchicalGaussNewton:
                 [[st.feasibility_tol**2], [lv.delta(float(v)) for lv, v in zip(levels, best[1:])]]
             )
             verdict = judge(new_merit, merit, allowed, floor)
+            corrected = verdict < 0
             held_rows, held_targets = self._held
             if verdict < 0 and held_rows.any():
                 # the Maratos effect: the step moved along the linearised contact, and the
@@ -616,9 +652,12 @@ class HierarchicalGaussNewton:
                         break
             if verdict >= 0:
                 best = np.minimum(best, new_merit)
+                # a step cut short or corrected is not the step measured: no ratio across it
+                taken = [taken[1], biggest] if not (cut or corrected) else [np.inf, np.inf]
                 point, merit = new, new_merit
                 lam = max(lam / 10.0, st.damping)
             else:
+                taken = [np.inf, np.inf]
                 lam = min(lam * 100.0, 1e6)
                 if lam >= 1e6:
                     break

@@ -12,11 +12,10 @@ options. :func:`marker_summary` describes a marker file for ``casmocap info``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from casmocap.errors import FileFormatError
 from casmocap.io.axes import AxesError, AxisMap
-from casmocap.io.c3d import read_c3d, read_c3d_with_report, write_c3d
 from casmocap.io.mot import (
     MotionRead,
     MotionReadReport,
@@ -29,6 +28,9 @@ from casmocap.io.summary import marker_summary
 from casmocap.io.trc import read_trc, read_trc_with_report, write_trc
 from casmocap.io.units import LengthUnit
 from casmocap.motion import MarkerTrajectories, Motion
+
+if TYPE_CHECKING:
+    from casmocap.io.c3d import read_c3d, read_c3d_with_report, write_c3d
 
 MARKER_SUFFIXES = (".trc", ".c3d")
 MOTION_SUFFIXES = (".mot", ".sto")
@@ -81,6 +83,8 @@ def read_markers_with_report(path: str | Path, **options: Any) -> MarkerRead:
     """
     if _suffix(path, MARKER_SUFFIXES, "marker") == ".trc":
         return read_trc_with_report(path, **options)
+    from casmocap.io.c3d import read_c3d_with_report
+
     return read_c3d_with_report(path, **options)
 
 
@@ -94,6 +98,8 @@ def write_markers(path: str | Path, trajectories: MarkerTrajectories, **options:
     if _suffix(path, MARKER_SUFFIXES, "marker") == ".trc":
         write_trc(path, trajectories, **options)
     else:
+        from casmocap.io.c3d import write_c3d
+
         write_c3d(path, trajectories, **options)
 
 
@@ -107,3 +113,13 @@ def write_motion(path: str | Path, motion: Motion, **options: Any) -> None:
     """Write a .mot or .sto file (OpenSim version 1); ``options`` as for :func:`write_mot`."""
     _suffix(path, MOTION_SUFFIXES, "motion")
     write_mot(path, motion, **options)
+
+
+def __getattr__(name: str) -> Any:
+    # the C3D reader (and ezc3d behind it) is imported when first used: a command on TRC files
+    # does not pay for it at start-up
+    if name in ("read_c3d", "read_c3d_with_report", "write_c3d"):
+        from casmocap.io import c3d
+
+        return getattr(c3d, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

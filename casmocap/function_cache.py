@@ -1,4 +1,5 @@
-"""On-disk cache of built CasADi Functions, so that a second run does not build them again.
+"""On-disk cache of built CasADi Functions (and of parsed models), so that a second run does not
+build them again.
 
 Building the symbolic kinematics of a full-body model and the derivatives of a hierarchy takes a
 few tenths of a second; loading the serialised Functions takes a fraction of that. Entries are
@@ -9,6 +10,11 @@ invalidates every entry). A structure holding code (a hierarchy with a Python ca
 custom task or an inequality) is not cached: a function's behaviour cannot be hashed. Entries are written to a temporary file and renamed into place
 (``os.replace``), so a concurrent process reads a complete entry or none; an entry that cannot be
 read is rebuilt.
+
+Parsed models (:func:`load_or_read`) are kept the same way, pickled, keyed by the file's bytes
+and path with the same fingerprints and the Python and NumPy versions: reading an OpenSim model
+takes 40-60 ms of every command, unpickling it well under a millisecond. Pickles are only read
+from the user's own cache folder, which holds nothing anyone else wrote.
 
 Location: ``$CASMOCAP_CACHE/functions`` (default ``~/.cache/casmocap/functions``); set
 ``CASMOCAP_CACHE=off`` to disable the cache.
@@ -22,14 +28,17 @@ import functools
 import hashlib
 import json
 import os
+import pickle
+import sys
 import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import casadi as ca
 import numpy as np
 
+T = TypeVar("T")
 _PACKAGE = Path(__file__).resolve().parent
 
 
@@ -124,16 +133,46 @@ def load_or_build(
     writer = ca.StringSerializer()
     writer.pack(functions)
     writer.pack(json.dumps(meta))
+    _write_atomically(path, writer.encode().encode())
+    return functions, meta
+
+
+def load_or_read(name: str, key: str, read: Callable[[], T]) -> T:
+    """The object pickled under ``name``/``key`` (``key``: what determines it, e.g. a digest of a
+    file's bytes and path), read by ``read`` and stored if absent or unreadable."""
+    root = cache_root()
+    if root is None:
+        return read()
+    digest = hashlib.sha256(key.encode())
+    for part in (code_fingerprint(), sys.version, np.__version__):
+        digest.update(part.encode())
+    path = root / "functions" / f"{name}_{digest.hexdigest()[:32]}.pickle"
+    if path.is_file():
+        try:
+            with path.open("rb") as f:
+                return pickle.load(f)  # type: ignore[no-any-return]
+        except Exception:
+            pass
+    value = read()
+    try:
+        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # something in it does not pickle: not cached
+        return value
+    _write_atomically(path, data)
+    return value
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    """``data`` into ``path`` through a temporary file renamed into place; nothing on OSError."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:
-            with os.fdopen(fd, "w") as f:
-                f.write(writer.encode())
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
             os.replace(tmp, path)
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
     except OSError:  # a read-only home or a full disk: run without the cache
         pass
-    return functions, meta

@@ -108,3 +108,28 @@ def test_a_damaged_entry_is_rebuilt_and_the_cache_can_be_off(cache, monkeypatch)
     entry.unlink()
     Kinematics(model).markers(q)
     assert _entries(cache, "kinematics") == []
+
+
+def test_a_parsed_model_is_cached_by_its_bytes_and_path_and_read_again_when_edited(cache, data_dir, tmp_path, monkeypatch):
+    import casmocap.model.osim as osim
+
+    source = (data_dir / "osim-gait2392-walk" / "subject01_simbody.osim").read_text()
+    path = tmp_path / "model.osim"
+    path.write_text(source)
+    parsed = osim.load_osim(path)
+    assert len(sorted(cache.glob("osim_model_*.pickle"))) == 1
+    real_read = osim._read_osim
+
+    def no_read(p):
+        raise AssertionError("read again although cached")
+
+    monkeypatch.setattr(osim, "_read_osim", no_read)
+    cached = osim.load_osim(path)
+    assert cached.source == str(path)
+    assert structure_key(cached) == structure_key(parsed)  # every joint, frame, function and marker
+    # an edited file is read afresh
+    monkeypatch.setattr(osim, "_read_osim", real_read)
+    assert '<Model name="subject01">' in source
+    path.write_text(source.replace('<Model name="subject01">', '<Model name="edited">', 1))
+    assert osim.load_osim(path).name == "edited"
+    assert len(sorted(cache.glob("osim_model_*.pickle"))) == 2

@@ -31,6 +31,7 @@ significant digits of the joint offsets when it upgrades them (``-0.072437806`` 
 
 from __future__ import annotations
 
+import hashlib
 import xml.etree.ElementTree as ET
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from casmocap.errors import ModelError
+from casmocap.function_cache import load_or_read
 from casmocap.model.elements import (
     GROUND,
     Body,
@@ -79,7 +81,8 @@ _KINEMATIC_SETS = frozenset({"Ground", "BodySet", "JointSet", "ConstraintSet", "
 
 
 def load_osim(path: str | Path) -> Model:
-    """Read an OpenSim model file.
+    """Read an OpenSim model file (kept in casmocap's cache, keyed by the file's bytes and path:
+    see :func:`casmocap.function_cache.load_or_read`).
 
     Args:
         path: ``.osim`` file (document version 4.x, or 3.x/2.x with joints nested in bodies).
@@ -93,6 +96,15 @@ def load_osim(path: str | Path) -> Model:
         UnsupportedElementError: a kinematic element casmocap cannot represent exactly.
         ModelError: an inconsistent model (unknown parent, bad range, cycle, ...).
     """
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        return _read_osim(path)  # the reader names the file and what is wrong with it
+    key = hashlib.sha256(data).hexdigest() + "|" + str(path)
+    return load_or_read("osim_model", key, lambda: _read_osim(path))
+
+
+def _read_osim(path: str | Path) -> Model:
     doc = read_xml(path)
     model_el = doc.root if doc.root.tag == "Model" else doc.root.find("Model")
     if model_el is None:

@@ -204,9 +204,16 @@ def _selected_level(
     else:
         idx = selected[observed]
         m = _principal(jtj, idx)
+    g = level.model_gradient(dq)[idx]
+    if level.curvature is None and level.coupling is None and not np.any(m - np.diag(m.diagonal())):
+        # a diagonal J'J (a coordinate or posture task: one residual per coordinate), positive
+        # definite on the observed variables by their choice: the damped step is a division
+        d = m.diagonal()
+        step = np.zeros(selected.size)
+        step[observed] = -g / (d + lam * float(d.max()))
+        return step, observed
     if not _positive_definite_shifted(m, -threshold):
         return None
-    g = level.model_gradient(dq)[idx]
     system, g = _newton_system(m, g, dq, level, idx, lam * float(m.diagonal().max()))
     step = np.zeros(selected.size)
     step[observed] = -_spd_solve(system, g)

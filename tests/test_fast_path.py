@@ -97,6 +97,34 @@ def test_a_direction_the_higher_level_curves_along_stays_with_it():
     assert gauss[0] + gauss[1] == pytest.approx(-0.3)
 
 
+def test_a_step_under_active_rows_is_the_constrained_least_squares_step():
+    """Active level-0 rows (a contact) on some variables; level 1 sees every variable but one,
+    which the rows do not involve either: level 1's step is the rows-constrained least-squares
+    step (the KKT system), with or without its curvature, and the unseen variable is level 2's."""
+    rng = np.random.default_rng(3)
+    n = 6
+    j1 = rng.normal(size=(9, n))
+    j1[:, 5] = 0.0  # level 1 does not see q5
+    r1 = rng.normal(size=9)
+    rows = np.zeros((2, n))
+    rows[:, :3] = rng.normal(size=(2, 3))  # the rows involve q0..q2 only
+    rhs = rng.normal(size=2)
+    low = LinearisedLevel(np.full(n, -0.7), np.eye(n))  # wants every variable at +0.7
+    free = np.ones(n, dtype=bool)
+    s1 = np.zeros((n, n))
+    s1[:5, :5] = 0.05 * np.eye(5)  # positive curvature on what level 1 sees
+    for curvature in (None, s1):
+        top = LinearisedLevel(r1, j1, curvature=curvature)
+        dq = hierarchical_step([top, low], free, np.zeros(n), 0.0, 1e-7, rows, rhs)
+        h = j1.T @ j1 + (0.0 if curvature is None else curvature)
+        seen = slice(0, 5)
+        kkt = np.block([[h[seen, seen], rows[:, seen].T], [rows[:, seen], np.zeros((2, 2))]])
+        expected = np.linalg.solve(kkt, np.concatenate([-j1[:, seen].T @ r1, rhs]))[:5]
+        np.testing.assert_allclose(dq[:5], expected, atol=1e-10)
+        assert dq[5] == pytest.approx(0.7)  # level 2's, in level 1's null space
+        np.testing.assert_allclose(rows @ dq, rhs, atol=1e-12)
+
+
 def test_pelvis_feet_first_converges_where_the_knees_are_straight(data_dir):
     """Gait2392 walk, stance frames with straight knees: the feet and pelvis markers barely fix
     the leg's flexion chain, the residuals' curvature does. The fast path converges in a few

@@ -220,6 +220,50 @@ def _selected_level(
     return step, observed
 
 
+def _top_bound(m: NDArray) -> float:
+    """An upper bound of the largest eigenvalue of the symmetric positive definite ``m`` that is
+    close to it (its Frobenius norm: within a factor sqrt(n)), for the damping of a step that is
+    found without the eigenvalues (the eigendecomposition's steps are damped relative to it)."""
+    return float(np.sqrt(np.sum(m * m)))
+
+
+def _basis_level(
+    level: LinearisedLevel, gn: NDArray, gp: NDArray, basis: NDArray, dq: NDArray, lam: float, rank_tol: float
+) -> tuple[NDArray, NDArray[np.bool_]] | None:
+    """:func:`_selected_level` on the columns of an orthonormal ``basis`` (the free directions
+    left by active level-0 rows): where the level's projected ``J'J`` (``gn``) is positive
+    definite on the columns it sees (a Cholesky factorisation proves it), its null space is
+    spanned by the columns it does not see (a zero diagonal entry of a positive semi-definite
+    matrix has a zero row and column), and its step needs no eigendecomposition. A level with
+    curvature terms takes the Newton step where the split on its Newton model would (the
+    admissibility test of :func:`_second_order_split`), else the step of the eigendecomposition's
+    fallback (:func:`_newton_system` on its range, here every seen column).
+    The damping is relative to :func:`_top_bound` (the trace, also a bound, damps a step that
+    went beyond the model's reach so much more than the eigendecomposition's that the frames of
+    the Gait2392 walk against a box took 8 iterations instead of 6). Returns (step on the seen columns, which columns it sees),
+    or None."""
+    norms = gn.diagonal()
+    scale = float(norms.sum())
+    if scale <= 0.0:
+        return np.zeros(0), np.zeros(norms.size, dtype=bool)
+    threshold = rank_tol**2 * scale
+    observed = norms > threshold
+    m = gn if observed.all() else _principal(gn, observed)
+    if not _positive_definite_shifted(m, -threshold):
+        return None
+    g, seen = gp[observed], basis[:, observed]
+    terms = [t for t in (level.curvature, level.coupling) if t is not None]
+    if terms:
+        extra = terms[0] if len(terms) == 1 else terms[0] + terms[1]
+        c = seen.T @ extra @ seen
+        if _positive_definite_shifted(0.5 * m + c, threshold):
+            newton = m + c
+            return -_spd_solve(_shifted(newton, lam * _top_bound(newton)), g + seen.T @ (extra @ dq)), observed
+    # the eigendecomposition's fallback on a range that is every seen column
+    system, g = _newton_system(m, g, dq, level, seen, lam * _top_bound(m))
+    return -_spd_solve(system, g), observed
+
+
 def _second_order_split(
     level: LinearisedLevel, gn: NDArray, basis: NDArray, dq: NDArray, rank_tol: float
 ) -> tuple[NDArray, NDArray, NDArray] | None:
@@ -279,10 +323,16 @@ def hierarchical_step(
     selected = np.flatnonzero(free)
     basis: NDArray | None = None  # a general orthonormal basis once the free set is no selection
     if eq_rows is not None and eq_rhs is not None and eq_rows.shape[0] and selected.size:
-        basis = np.eye(dq.size)[:, selected]
-        z0, null = min_norm_solve(eq_rows @ basis, eq_rhs - eq_rows @ dq, rank_tol)
-        dq = dq + basis @ z0
-        basis = basis @ null
+        # the rows' least-norm step and null space on the variables they involve; the free
+        # variables they do not involve stay coordinate axes of the basis (a level that does not
+        # see them then leaves them to the levels below without an eigendecomposition)
+        involved = np.any(eq_rows[:, selected] != 0.0, axis=0)
+        rows_on, rest = selected[involved], selected[~involved]
+        z0, null = min_norm_solve(eq_rows[:, rows_on], eq_rhs - eq_rows @ dq, rank_tol)
+        dq[rows_on] += z0
+        basis = np.zeros((dq.size, null.shape[1] + rest.size))
+        basis[rows_on, : null.shape[1]] = null
+        basis[rest, null.shape[1]:] = np.eye(rest.size)
     for level in levels:
         if level.residual.size == 0:
             continue
@@ -300,6 +350,12 @@ def hierarchical_step(
             break
         gp = basis.T @ level.model_gradient(dq)
         gn = basis.T @ level.jtj @ basis
+        fast_basis = _basis_level(level, gn, gp, basis, dq, lam, rank_tol)
+        if fast_basis is not None:
+            z, observed = fast_basis
+            dq = dq + basis[:, observed] @ z
+            basis = basis[:, ~observed]
+            continue
         newton = _second_order_split(level, gn, basis, dq, rank_tol)
         if newton is not None:
             # range and null space of the level's Newton model: directions along which its

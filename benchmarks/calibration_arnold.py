@@ -122,10 +122,11 @@ def segment_lengths(model) -> dict[str, float]:
 GAUGE = ("pro_sup_r", "pro_sup_l")
 
 
-def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tuple[float, float, float, float, float]:
+def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tuple[float, float, float, float, float, float]:
     """(mean coordinate RMS [deg], worst [deg], pelvis translation RMS [mm], marker RMS [mm],
-    mean without the GAUGE coordinates [deg])."""
-    rms_deg, trans_mm, observed = [], [], []
+    mean without the GAUGE coordinates [deg], mean over the coordinates the model leaves free
+    (not locked) without the GAUGE ones [deg])."""
+    rms_deg, trans_mm, observed, free = [], [], [], []
     for i, n in enumerate(names):
         if n not in truth.names:
             continue
@@ -136,10 +137,13 @@ def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tupl
             rms_deg.append(float(np.degrees(np.sqrt(np.mean(err**2)))))
             if n not in GAUGE:
                 observed.append(rms_deg[-1])
+                if not model.coordinate(n).locked:
+                    free.append(rms_deg[-1])
     kin = Kinematics(model)
     data = markers.select(model.marker_names).positions
     marker = float(np.sqrt(np.nanmean(np.sum((np.array([kin.markers(qk) for qk in q]) - data) ** 2, axis=2)))) * 1e3
-    return float(np.mean(rms_deg)), float(np.max(rms_deg)), float(np.mean(trans_mm)), marker, float(np.mean(observed))
+    return (float(np.mean(rms_deg)), float(np.max(rms_deg)), float(np.mean(trans_mm)), marker, float(np.mean(observed)),
+            float(np.mean(free)))
 
 
 def casmocap_ik(model, markers) -> np.ndarray:
@@ -157,8 +161,9 @@ def main() -> int:
     generic = load_osim(generic_path)
     python = find_opensim_python()
     print("| subject | pipeline | coordinate RMS mean / worst [deg] | mean without pro_sup [deg] "
+          "| mean over the free coordinates, without pro_sup [deg] "
           "| pelvis translation RMS [mm] | marker RMS [mm] | segment lengths, worst error [%] | calibration [s] |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for subject in args.subjects:
         trial = base / subject / "trials" / "walk2" / "markers.trc"
         markers = read_markers(trial)
@@ -220,8 +225,8 @@ def main() -> int:
             q_generic = casmocap_ik(generic, markers)
             rows.append(("no calibration (casmocap IK on the generic model)",
                          scores(q_generic, generic.q_names, truth, generic, markers), lengths_error(generic), 0.0))
-        for label, (mean_deg, worst_deg, trans, marker, observed), seg, seconds in rows:
-            print(f"| {subject} | {label} | {mean_deg:.3f} / {worst_deg:.2f} | {observed:.3f} | {trans:.1f} | {marker:.2f} "
+        for label, (mean_deg, worst_deg, trans, marker, observed, free), seg, seconds in rows:
+            print(f"| {subject} | {label} | {mean_deg:.3f} / {worst_deg:.2f} | {observed:.3f} | {free:.3f} | {trans:.1f} | {marker:.2f} "
                   f"| {seg:.2f} | " + (f"{seconds:.2f} |" if seconds else "- |"))
     return 0
 

@@ -250,7 +250,7 @@ def _cmd_calibrate_subject(args: argparse.Namespace) -> int:
         result = calibrate_from_trials(args.model, args.trial or [], frames=args.refine_frames, mass=args.mass,
                                        output=output, report=report, static=args.static,
                                        functional=args.functional or (), functional_method=args.functional_method,
-                                       per_axis=args.scaling == "per-axis")
+                                       per_axis=args.scaling == "per-axis", selection=args.frames_from)
     if not args.quiet:
         for line in result.lines():
             print(line)
@@ -690,6 +690,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="then fit scales, marker offsets and postures together on frames of this movement trial")
     p.add_argument("--refine-frames", type=int, default=12,
                    help="frames of --refine-on (or of each --trial) fitted (default 12)")
+    p.add_argument("--frames-from", choices=["range", "even"], default="range",
+                   help="without --setup: each trial's frames spread over its range of motion (default; from IK "
+                        "of every frame on the generic model) or evenly in time")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_calibrate_subject)
 

@@ -755,3 +755,26 @@ def test_the_gauge_of_the_forearm_is_held_by_its_landmarks(data_dir):
             float(np.degrees(np.sqrt(np.mean((fit.q[:, generic.q_index(n)] - truth.column(n)[frames]) ** 2))))
             for n in ("pro_sup_r", "pro_sup_l"))
     assert errors[True] < 0.7 * errors[False]
+
+
+def test_frames_spread_over_the_range_of_motion_reach_its_extremes():
+    """A trial that stands still for 80 % of its frames and swings one joint in the rest: evenly
+    spaced frames are mostly the standing posture, frames spread over the range of motion
+    include both extremes of the swing and no second standing frame."""
+    from casmocap.calibration.subject import spread_over_range
+
+    n = 200
+    t = np.linspace(0.0, 1.0, 40)
+    q = np.zeros((n, 3))
+    q[160:, 1] = 0.8 * np.sin(2 * np.pi * t)  # a swing of +-0.8 rad at the end
+    q[:, 2] = np.linspace(0.0, 5.0, n)  # a translation (not rotational): ignored
+    q[:, 0] = 1e-3 * np.random.default_rng(0).normal(size=n)  # noise on a joint that does not move
+    rotational = np.array([True, True, False])
+    chosen = spread_over_range(q, 6, rotational)
+    assert len(chosen) == 6 and np.all(np.diff(chosen) > 0)
+    assert np.argmax(q[:, 1]) in chosen and np.argmin(q[:, 1]) in chosen
+    assert np.sum(chosen < 160) == 1  # one standing frame: the trial's median posture
+    even = np.linspace(0, n - 1, 6).round().astype(int)
+    assert np.sum(even < 160) == 5
+    q[7, 1] = np.nan  # an unsolved frame is never chosen
+    assert 7 not in spread_over_range(q, 6, rotational)

@@ -28,6 +28,33 @@ SCALE_WARNING = 0.30
 MOVE_WARNING_MM = 30.0
 #: a static pose where most markers are farther than this from the model's is reported [mm]
 FAR_POSE_MM = 100.0
+#: a coordinate that moves less than this over a trial counts as moving this much when frames are
+#: spread over the range of motion (its noise does not choose frames) [rad or m]
+ROM_FLOOR = np.radians(5.0)
+
+
+def spread_over_range(q: NDArray, n: int, rotational: NDArray[np.bool_]) -> NDArray[np.intp]:
+    """``n`` frame indices of a trial spread over its range of motion, from its postures ``q``
+    (n_frames, n_q): farthest-point sampling (each frame the one farthest from those chosen)
+    on the rotational coordinates, each scaled by its range over the trial (at least
+    :data:`ROM_FLOOR`), from the frame nearest the trial's median posture. Evenly spaced frames of
+    a walk sample its mid-stance often and its extremes (toe-off, full knee flexion) seldom; the
+    joints' extremes are where the markers determine the joint geometry best. Frames with a NaN
+    coordinate (unsolved) are not chosen; the indices come sorted."""
+    x = np.asarray(q, dtype=float)[:, rotational]
+    ok = np.flatnonzero(np.isfinite(x).all(axis=1))
+    if ok.size <= n:
+        return ok
+    x = x[ok]
+    span = np.maximum(x.max(axis=0) - x.min(axis=0), ROM_FLOOR)
+    x = (x - np.median(x, axis=0)) / span
+    chosen = [int(np.argmin(np.einsum("ij,ij->i", x, x)))]
+    d = np.linalg.norm(x - x[chosen[0]], axis=1)
+    while len(chosen) < n:
+        k = int(np.argmax(d))
+        chosen.append(k)
+        d = np.minimum(d, np.linalg.norm(x - x[k], axis=1))
+    return np.sort(ok[chosen])
 
 
 @dataclass(frozen=True)
@@ -250,7 +277,7 @@ def calibrate_from_trials(
     model_path: str | Path, trials: Sequence[str | Path], *, frames: int = 12, mass: float | None = None,
     name: str | None = None, output: str | Path | None = None, report: str | Path | None = None,
     static: str | Path | None = None, functional: Sequence[str] = (), functional_method: str = "score",
-    per_axis: Sequence[str] | bool = True,
+    per_axis: Sequence[str] | bool = True, selection: str = "range",
 ) -> SubjectCalibration:
     """A subject model from a generic model and movement trials alone, no Scale setup: the joint
     fit of scales, marker offsets and the postures of ``frames`` frames spread over each trial,
@@ -268,6 +295,9 @@ def calibrate_from_trials(
             all; ``()``: one uniform factor per body). Per axis measured better on the Arnold2013
             subjects: coordinates 1.6-2.1 deg RMS against 2.5-2.7 deg uniform, segment lengths
             within 1 % against 2.4-4.5 % (BENCHMARKS.md section 8).
+        selection: how a movement trial's frames are chosen: ``range`` (the default: spread over
+            its range of motion, :func:`spread_over_range`, from IK of every frame on the generic
+            model) or ``even`` (evenly spaced in time). A static trial's are evenly spaced.
 
     Raises:
         MarkerError: no trial shares a marker with the model; a functional joint's body has
@@ -291,6 +321,8 @@ def calibrate_from_trials(
         raise ValueError("give at least one movement trial or a static trial")
     if mass is not None and not mass > 0:
         raise ValueError(f"subject mass must be > 0 kg, got {mass}")
+    if selection not in ("range", "even"):
+        raise ValueError(f"frame selection '{selection}': use 'range' or 'even'")
     generic_path = Path(model_path)
     generic = load_osim(generic_path)
     fitted = merge_markers(generic, tuple(centre_marker(generic, j) for j in functional)) if functional else generic
@@ -300,8 +332,10 @@ def calibrate_from_trials(
     warnings: list[str] = []
     centres: list[dict] = []
     determined: dict[str, list[str]] = {j: [] for j in functional}
-    sources = [(Path(p), frames) for p in trials] + ([(Path(static), min(frames, 3))] if static is not None else [])
-    for path, n_frames in sources:
+    sources = [(Path(p), frames, selection) for p in trials] + (
+        [(Path(static), min(frames, 3), "even")] if static is not None else [])
+    rotational = np.array([fitted.coordinate(c).is_rotational for c in fitted.q_names])
+    for path, n_frames, how in sources:
         movement = read_markers(path)
         common = [n for n in names if n in movement.names]
         if not common:
@@ -317,7 +351,12 @@ def calibrate_from_trials(
             movement = with_centre(movement, centre)
             centres.append({"trial": str(path), "joint": joint, "method": centre.method, "frames": centre.frames,
                             "fit_rms_mm": centre.rms_mm, "condition": centre.condition})
-        idx = np.unique(np.linspace(0, len(movement.times) - 1, max(n_frames, 1)).round().astype(int))
+        if how == "range" and len(movement.times) > n_frames:
+            seen = [n for n in names if n in movement.names]
+            q_all = TrialReconstructor(fitted, single_level(fitted, seen)).run(movement).q
+            idx = spread_over_range(np.asarray(q_all), max(n_frames, 1), rotational)
+        else:
+            idx = np.unique(np.linspace(0, len(movement.times) - 1, max(n_frames, 1)).round().astype(int))
         block = np.full((idx.size, len(names), 3), np.nan)
         column = {n: i for i, n in enumerate(movement.names)}
         for j, n in enumerate(names):

@@ -554,15 +554,21 @@ class TrialReconstructor:
         flags = result.flags if settled else (*result.flags, "contact_unsettled")
         return replace(result, iterations=iterations, flags=flags), frame
 
-    def _outliers(self, q: NDArray, measured: NDArray, model_markers: NDArray | None = None) -> list[str]:
+    def _outliers(
+        self, q: NDArray, measured: NDArray, model_markers: NDArray | None = None, errors: NDArray | None = None
+    ) -> list[str]:
         """The used markers far off the model while the others fit (an outlier or a swap): a
-        residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median; the worst first."""
-        at = self.kin.markers(q)[self._used_idx] if model_markers is None else model_markers
+        residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median; the worst first.
+        ``errors``: the used markers' distances to ``model_markers`` [m] where already computed."""
         meas = measured[self._used_idx]
         vis = ~np.isnan(meas[:, 0])
         if vis.sum() < 4:
             return []
-        e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
+        if errors is None:
+            at = self.kin.markers(q)[self._used_idx] if model_markers is None else model_markers
+            e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
+        else:
+            e_mm = errors[vis] * 1e3
         if not (e_mm > OUTLIER_MM).any():
             return []
         limit = max(OUTLIER_MM, OUTLIER_FACTOR * median(e_mm))
@@ -577,11 +583,11 @@ class TrialReconstructor:
         meas = measured[self._used_idx]
         vis = ~np.isnan(meas[:, 0])
         err = np.linalg.norm(model_markers - meas, axis=1)
-        used_names = [self._used[k] for k in range(len(self._used))]
-        missing = tuple(m for m, v in zip(used_names, vis) if not v)
+        used_names = self._used
+        missing = tuple(m for m, v in zip(used_names, vis) if not v) if not vis.all() else ()
         if vis.any():
             e = err[vis]
-            rms, mx = float(np.sqrt(np.mean(e**2))) * 1e3, float(e.max()) * 1e3
+            rms, mx = float(np.sqrt(e @ e / e.size)) * 1e3, float(e.max()) * 1e3
             worst = used_names[int(np.flatnonzero(vis)[np.argmax(e)])]
         else:
             rms = mx = float("nan")
@@ -597,7 +603,7 @@ class TrialReconstructor:
             self._unobserved_cache = (key, names, mask)
         unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
-        flags += [f"outlier:{m}" for m in self._outliers(result.q, measured, model_markers)]
+        flags += [f"outlier:{m}" for m in self._outliers(result.q, measured, model_markers, err)]
         success = result.success
         loose = set(unobserved) - self._held
         if loose:
@@ -618,7 +624,9 @@ class TrialReconstructor:
         return FrameRecord(
             i, t, result.status, success, result.iterations, wall_ms, result.objectives,
             rms, mx, worst, int(vis.sum()), missing, unobserved,
-            self.solver.active_limits(result.q), tuple(dict.fromkeys(flags)), contact,
+            # the solvers flag limit_active where active_limits finds any (the same test)
+            self.solver.active_limits(result.q) if "limit_active" in result.flags else (),
+            tuple(dict.fromkeys(flags)), contact,
         )
 
 

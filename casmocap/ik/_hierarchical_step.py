@@ -27,7 +27,9 @@ first). Where the curvature would make a level's model less than half as convex 
 in some direction (ill-conditioned levels, far from an optimum) the level takes the Gauss-Newton
 split and step instead. Each level's step is Levenberg-Marquardt damped by ``lam`` times its largest
 curvature. Where a level's null space is structural (the variables its residuals do not depend
-on), the step is found by Cholesky factorisations on the variables, without eigendecomposition.
+on), the step is found by Cholesky factorisations on the variables, without eigendecomposition;
+under active level-0 rows likewise on the basis of their null space, which keeps the free variables
+the rows do not involve as coordinate axes.
 
 Written by hand: the hierarchical least-squares solvers of the literature (lexls, the NIPM-HLSP
 code) are C++ libraries without Python packages, and the problems here are small (n_q <= ~60).
@@ -240,8 +242,8 @@ def _basis_level(
     fallback (:func:`_newton_system` on its range, here every seen column).
     The damping is relative to :func:`_top_bound` (the trace, also a bound, damps a step that
     went beyond the model's reach so much more than the eigendecomposition's that the frames of
-    the Gait2392 walk against a box took 8 iterations instead of 6). Returns (step on the seen columns, which columns it sees),
-    or None."""
+    the Gait2392 walk against a box took 8 iterations instead of 6). Returns (step on the seen
+    columns, which columns it sees), or None."""
     norms = gn.diagonal()
     scale = float(norms.sum())
     if scale <= 0.0:

@@ -200,8 +200,13 @@ class TrialReconstructor:
         environment: Environment | None = None,
         check_plausibility: bool = True,
         reject_outliers: bool = False,
+        undo_swaps: bool = True,
     ):
         self.model = model
+        #: where a marker flagged outlier fits another marker's model place and that marker fits
+        #: its own (two labels exchanged), solve the frame again with the two exchanged back and keep
+        #: it where the markers then fit better (flag swap_undone:<a>,<b>); not with an environment
+        self.undo_swaps = undo_swaps
         #: solve a frame again without the markers flagged outlier:<marker> (flag
         #: outliers_rejected:<markers>); not with an environment (its contacts are re-taken per solve)
         self.reject_outliers = reject_outliers
@@ -244,6 +249,7 @@ class TrialReconstructor:
             n for j in model.joints if j.parent == GROUND for n in j.coordinates if n in model.q_names}
         # (visibility pattern, unobserved coordinate names, their mask over q)
         self._unobserved_cache: tuple[bytes, tuple[str, ...], NDArray[np.bool_] | None] | None = None
+        self._fk_memo: tuple[bytes, NDArray] | None = None
         lb, ub = model.q_bounds()
         self._free = lb < ub
 
@@ -492,6 +498,13 @@ class TrialReconstructor:
             result, frame = self._solve_settled(frame, q_start, deadline)
         elif result is None:
             result = self._solve(frame, q_start, deadline)
+        if self.undo_swaps and self.contacts is None and result.success:
+            for _ in range(MAX_SWAPS):
+                undone = self._undo_swap(result, positions, targets, state, deadline)
+                if undone is None:
+                    break
+                result, positions, frame, pair = undone
+                notes.append(f"swap_undone:{pair[0]},{pair[1]}")
         if self.reject_outliers and self.contacts is None:
             rejected: list[str] = []
             # the worst outlier out, the frame solved again from where it landed, while one is left
@@ -554,6 +567,58 @@ class TrialReconstructor:
         flags = result.flags if settled else (*result.flags, "contact_unsettled")
         return replace(result, iterations=iterations, flags=flags), frame
 
+    def _model_markers(self, q: NDArray) -> NDArray:
+        """Every model marker at posture q (n_markers, 3) [m]; the last posture's kept (a frame's
+        swap test and its record ask for the same one)."""
+        key = q.tobytes()
+        if self._fk_memo is None or self._fk_memo[0] != key:
+            self._fk_memo = (key, self.kin.markers(q))
+        return self._fk_memo[1]
+
+    def _undo_swap(
+        self, result: IKResult, positions: NDArray, targets: Mapping[str, Any] | None, state: FrameState,
+        deadline: float | None,
+    ) -> tuple[IKResult, NDArray, FrameData, tuple[str, str]] | None:
+        """The frame solved again with two labels exchanged, where the data say they were: a used
+        marker that is an outlier (:meth:`_outliers`' test) whose point lies nearer another
+        misfit marker's model place, that marker's point nearer the first one's (the two distances
+        exchanged less than half the two kept), and the solve with the two exchanged fitting the
+        used markers better (their summed squared distances under half). None where no such pair
+        is found."""
+        at = self._model_markers(result.q)[self._used_idx]
+        meas = positions[self._used_idx]
+        visible = ~np.isnan(meas[:, 0])
+        if visible.sum() < 4:
+            return None
+        own = np.where(visible, np.linalg.norm(meas - at, axis=1), 0.0)
+        limit = max(OUTLIER_MM, OUTLIER_FACTOR * median(own[visible] * 1e3)) * 1e-3
+        bad = np.flatnonzero(own > limit)
+        if not bad.size:
+            return None
+        # partners: the other misfit markers (both labels of an exchanged pair are off their places)
+        misfit = np.flatnonzero(own > 0.5 * OUTLIER_MM * 1e-3)
+        kept_fit = float(own @ own)
+        for a in bad[np.argsort(-own[bad])]:
+            others = misfit[misfit != a]
+            if not others.size:
+                continue
+            crossed = np.linalg.norm(meas[a] - at[others], axis=1) + np.linalg.norm(meas[others] - at[a], axis=1)
+            k = int(np.argmin(crossed))
+            b = int(others[k])
+            if not crossed[k] < 0.5 * (own[a] + own[b]):
+                continue
+            swapped = positions.copy()
+            ia, ib = self._used_idx[a], self._used_idx[b]
+            swapped[[ia, ib]] = swapped[[ib, ia]]
+            frame = FrameData(MarkerPositions(self._marker_index, swapped), dict(targets or {}), state.q_good)
+            again = self._solve(frame, result.q, deadline)
+            if not again.success:
+                continue
+            e = np.linalg.norm(swapped[self._used_idx][visible] - self._model_markers(again.q)[self._used_idx][visible], axis=1)
+            if float(e @ e) < 0.5 * kept_fit:
+                return again, swapped, frame, (self._used[a], self._used[b])
+        return None
+
     def _outliers(
         self, q: NDArray, measured: NDArray, model_markers: NDArray | None = None, errors: NDArray | None = None
     ) -> list[str]:
@@ -565,7 +630,7 @@ class TrialReconstructor:
         if vis.sum() < 4:
             return []
         if errors is None:
-            at = self.kin.markers(q)[self._used_idx] if model_markers is None else model_markers
+            at = self._model_markers(q)[self._used_idx] if model_markers is None else model_markers
             e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
         else:
             e_mm = errors[vis] * 1e3
@@ -579,7 +644,7 @@ class TrialReconstructor:
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,
         free: NDArray[np.bool_], notes: Sequence[str], frame: FrameData | None = None,
     ) -> FrameRecord:
-        model_markers = self.kin.markers(result.q)[self._used_idx]
+        model_markers = self._model_markers(result.q)[self._used_idx]
         meas = measured[self._used_idx]
         vis = ~np.isnan(meas[:, 0])
         err = np.linalg.norm(model_markers - meas, axis=1)
@@ -635,6 +700,8 @@ class TrialReconstructor:
 #: marker; a model that does not fit its subject raises the median with it)
 OUTLIER_MM = 40.0
 OUTLIER_FACTOR = 5.0
+#: at most this many label exchanges are undone on one frame (``undo_swaps``)
+MAX_SWAPS = 2
 #: with ``reject_outliers``, at most this many markers are taken out of one frame
 MAX_REJECTED = 3
 

@@ -274,10 +274,42 @@ def test_outlying_and_swapped_markers_are_flagged(data_dir):
     assert "outlier:RTOE" in out.records[20].flags
     assert not any(f.startswith("outlier") for r in out.records[1:20] + out.records[25:] for f in r.flags)
     swapped, _ = swap_markers(walk, "RTH1", "RTH3", 30, 45)
-    out = rec.run(swapped)
+    out = TrialReconstructor(model, undo_swaps=False).run(swapped)
     for r in out.records[30:45]:
         assert any(f in r.flags for f in ("outlier:RTH1", "outlier:RTH3")), r.flags
     assert not any(f.startswith("outlier") for r in out.records[:30] + out.records[45:] for f in r.flags)
+
+
+def test_swapped_labels_are_exchanged_back_in_the_default_solve(data_dir):
+    """Two thigh markers swapped for 30 frames on the exact Arnold2013 model: the default solve
+    exchanges them back on every swapped frame (flag swap_undone), recovers the truth there as on
+    the clean frames, and touches no clean frame; a single 50 cm outlier has no partner and stays
+    flagged as an outlier."""
+    from casmocap.fk import q_from_motion
+    from casmocap.io import read_motion
+    from casmocap.model.osim import load_osim
+    from casmocap.motion import MarkerTrajectories
+    from casmocap.reconstruct import TrialReconstructor
+    from casmocap.synthetic import swap_markers
+
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    model = load_osim(folder / "subject01.osim")
+    walk = read_markers(folder / "trials" / "walk2" / "markers.trc").slice_time(None, 3.38 + 0.6)
+    truth = q_from_motion(model, read_motion(folder / "coordinates.sto"))[: len(walk.times)]
+    swapped, _ = swap_markers(walk, "RTH1", "RTH3", 30, 60)
+    pos = swapped.positions.copy()
+    pos[15, walk.names.index("RTOE")] += np.array([0.5, 0.0, 0.0])
+    out = TrialReconstructor(model).run(MarkerTrajectories(walk.names, walk.times, pos, rate=walk.rate))
+    undone = [k for k, r in enumerate(out.records) if any(f.startswith("swap_undone:") for f in r.flags)]
+    assert undone == list(range(30, 60))
+    assert all(set(f for f in r.flags if f.startswith("swap_undone")) in ({"swap_undone:RTH1,RTH3"}, {"swap_undone:RTH3,RTH1"})
+               for r in out.records[30:60])
+    assert not any(f.startswith("outlier") for r in out.records[30:60] for f in r.flags)
+    assert "outlier:RTOE" in out.records[15].flags
+    rot = [i for i, n in enumerate(model.q_names) if model.coordinate(n).is_rotational]
+    good = [k for k in range(len(walk.times)) if k != 15]
+    err = np.degrees(np.abs(np.asarray(out.q) - truth))[good][:, rot]
+    assert np.max(err) < 1e-6
 
 
 def test_relabelling_undoes_swaps_and_gives_lost_labels_back(data_dir, tmp_path):

@@ -30,13 +30,14 @@ import json
 import os
 import pickle
 import sys
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
 import casadi as ca
 import numpy as np
+
+from casmocap.io.atomic import atomic_output
 
 T = TypeVar("T")
 _PACKAGE = Path(__file__).resolve().parent
@@ -132,21 +133,14 @@ def load_or_build(
         except Exception:
             pass
     functions, meta = build()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            writer = ca.FileSerializer(tmp)
-            writer.pack(functions)
-            writer.pack(json.dumps(meta))
-            del writer  # flushed and closed
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    except OSError:  # a read-only home or a full disk: run without the cache
-        pass
+
+    def write(tmp: Path) -> None:
+        writer = ca.FileSerializer(str(tmp))
+        writer.pack(functions)
+        writer.pack(json.dumps(meta))
+        del writer  # flushed and closed
+
+    _store(path, write)
     return functions, meta
 
 
@@ -171,21 +165,17 @@ def load_or_read(name: str, key: str, read: Callable[[], T]) -> T:
         data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
     except Exception:  # something in it does not pickle: not cached
         return value
-    _write_atomically(path, data)
+    _store(path, lambda tmp: tmp.write_bytes(data))
     return value
 
 
-def _write_atomically(path: Path, data: bytes) -> None:
-    """``data`` into ``path`` through a temporary file renamed into place; nothing on OSError."""
+def _store(path: Path, write: Callable[[Path], object]) -> None:
+    """A cache entry written by ``write`` into a temporary file renamed into place
+    (:func:`casmocap.io.atomic.atomic_output`); nothing on OSError (a read-only home or a full
+    disk: the run goes on without the cache)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    except OSError:  # a read-only home or a full disk: run without the cache
+        with atomic_output(path) as tmp:
+            write(tmp)
+    except OSError:
         pass

@@ -580,7 +580,7 @@ class TrialReconstructor:
         deadline: float | None,
     ) -> tuple[IKResult, NDArray, FrameData, tuple[str, str]] | None:
         """The frame solved again with two labels exchanged, where the data say they were: a used
-        marker that is an outlier (:meth:`_outliers`' test) whose point lies nearer another
+        marker that is an outlier (:meth:`_outliers`) whose point lies nearer another
         misfit marker's model place, that marker's point nearer the first one's (the two distances
         exchanged less than half the two kept), and the solve with the two exchanged fitting the
         used markers better (their summed squared distances under half). None where no such pair
@@ -588,17 +588,14 @@ class TrialReconstructor:
         at = self._model_markers(result.q)[self._used_idx]
         meas = positions[self._used_idx]
         visible = ~np.isnan(meas[:, 0])
-        if visible.sum() < 4:
-            return None
         own = np.where(visible, np.linalg.norm(meas - at, axis=1), 0.0)
-        limit = max(OUTLIER_MM, OUTLIER_FACTOR * median(own[visible] * 1e3)) * 1e-3
-        bad = np.flatnonzero(own > limit)
-        if not bad.size:
+        bad = self._outliers(result.q, positions, at, own)
+        if not bad:
             return None
         # partners: the other misfit markers (both labels of an exchanged pair are off their places)
         misfit = np.flatnonzero(own > 0.5 * OUTLIER_MM * 1e-3)
         kept_fit = float(own @ own)
-        for a in bad[np.argsort(-own[bad])]:
+        for a in (self._used.index(name) for name in bad):
             others = misfit[misfit != a]
             if not others.size:
                 continue

@@ -59,3 +59,18 @@ def test_compiled_ipopt_equals_the_vm(cache):
     a, b = compiled.solve(frame, q_true), plain.solve(frame, q_true)
     assert a.success and b.success
     np.testing.assert_allclose(a.q, b.q, atol=1e-8)
+
+
+def test_a_library_built_with_other_compiler_options_is_not_reused(cache, monkeypatch):
+    import casadi as ca
+
+    from casmocap.ik import codegen
+
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("casmocap_test_flags", [x], [ca.sin(x) * x[0]])
+    first = codegen.compile_function(f)
+    monkeypatch.setattr(codegen, "CFLAGS", ("-O0",))
+    second = codegen.compile_function(f)
+    libraries = sorted(lib.name for lib in cache.glob("casmocap_test_flags_*.so"))
+    assert len(libraries) == 2  # one per set of options, the first left as it was
+    np.testing.assert_allclose(np.asarray(first([0.3, -1.2])), np.asarray(second([0.3, -1.2])), atol=0)

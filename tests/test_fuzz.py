@@ -109,10 +109,12 @@ def test_mutated_c3d_files_isolated(data_dir, tmp_path):
     assert out["refused"] + out["read"] == max(CASES // 10, 10)
 
 
-#: cases of the long run per file (CASMOCAP_FUZZ_LONG_CASES for the text files,
-#: CASMOCAP_FUZZ_LONG_C3D for the C3D file, whose isolated parse costs about 0.35 s each)
+#: cases of the long run per file (CASMOCAP_FUZZ_LONG_CASES for the TRC files,
+#: CASMOCAP_FUZZ_LONG_C3D for the C3D file, whose isolated parse costs about 0.35 s each,
+#: CASMOCAP_FUZZ_LONG_OSIM for the model, a third of the TRC count unless given)
 LONG_TEXT = int(os.environ.get("CASMOCAP_FUZZ_LONG_CASES", "3000"))
 LONG_C3D = int(os.environ.get("CASMOCAP_FUZZ_LONG_C3D", "1000"))
+LONG_OSIM = int(os.environ.get("CASMOCAP_FUZZ_LONG_OSIM", str(max(LONG_TEXT // 3, 1))))
 
 
 @pytest.mark.slow
@@ -120,7 +122,7 @@ LONG_C3D = int(os.environ.get("CASMOCAP_FUZZ_LONG_C3D", "1000"))
     ("osim-core-c3d/test_walking.trc", ".trc", LONG_TEXT),
     ("osim-gait2392-walk/subject01_walk1.trc", ".trc", LONG_TEXT),
     ("osim-core-c3d/test_walking.c3d", ".c3d", LONG_C3D),
-    ("osim-gait2392-walk/subject01_simbody.osim", ".osim", max(LONG_TEXT // 3, 1)),
+    ("osim-gait2392-walk/subject01_simbody.osim", ".osim", LONG_OSIM),
 ])
 def test_mutated_files_long_run(data_dir, tmp_path, name, suffix, cases):
     from casmocap.io import read_markers

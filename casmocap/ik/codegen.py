@@ -6,8 +6,10 @@ library is compiled in a temporary folder and moved into the cache with ``os.rep
 concurrent process sees a complete library or none. Without a C compiler, callers fall back to
 CasADi's SX virtual machine with a warning.
 
-Compilation uses ``-O1``: measured on marker IK, ``-O3`` took about ten times longer to compile for
-little run-time gain (IK-NOTES).
+Compilation uses ``-Og`` (:data:`CFLAGS`): measured on marker IK, ``-O3`` took about ten times
+longer to compile than ``-O1`` for little run-time gain (IK-NOTES), and ``-Og`` compiles the
+Gait2392 model's fast-path functions in 1.6 s against 3.9 s at ``-O1`` (``-O0``: 1.0 s) with the
+frames as fast as at ``-O1`` (``-O0``: twice the evaluation time; BENCHMARKS.md section 6).
 """
 
 from __future__ import annotations
@@ -25,6 +27,10 @@ from pathlib import Path
 import casadi as ca
 
 from casmocap.function_cache import cache_root
+
+
+#: the compiler's options (part of the cache key: a library built with others is not reused)
+CFLAGS = ("-Og",)
 
 
 def default_cache_dir() -> Path:
@@ -58,12 +64,14 @@ def _compile(name: str, write_source: Callable[[str], object], directory: Path |
         finally:
             os.chdir(cwd)
         source_path = Path(tmp, f"{name}.c")
-        digest = hashlib.sha256(source_path.read_bytes() + ca.CasadiMeta.version().encode()).hexdigest()[:20]
+        digest = hashlib.sha256(
+            source_path.read_bytes() + ca.CasadiMeta.version().encode() + " ".join(CFLAGS).encode()
+        ).hexdigest()[:20]
         lib = directory / f"{name}_{digest}.so"
         if lib.exists():
             return lib
         tmp_lib = Path(tmp, lib.name)
-        cmd = [compiler, "-O1", "-fPIC", "-shared", str(source_path), "-o", str(tmp_lib), "-lm"]
+        cmd = [compiler, *CFLAGS, "-fPIC", "-shared", str(source_path), "-o", str(tmp_lib), "-lm"]
         import subprocess  # here: only a compilation needs it (its import is part of every start-up)
 
         done = subprocess.run(cmd, capture_output=True, text=True)

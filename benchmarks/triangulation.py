@@ -100,7 +100,12 @@ def _synthetic(rng: np.random.Generator, n_frames: int) -> np.ndarray:
 
 def synthetic_section(quick: bool) -> None:
     rng = np.random.default_rng(0)
-    x = _synthetic(rng, 60 if quick else 200)
+    n_frames = 60 if quick else 200
+    x = _synthetic(rng, n_frames)
+
+    def trial(px: np.ndarray) -> np.ndarray:
+        return px.reshape(n_frames, -1, *px.shape[1:])
+
     print(f"\n### Synthetic rigs ({len(x)} points: the built-in human's walking markers; 20 % of the detections "
           "missing; threshold 1 + 5 sigma px)\n")
     print("| cameras | noise [px] | outliers | min cameras | reconstructed | median [mm] | p95 [mm] | gross (> 5 cm) "
@@ -118,8 +123,8 @@ def synthetic_section(quick: bool) -> None:
         px[outlier] += rng.uniform(-200, 200, (int(outlier.sum()), 2))
         px[missing] = np.nan
         st = TriangulationSettings(max_reprojection_px=1.0 + 5.0 * sigma, min_cameras=min_cameras)
-        res = triangulate(rig, px, settings=st)
-        err = np.linalg.norm(res.points - x, axis=1)
+        res = triangulate(rig, trial(px), settings=st)  # as a trial (frames, markers): as triangulate_trial does
+        err = np.linalg.norm(res.points.reshape(-1, 3) - x, axis=1)
         oracle = triangulate(rig, px, (~outlier).astype(float),
                              TriangulationSettings(robust="none", refine=False, min_confidence=0.5))
         plain = triangulate(rig, px, settings=TriangulationSettings(robust="none", refine=False))
@@ -130,15 +135,18 @@ def synthetic_section(quick: bool) -> None:
               f"| {np.nanmedian(e_p) * 1e3:.1f} |")
         if min_cameras == 2 and rate in (0.2, 0.3) and sigma == 1.0:
             contested[(n_cams, rate)] = (rig, px)
-    print("\nTwo-camera points against the other cameras that see them (`max_pair_dissent`), min cameras 2, "
-          "the same rigs and detections as the rows above:\n")
-    print("| cameras | outliers | max pair dissent | reconstructed | median [mm] | gross (> 5 cm) |")
-    print("|---|---|---|---|---|---|")
+    print("\nTwo-camera points against the other cameras that see them (`max_pair_dissent`) and against their "
+          "marker's trajectory (`trajectory_gate_m`), min cameras 2, the same rigs and detections as the rows above:\n")
+    print("| cameras | outliers | trajectory gate | max pair dissent | reconstructed | median [mm] | gross (> 5 cm) |")
+    print("|---|---|---|---|---|---|---|")
     for (n_cams, rate), (rig, px) in contested.items():
-        for dissent in (None, 1, 0):
-            res = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=6.0, max_pair_dissent=dissent))
-            err = np.linalg.norm(res.points - x, axis=1)
-            print(f"| {n_cams} | {rate:.0%} | {'none (default)' if dissent is None else dissent} | {np.isfinite(err).mean():.1%} "
+        for gate, dissent in ((None, None), (None, 1), (None, 0), (0.02, None), (0.02, 0)):
+            st = TriangulationSettings(max_reprojection_px=6.0, max_pair_dissent=dissent, trajectory_gate_m=gate)
+            res = triangulate(rig, trial(px), settings=st)
+            err = np.linalg.norm(res.points.reshape(-1, 3) - x, axis=1)
+            default = gate == TriangulationSettings().trajectory_gate_m and dissent is None
+            print(f"| {n_cams} | {rate:.0%} | {'off' if gate is None else f'{gate * 1e3:g} mm'} | "
+                  f"{'none' if dissent is None else dissent}{' (default)' if default else ''} | {np.isfinite(err).mean():.1%} "
                   f"| {np.nanmedian(err) * 1e3:.2f} | {int(np.sum(err > GROSS_M))} |")
 
 

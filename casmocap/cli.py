@@ -272,10 +272,13 @@ def _cmd_triangulate(args: argparse.Namespace) -> int:
         return _triangulate_unlabelled(args, output)
     output = _output(args.output, sorted(MARKER_SUFFIXES), "a marker file")
     axes = AxisMap.parse(args.axes) if args.axes else None  # checked before any work
+    if not args.trajectory_gate >= 0:
+        raise CasmocapError(f"--trajectory-gate must be >= 0 mm (0: no check), got {args.trajectory_gate}")
     try:
         settings = TriangulationSettings(
             min_cameras=args.min_cameras, max_reprojection_px=args.max_reprojection, min_confidence=args.min_confidence,
-            robust=args.robust, criterion=args.criterion, max_pair_dissent=args.max_pair_dissent)
+            robust=args.robust, criterion=args.criterion, max_pair_dissent=args.max_pair_dissent,
+            trajectory_gate_m=None if args.trajectory_gate == 0 else args.trajectory_gate * 1e-3)
     except ValueError as exc:
         raise CasmocapError(str(exc)) from exc
     if not args.rate > 0:
@@ -748,6 +751,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-pair-dissent", type=int, metavar="N",
                    help="refuse a point resting on two cameras when more than N other cameras that see it disagree "
                         "(0: the strictest; default: never; for rigs of many cameras with gross outliers)")
+    p.add_argument("--trajectory-gate", type=float, default=20.0, metavar="MM",
+                   help="refuse a point resting on two cameras that lies farther than this from its marker's path "
+                        "(interpolated from the points three or more cameras agree on; widened by the marker's jitter "
+                        "and speed) [mm] (default 20; 0: no check)")
     p.add_argument("--robust", choices=["ransac", "exclusion", "none"], default="ransac")
     p.add_argument("--criterion", choices=["each", "rms"], default="each",
                    help="each camera within --max-reprojection (default), or the point's RMS (Pose2Sim's rule)")

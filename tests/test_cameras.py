@@ -297,6 +297,8 @@ def test_triangulate_command_refuses_bad_input(tmp_path, capsys):
     (tmp_path / "obs.csv").write_text("frame,camera,x,y\n0,1,10,10\n")
     assert main([*base, "--points2d", str(tmp_path / "obs.csv"), "-o", str(tmp_path / "m.trc")]) == 2
     assert "marker" in capsys.readouterr().err
+    assert main([*base, "--points2d", str(tmp_path / "obs.csv"), "--trajectory-gate", "-5", "-o", str(tmp_path / "m.trc")]) == 2
+    assert "--trajectory-gate must be >= 0" in capsys.readouterr().err
     (tmp_path / "j").mkdir()
     assert main([*base, "--points2d", str(tmp_path / "j"), "-o", str(tmp_path / "m.trc")]) == 2
     assert "--keypoints" in capsys.readouterr().err
@@ -322,8 +324,19 @@ def test_pose2sim_balancing_trial_beside_pose2sim(data_dir, tmp_path):
     cols = [result.markers.names.index(n) for n in ref.names]
     mine = result.markers.positions[:, cols]
     dist = np.linalg.norm(mine - ref.positions, axis=2)
-    assert np.isfinite(dist).mean() > 0.99
     assert np.nanmedian(dist) < 5e-3
+    # the points refused for lying off their keypoint's trajectory (two cameras agree on them, at
+    # 60 Hz) are the ones far from Pose2Sim's points: without that check, 99 % are reconstructed
+    from casmocap.cameras.triangulation import OFF_TRAJECTORY
+
+    unchecked = triangulate_trial(base / "S00_Calibration" / "Calib_qualisys.toml", folders, keypoints="body_25b", rate=60,
+                                  settings=TriangulationSettings(min_confidence=0.3, criterion="rms", trajectory_gate_m=None))
+    before = np.linalg.norm(unchecked.markers.positions[:, cols] - ref.positions, axis=2)
+    assert np.isfinite(before).mean() > 0.99
+    refused = np.isfinite(before) & ~np.isfinite(dist)
+    assert set(result.result.reason[:, cols][refused]) == {OFF_TRAJECTORY}
+    assert np.isfinite(dist).mean() > 0.95
+    assert np.median(before[refused]) > 10 * np.nanmedian(dist)
     # reprojection on the cameras each point was solved from: ours (refined) below Pose2Sim's
     used = result.result.used[:, cols]
     pix = result.observations.pixels[:, cols]
@@ -359,3 +372,62 @@ def test_two_cameras_contested_by_the_others_can_be_refused():
     assert refused.any() and set(strict.reason[refused]) == {CONTESTED}
     with pytest.raises(ValueError, match="max_pair_dissent"):
         TriangulationSettings(max_pair_dissent=-1)
+
+
+def _walking_trial(rng, n_frames=120, n_markers=30):
+    """Markers on smooth paths through the volume at 100 Hz (up to about 3 m/s)."""
+    t = np.arange(n_frames)[:, None] / 100.0
+    start = _points(rng, n_markers)
+    amp, freq, phase = rng.uniform(0.05, 0.25, (n_markers, 3)), rng.uniform(0.5, 2.0, n_markers), rng.uniform(0, 6, n_markers)
+    return start[None] + amp[None] * np.sin(2 * np.pi * freq[None, :, None] * t[:, :, None] + phase[None, :, None])
+
+
+def test_two_camera_points_off_their_trajectory_are_refused():
+    """A trial on 4 cameras: points that rest on two cameras whose detections agree by chance
+    (placed on the epipolar geometry of a point 30 cm off the marker) are refused with the reason,
+    where the check is on (the default) and the detections have a frame axis; true two-camera
+    points on fast smooth paths are kept; off, or on flat detections, the wrong points stay."""
+    from casmocap.cameras.triangulation import OFF_TRAJECTORY
+
+    rng = np.random.default_rng(7)
+    rig = ring_rig(4, rng=rng)
+    x = _walking_trial(rng)
+    n_f, n_m = x.shape[:2]
+    px = _views(rig, x.reshape(-1, 3)).reshape(n_f, n_m, 4, 2) + rng.normal(0, 0.5, (n_f, n_m, 4, 2))
+    # a third of the points seen by two cameras only
+    two = rng.random((n_f, n_m)) < 0.3
+    pair = np.array([rng.choice(4, 2, replace=False) for _ in range(n_f * n_m)]).reshape(n_f, n_m, 2)
+    hidden = np.ones((n_f, n_m, 4), dtype=bool)
+    np.put_along_axis(hidden, pair, False, axis=2)
+    px[two[..., None] & hidden] = np.nan
+    # 20 of the two-camera points: both detections of a point 30 cm away (two outliers that agree)
+    fi, mi = np.nonzero(two)
+    pick = rng.choice(fi.size, 20, replace=False)
+    wrong = x.copy()
+    for k in pick:
+        f, m = fi[k], mi[k]
+        d = rng.normal(size=3)
+        wrong[f, m] = x[f, m] + 0.3 * d / np.linalg.norm(d)
+        for c in pair[f, m]:
+            px[f, m, c] = rig.cameras[c].project(wrong[f, m][None])[0]
+    bad = np.zeros((n_f, n_m), dtype=bool)
+    bad[fi[pick], mi[pick]] = True
+    st = TriangulationSettings(max_reprojection_px=4.0)
+    on = triangulate(rig, px, settings=st)
+    off = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=4.0, trajectory_gate_m=None))
+    flat = triangulate(rig, px.reshape(-1, 4, 2), settings=st)
+    err_on = np.linalg.norm(on.points - x, axis=-1)
+    err_off = np.linalg.norm(off.points - x, axis=-1)
+    kept_off = np.isfinite(off.points[bad]).all(axis=-1)
+    assert kept_off.sum() >= 15 and (err_off[bad][kept_off] > 0.25).all()
+    assert np.isfinite(flat.points.reshape(n_f, n_m, 3)[bad]).all(axis=-1).sum() >= 15
+    assert not np.isfinite(on.points[bad]).any() and set(on.reason[bad]) == {OFF_TRAJECTORY}
+    assert np.nanmax(err_on) < 0.05  # no gross error left (two-camera points at narrow angles: a few cm)
+    # the true two-camera points kept but for a few beside a wrong one
+    good_two = two & ~bad
+    assert np.isfinite(on.points[good_two]).all(axis=-1).mean() >= 0.98
+    assert np.isfinite(on.points[~two]).all()
+    with pytest.raises(ValueError, match="trajectory_gate_m"):
+        TriangulationSettings(trajectory_gate_m=0.0)
+    with pytest.raises(ValueError, match="trajectory_window"):
+        TriangulationSettings(trajectory_window=0)

@@ -37,6 +37,7 @@ TOO_FEW = "fewer cameras than min_cameras see it"
 NO_AGREEMENT = "no min_cameras cameras agree within max_reprojection_px"
 MINORITY = "fewer than min_agreement of the cameras that see it agree"
 CONTESTED = "two cameras agree on it and more than max_pair_dissent others that see it do not"
+OFF_TRAJECTORY = "it rests on two cameras and lies off its marker's trajectory"
 BEHIND = "behind a camera"
 PARALLEL = "rays nearly parallel"
 #: points per block times cameras (bounds the memory of a call; larger blocks are faster)
@@ -70,6 +71,21 @@ class TriangulationSettings:
             still reconstructed); but on the 4-camera Pose2Sim keypoint trial 0 or 1 refuses
             18-20 % of the points (contested pairs are common with 4 views of keypoints), hence
             None by default (BENCHMARKS.md section 9).
+        trajectory_gate_m: where the detections are a trial (``pixels`` of shape (frames,
+            markers, cameras, 2)), a point that rests on two cameras is refused where it lies
+            farther than this [m] from its marker's trajectory, taken from the marker's points
+            that three or more cameras agree on within ``trajectory_window`` frames: their linear
+            interpolation where there are some on both sides (the gate widened linearly with the
+            frames it spans beyond 2), else the nearest one (the gate widened by twice the
+            marker's 95th-percentile move per frame, per frame of the gap). The gate also widens
+            with the marker's own jitter (5 times the median distance of its points to the
+            midpoint of their neighbours). A two-camera point with no such point within the
+            window is left to ``max_pair_dissent``. None: no check. Two outliers that agree (or
+            an outlier that lies along the other camera's epipolar line) make a point that no
+            test of one frame tells from a true pair whose other cameras are outliers (on a
+            4-camera rig at 20 % outliers, refusing every contested pair loses a quarter of the
+            points); a jump off the marker's path does (BENCHMARKS.md section 9).
+        trajectory_window: frames searched on each side for the interpolation.
         robust: ``ransac`` (pairs propose, the largest agreeing set wins), ``exclusion`` (drop
             the worst camera until all agree), or ``none`` (every camera that sees it).
         criterion: what must be within ``max_reprojection_px``: ``each`` camera's error (the
@@ -86,6 +102,8 @@ class TriangulationSettings:
     min_ray_angle_deg: float = 5.0
     min_agreement: float = 0.5
     max_pair_dissent: int | None = None
+    trajectory_gate_m: float | None = 0.02
+    trajectory_window: int = 3
     robust: str = "ransac"
     criterion: str = "each"
     refine: bool = True
@@ -100,6 +118,10 @@ class TriangulationSettings:
             raise ValueError(f"criterion must be each or rms, got {self.criterion!r}")
         if self.max_pair_dissent is not None and self.max_pair_dissent < 0:
             raise ValueError(f"max_pair_dissent must be >= 0 or None, got {self.max_pair_dissent}")
+        if self.trajectory_gate_m is not None and not self.trajectory_gate_m > 0:
+            raise ValueError(f"trajectory_gate_m must be > 0 or None, got {self.trajectory_gate_m}")
+        if self.trajectory_window < 1:
+            raise ValueError(f"trajectory_window must be at least 1, got {self.trajectory_window}")
         if self.robust not in ("ransac", "exclusion", "none"):
             raise ValueError(f"robust must be ransac, exclusion or none, got {self.robust!r}")
 
@@ -251,10 +273,68 @@ def triangulate(
     parts = [_block(rig, px[a: a + block], conf[a: a + block], st) for a in range(0, n, block)] or [
         _block(rig, px, conf, st)]
     x, rms, used, seen, reason = (np.concatenate([p[i] for p in parts]) for i in range(5))
+    if st.trajectory_gate_m is not None and len(lead) == 2 and lead[0] >= 3:
+        off = _off_trajectory(x.reshape(*lead, 3), used.reshape(*lead, n_c), st).ravel()
+        x[off] = np.nan
+        rms[off] = np.nan
+        used[off] = False
+        reason[off] = OFF_TRAJECTORY
     return Triangulation(
         x.reshape(*lead, 3), rms.reshape(lead), used.reshape(*lead, n_c), seen.reshape(*lead, n_c),
         reason.astype(str).reshape(lead),
     )
+
+
+def _off_trajectory(x: NDArray, used: NDArray, st: TriangulationSettings) -> NDArray[np.bool_]:
+    """The two-camera points of a trial (x: (frames, markers, 3)) that lie off their marker's
+    trajectory (see ``TriangulationSettings.trajectory_gate_m``): (frames, markers) mask."""
+    n_f, n_m = x.shape[:2]
+    ok = np.isfinite(x).all(axis=-1)
+    n_used = used.sum(axis=-1)
+    test = ok & (n_used == 2)
+    reference = ok & (n_used >= 3)
+    if not test.any() or not reference.any():
+        return np.zeros(ok.shape, dtype=bool)
+    frames = np.arange(n_f)[:, None]
+    # nearest reference frame before and after each frame, per marker (-1 / n_f where none)
+    before = np.maximum.accumulate(np.where(reference, frames, -1), axis=0)
+    before = np.vstack([np.full((1, n_m), -1), before[:-1]])
+    after = np.minimum.accumulate(np.where(reference, frames, n_f)[::-1], axis=0)[::-1]
+    after = np.vstack([after[1:], np.full((1, n_m), n_f)])
+    w = st.trajectory_window
+    has_before = (before >= 0) & (frames - before <= w)
+    has_after = (after < n_f) & (after - frames <= w)
+    # the marker's own jitter (reference points against the midpoint of reference neighbours) and
+    # its speed (95th percentile of the reference points' moves per frame)
+    inner = reference[1:-1] & reference[:-2] & reference[2:]
+    jitter = np.linalg.norm(x[1:-1] - 0.5 * (x[:-2] + x[2:]), axis=-1)
+    pairs = reference[1:] & reference[:-1]
+    moves = np.linalg.norm(x[1:] - x[:-1], axis=-1)
+    scale = np.zeros(n_m)
+    speed = np.zeros(n_m)
+    for m in range(n_m):
+        if inner[:, m].any():
+            scale[m] = np.median(jitter[inner[:, m], m])
+        if pairs[:, m].any():
+            speed[m] = np.percentile(moves[pairs[:, m], m], 95)
+    base = np.maximum(float(st.trajectory_gate_m or 0.0), 5.0 * scale)
+    out = np.zeros(ok.shape, dtype=bool)
+    # between two reference points: their linear interpolation, the gate widened with the span
+    fi, mi = np.nonzero(test & has_before & has_after)
+    if fi.size:
+        b, a = before[fi, mi], after[fi, mi]
+        t = ((fi - b) / (a - b))[:, None]
+        predicted = (1.0 - t) * x[b, mi] + t * x[a, mi]
+        gate = base[mi] * np.maximum(1.0, 0.5 * (a - b))
+        out[fi, mi] = np.linalg.norm(x[fi, mi] - predicted, axis=-1) > gate
+    # on one side only (the trial's ends, a gap): the nearest reference point, the gate widened by
+    # twice the marker's fast moves per frame of the gap
+    fi, mi = np.nonzero(test & (has_before ^ has_after))
+    if fi.size:
+        near = np.where(has_before[fi, mi], before[fi, mi], after[fi, mi])
+        gate = base[mi] + 2.0 * speed[mi] * np.abs(fi - near)
+        out[fi, mi] = np.linalg.norm(x[fi, mi] - x[near, mi], axis=-1) > gate
+    return out
 
 
 def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> tuple[NDArray, ...]:

@@ -28,7 +28,6 @@ import casadi as ca
 
 from casmocap.function_cache import cache_root
 
-
 #: the compiler's options (part of the cache key: a library built with others is not reused)
 CFLAGS = ("-Og",)
 

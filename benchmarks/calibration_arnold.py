@@ -28,7 +28,9 @@ pipeline calibrates a subject model and solves IK on the whole trial:
 - **no calibration**: casmocap's IK on the generic model.
 
 Printed per subject and pipeline: coordinate RMS against the truth (mean and worst over the
-coordinates) [deg], the mean without the forearms' pronation (``pro_sup_r/l``: turning the three
+coordinates of the subject's true model; its truth file's mtp_angle_r/l columns are left out: the
+true models weld the toes to the calcanei, so those columns are not the motion the markers saw)
+[deg], the mean without the forearms' pronation (``pro_sup_r/l``: turning the three
 forearm markers about the pronation axis and the coordinate back leaves every marker where it was,
 so no marker data determines it; only the generic marker places do), pelvis translation RMS [mm], marker RMS [mm], segment lengths (distances
 between joint centres at the default posture: pelvis width, thighs, shanks, upper arms) against the
@@ -122,13 +124,16 @@ def segment_lengths(model) -> dict[str, float]:
 GAUGE = ("pro_sup_r", "pro_sup_l")
 
 
-def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tuple[float, float, float, float, float, float]:
+def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers,
+           judged: set[str]) -> tuple[float, float, float, float, float]:
     """(mean coordinate RMS [deg], worst [deg], pelvis translation RMS [mm], marker RMS [mm],
-    mean without the GAUGE coordinates [deg], mean over the coordinates the model leaves free
-    (not locked) without the GAUGE ones [deg])."""
-    rms_deg, trans_mm, observed, free = [], [], [], []
+    mean without the GAUGE coordinates [deg]), over the coordinates in ``judged`` (those of the
+    subject's true model: its truth file also has mtp_angle_r/l columns, but the true models weld
+    the toes to the calcanei, and the true model with the truth's own coordinates reproduces
+    every marker to 1e-12 mm: those columns are not the motion the markers saw)."""
+    rms_deg, trans_mm, observed = [], [], []
     for i, n in enumerate(names):
-        if n not in truth.names:
+        if n not in truth.names or n not in judged:
             continue
         err = q[:, i] - truth.column(n)[: len(q)]
         if n in ("pelvis_tx", "pelvis_ty", "pelvis_tz"):
@@ -137,13 +142,10 @@ def scores(q: np.ndarray, names: tuple[str, ...], truth, model, markers) -> tupl
             rms_deg.append(float(np.degrees(np.sqrt(np.mean(err**2)))))
             if n not in GAUGE:
                 observed.append(rms_deg[-1])
-                if not model.coordinate(n).locked:
-                    free.append(rms_deg[-1])
     kin = Kinematics(model)
     data = markers.select(model.marker_names).positions
     marker = float(np.sqrt(np.nanmean(np.sum((np.array([kin.markers(qk) for qk in q]) - data) ** 2, axis=2)))) * 1e3
-    return (float(np.mean(rms_deg)), float(np.max(rms_deg)), float(np.mean(trans_mm)), marker, float(np.mean(observed)),
-            float(np.mean(free)))
+    return float(np.mean(rms_deg)), float(np.max(rms_deg)), float(np.mean(trans_mm)), marker, float(np.mean(observed))
 
 
 def casmocap_ik(model, markers) -> np.ndarray:
@@ -161,14 +163,15 @@ def main() -> int:
     generic = load_osim(generic_path)
     python = find_opensim_python()
     print("| subject | pipeline | coordinate RMS mean / worst [deg] | mean without pro_sup [deg] "
-          "| mean over the free coordinates, without pro_sup [deg] "
           "| pelvis translation RMS [mm] | marker RMS [mm] | segment lengths, worst error [%] | calibration [s] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for subject in args.subjects:
         trial = base / subject / "trials" / "walk2" / "markers.trc"
         markers = read_markers(trial)
         truth = read_motion(base / subject / "coordinates.sto")
-        true_lengths = segment_lengths(load_osim(base / subject / f"{subject}.osim"))
+        true_model = load_osim(base / subject / f"{subject}.osim")
+        true_lengths = segment_lengths(true_model)
+        judged = set(true_model.q_names)
 
         def lengths_error(model, true_lengths=true_lengths) -> float:
             mine = segment_lengths(model)
@@ -183,7 +186,7 @@ def main() -> int:
             t_ours = time.perf_counter() - t
             subject_model = calibration.model
             q = casmocap_ik(subject_model, markers)
-            rows = [("casmocap: calibrate-subject + IK", scores(q, subject_model.q_names, truth, subject_model, markers),
+            rows = [("casmocap: calibrate-subject + IK", scores(q, subject_model.q_names, truth, subject_model, markers, judged),
                      lengths_error(subject_model), t_ours)]
             frames = np.linspace(0, len(markers.times) - 1, 12).round().astype(int)
             chosen = MarkerTrajectories(markers.names, markers.times[frames], markers.positions[frames])
@@ -193,7 +196,7 @@ def main() -> int:
             t_fit = t_ours + time.perf_counter() - t
             q_fit = casmocap_ik(fit.model, markers)
             rows.append(("casmocap: calibrate-subject, then the joint fit (12 frames) + IK",
-                         scores(q_fit, fit.model.q_names, truth, fit.model, markers), lengths_error(fit.model), t_fit))
+                         scores(q_fit, fit.model.q_names, truth, fit.model, markers, judged), lengths_error(fit.model), t_fit))
             if python is not None:
                 placed = work / "opensim_subject.osim"
                 # (OpenSim prefixes the setup's folder to its output paths: give both relative)
@@ -205,7 +208,7 @@ def main() -> int:
                 ik = run_opensim_ik(placed, trial, output_dir=work / "ik", accuracy=1e-6)
                 opensim_model = load_osim(placed)
                 q_os = np.array([[ik.motion.column(n)[k] for n in opensim_model.q_names] for k in range(ik.motion.n_frames)])
-                rows.append(("OpenSim 4.6: ScaleTool + IK", scores(q_os, opensim_model.q_names, truth, opensim_model, markers),
+                rows.append(("OpenSim 4.6: ScaleTool + IK", scores(q_os, opensim_model.q_names, truth, opensim_model, markers, judged),
                              lengths_error(opensim_model), t_theirs))
             no_jc = markers.select([n for n in markers.names if not n.endswith("JC")])
             write_markers(work / "no_jc.trc", no_jc)
@@ -221,12 +224,12 @@ def main() -> int:
                 t_alone = time.perf_counter() - t
                 q_alone = casmocap_ik(alone.model, data)
                 rows.append((f"casmocap: calibrate-subject from the {label} + IK",
-                             scores(q_alone, alone.model.q_names, truth, alone.model, data), lengths_error(alone.model), t_alone))
+                             scores(q_alone, alone.model.q_names, truth, alone.model, data, judged), lengths_error(alone.model), t_alone))
             q_generic = casmocap_ik(generic, markers)
             rows.append(("no calibration (casmocap IK on the generic model)",
-                         scores(q_generic, generic.q_names, truth, generic, markers), lengths_error(generic), 0.0))
-        for label, (mean_deg, worst_deg, trans, marker, observed, free), seg, seconds in rows:
-            print(f"| {subject} | {label} | {mean_deg:.3f} / {worst_deg:.2f} | {observed:.3f} | {free:.3f} | {trans:.1f} | {marker:.2f} "
+                         scores(q_generic, generic.q_names, truth, generic, markers, judged), lengths_error(generic), 0.0))
+        for label, (mean_deg, worst_deg, trans, marker, observed), seg, seconds in rows:
+            print(f"| {subject} | {label} | {mean_deg:.3f} / {worst_deg:.2f} | {observed:.3f} | {trans:.1f} | {marker:.2f} "
                   f"| {seg:.2f} | " + (f"{seconds:.2f} |" if seconds else "- |"))
     return 0
 

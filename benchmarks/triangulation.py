@@ -109,8 +109,8 @@ def synthetic_section(quick: bool) -> None:
     print(f"\n### Synthetic rigs ({len(x)} points: the built-in human's walking markers; 20 % of the detections "
           "missing; threshold 1 + 5 sigma px)\n")
     print("| cameras | noise [px] | outliers | min cameras | reconstructed | median [mm] | p95 [mm] | gross (> 5 cm) "
-          "| oracle DLT median [mm] | all-detection DLT median [mm] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| oracle DLT median [mm] | points with 2 inlier views or more | all-detection DLT median [mm] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     configs = [(n, 1.0, r, 2) for n in (4, 8, 12) for r in (0.0, 0.05, 0.1, 0.2, 0.3)]
     configs += [(n, 1.0, r, 3) for n in (4, 8, 12) for r in (0.2, 0.3)]
     configs += [(8, s, 0.2, 2) for s in (0.5, 2.0)]
@@ -132,7 +132,7 @@ def synthetic_section(quick: bool) -> None:
         e_p = np.linalg.norm(plain.points - x, axis=1)
         print(f"| {n_cams} | {sigma:g} | {rate:.0%} | {min_cameras} | {np.isfinite(err).mean():.1%} | {np.nanmedian(err) * 1e3:.2f} "
               f"| {np.nanpercentile(err, 95) * 1e3:.2f} | {int(np.sum(err > GROSS_M))} | {np.nanmedian(e_o) * 1e3:.2f} "
-              f"| {np.nanmedian(e_p) * 1e3:.1f} |")
+              f"| {np.mean(((~outlier & ~missing).sum(axis=1)) >= 2):.1%} | {np.nanmedian(e_p) * 1e3:.1f} |")
         if min_cameras == 2 and rate in (0.2, 0.3) and sigma == 1.0:
             contested[(n_cams, rate)] = (rig, px)
     print("\nTwo-camera points against the other cameras that see them (`max_pair_dissent`) and against their "

@@ -241,16 +241,26 @@ def _cmd_calibrate_subject(args: argparse.Namespace) -> int:
     output = Path(args.output) if args.output else None
     report = Path(args.report) if args.report else (output.with_suffix(".report.json") if output else None)
     if args.setup:
+        if args.height is not None or args.generic_height is not None:
+            raise CasmocapError("--height and --generic-height are for a calibration without --setup "
+                                "(a Scale setup's measurements scale the model)")
         result = calibrate_from_setup(args.setup, model_path=args.model, output=output, report=report,
                                       refine_on=args.refine_on, refine_frames=args.refine_frames)
     else:
         if not (args.model and (args.trial or args.static) and output):
             raise CasmocapError("without --setup, give --model GENERIC.osim, one or more --trial MOVE.trc "
                                 "(or --static STATIC.trc) and -o SUBJECT.osim")
+        for label, value in (("--mass", args.mass), ("--height", args.height), ("--generic-height", args.generic_height)):
+            if value is not None and not value > 0:
+                raise CasmocapError(f"{label} must be > 0, got {value}")
+        if (args.height is None) != (args.generic_height is None):
+            raise CasmocapError("--height needs --generic-height (the generic model's standing height, from its "
+                                "documentation: e.g. 1.80 m for OpenSim's Gait2392 and Gait2354), and the other way round")
         result = calibrate_from_trials(args.model, args.trial or [], frames=args.refine_frames, mass=args.mass,
                                        output=output, report=report, static=args.static,
                                        functional=args.functional or (), functional_method=args.functional_method,
-                                       per_axis=args.scaling == "per-axis", selection=args.frames_from)
+                                       per_axis=args.scaling == "per-axis", selection=args.frames_from,
+                                       height=args.height, generic_height=args.generic_height)
     if not args.quiet:
         for line in result.lines():
             print(line)
@@ -687,6 +697,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scaling", choices=["per-axis", "uniform"], default="per-axis",
                    help="without --setup: one scale factor per axis of each body (default) or one per body")
     p.add_argument("--mass", type=float, help="without --setup: the subject's mass [kg]")
+    p.add_argument("--height", type=float, metavar="M",
+                   help="without --setup: the subject's standing height [m] (with --generic-height): every body's "
+                        "scale factors are drawn toward height / generic height (bodies no marker measures follow it)")
+    p.add_argument("--generic-height", type=float, metavar="M",
+                   help="the generic model's standing height [m], from its documentation (e.g. 1.80 for Gait2392)")
     p.add_argument("-o", "--output", help="subject model .osim (default: the setup's output model)")
     p.add_argument("--report", help="report JSON (default: OUTPUT.report.json)")
     p.add_argument("--refine-on", metavar="MOVE.trc",

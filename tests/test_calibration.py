@@ -778,3 +778,36 @@ def test_frames_spread_over_the_range_of_motion_reach_its_extremes():
     assert np.sum(even < 160) == 5
     q[7, 1] = np.nan  # an unsolved frame is never chosen
     assert 7 not in spread_over_range(q, 6, rotational)
+
+
+def test_height_prior_scales_the_bodies_no_marker_measures(tmp_path, data_dir, capsys):
+    """subject01's walk (no hand markers) calibrated with its height against a generic height:
+    the hands, which no marker measures, are scaled by height / generic height instead of staying
+    generic, while the lengths the markers measure come out as without the prior (thighs within
+    0.5 %); the report says what was used; a height without the generic one is refused."""
+    import json
+
+    from casmocap.cli import main
+
+    base = data_dir / "nimble-arnold2013-synthetic"
+    walk = base / "subject01" / "trials" / "walk2" / "markers.trc"
+    args = ["calibrate-subject", "--model", str(base / "unscaled_generic.osim"), "--trial", str(walk),
+            "--refine-frames", "4", "--frames-from", "even", "--quiet"]
+    assert main([*args, "-o", str(tmp_path / "plain.osim")]) == 0
+    assert main([*args, "--height", "1.808", "--generic-height", "1.70", "-o", str(tmp_path / "tall.osim")]) == 0
+    plain = json.loads((tmp_path / "plain.report.json").read_text())
+    tall = json.loads((tmp_path / "tall.report.json").read_text())
+    ratio = 1.808 / 1.70
+    assert tall["height_prior"] == {"subject_m": 1.808, "generic_m": 1.70, "ratio": pytest.approx(ratio)}
+    assert plain["height_prior"] is None
+    for hand in ("hand_r", "hand_l"):
+        np.testing.assert_allclose(tall["joint_fit"]["scale_factors"][hand], ratio, rtol=1e-3)
+        np.testing.assert_allclose(plain["joint_fit"]["scale_factors"][hand], 1.0, rtol=1e-3)
+    for femur in ("femur_r", "femur_l"):  # the thigh's length (its Y factor); its depth and width follow the prior more
+        assert tall["joint_fit"]["scale_factors"][femur][1] == pytest.approx(plain["joint_fit"]["scale_factors"][femur][1],
+                                                                             rel=5e-3)
+    assert main([*args, "--height", "1.808", "-o", str(tmp_path / "x.osim")]) == 2
+    assert "--generic-height" in capsys.readouterr().err
+    assert main([*args, "--height", "-1", "--generic-height", "1.7", "-o", str(tmp_path / "x.osim")]) == 2
+    assert "--height must be > 0" in capsys.readouterr().err
+    assert not (tmp_path / "x.osim").exists()

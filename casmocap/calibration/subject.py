@@ -69,6 +69,7 @@ class SubjectCalibration:
         fit: the joint fit that refined the model, or None.
         functional: the functional joint centres used (per trial and joint: method, frames, the
             centre fit's residual, the fitted model's distance from them [mm]).
+        height: (the subject's height, the generic model's) [m] where a height prior was used.
         output: the subject model file written, or None.
         warnings: segments scaled beyond +-30 %, markers moved more than 30 mm, dropped measurements,
             what the scaling ignored.
@@ -82,6 +83,7 @@ class SubjectCalibration:
     warnings: tuple[str, ...] = field(default=())
     fit: JointFit | None = None
     functional: tuple[dict, ...] = ()
+    height: tuple[float, float] | None = None
 
     def report(self) -> dict:
         """The report as JSON-able data."""
@@ -108,6 +110,8 @@ class SubjectCalibration:
                 "scale_factors": {b: [float(x) for x in f] for b, f in self.fit.factors.items()},
             },
             "functional_centres": list(self.functional),
+            "height_prior": None if self.height is None else {
+                "subject_m": self.height[0], "generic_m": self.height[1], "ratio": self.height[0] / self.height[1]},
             "warnings": list(self.warnings),
         }
 
@@ -130,6 +134,9 @@ class SubjectCalibration:
             dist = c.get("model_distance_mm")
             out.append(f"  functional centre of {c['joint']} ({c['method']}) on {Path(c['trial']).name}: {c['frames']} frames, "
                        f"fit residual {c['fit_rms_mm']:.2f} mm" + ("" if dist is None else f", fitted model {dist:.2f} mm from it"))
+        if self.height is not None:
+            out.append(f"  height prior: {self.height[0]:.3f} m against the generic model's {self.height[1]:.3f} m "
+                       f"(every body's scale factors drawn toward {self.height[0] / self.height[1]:.4f})")
         out += [f"  warning: {w}" for w in self.warnings]
         if self.output is not None:
             out.append(f"wrote {self.output}")
@@ -277,7 +284,8 @@ def calibrate_from_trials(
     model_path: str | Path, trials: Sequence[str | Path], *, frames: int = 12, mass: float | None = None,
     name: str | None = None, output: str | Path | None = None, report: str | Path | None = None,
     static: str | Path | None = None, functional: Sequence[str] = (), functional_method: str = "score",
-    per_axis: Sequence[str] | bool = True, selection: str = "range",
+    per_axis: Sequence[str] | bool = True, selection: str = "range", height: float | None = None,
+    generic_height: float | None = None,
 ) -> SubjectCalibration:
     """A subject model from a generic model and movement trials alone, no Scale setup: the joint
     fit of scales, marker offsets and the postures of ``frames`` frames spread over each trial,
@@ -298,12 +306,22 @@ def calibrate_from_trials(
         selection: how a movement trial's frames are chosen: ``range`` (the default: spread over
             its range of motion, :func:`spread_over_range`, from IK of every frame on the generic
             model) or ``even`` (evenly spaced in time). A static trial's are evenly spaced.
+        height: the subject's standing height [m], with ``generic_height``, the generic model's
+            (its documentation states it; a model file has no such field): every body's scale
+            factors start from, and are drawn toward (``JointFitSettings.scale_prior``),
+            ``height / generic_height`` instead of 1. The markers still decide every body they
+            measure (the pull is weak against them); a body no marker measures (hands without
+            hand markers, a head without head markers) is scaled with the subject's stature
+            instead of staying generic. A model without mesh geometry has no vertex to measure
+            its own height from (AddBiomechanics measures the skeleton's meshes, Werling et al.
+            2023), hence the generic height as an input.
 
     Raises:
         MarkerError: no trial shares a marker with the model; a functional joint's body has
             fewer than 3 markers in the data.
         FunctionalJointError: no trial determines a functional centre.
-        ValueError: no trial, or a mass that is not positive.
+        ValueError: no trial, a mass or height that is not positive, a height without the generic
+            model's.
     """
     from casmocap.calibration.functional import (
         CENTRE_SUFFIX,
@@ -323,6 +341,12 @@ def calibrate_from_trials(
         raise ValueError(f"subject mass must be > 0 kg, got {mass}")
     if selection not in ("range", "even"):
         raise ValueError(f"frame selection '{selection}': use 'range' or 'even'")
+    for label, value in (("subject height", height), ("generic model height", generic_height)):
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{label} must be > 0 m, got {value}")
+    if (height is None) != (generic_height is None):
+        raise ValueError("a height prior needs both the subject's height and the generic model's standing height "
+                         "(e.g. the model's documentation: OpenSim's Gait2392 and Gait2354 represent a 1.80 m subject)")
     generic_path = Path(model_path)
     generic = load_osim(generic_path)
     fitted = merge_markers(generic, tuple(centre_marker(generic, j) for j in functional)) if functional else generic
@@ -373,7 +397,11 @@ def calibrate_from_trials(
     tracked = tuple(n for n in names if np.isfinite(data.positions[:, names.index(n)]).all(axis=1).any())
     start_q = np.asarray(TrialReconstructor(fitted, single_level(fitted, tracked)).run(data).q)
     virtual = tuple(n for n in names if n.endswith(CENTRE_SUFFIX))
-    fit = fit_scales_and_offsets(fitted, fitted, {}, data, start_q, list(range(len(data.times))),
+    start, start_factors = fitted, {}
+    if height is not None and generic_height is not None:
+        start_factors = {b.name: np.full(3, height / generic_height) for b in fitted.bodies}
+        start = scale_model(fitted, start_factors)
+    fit = fit_scales_and_offsets(fitted, start, start_factors, data, start_q, list(range(len(data.times))),
                                  settings=JointFitSettings(held=virtual, per_axis=per_axis if isinstance(per_axis, bool)
                                                            else tuple(per_axis)))
     if virtual:  # how far the fitted model's joint centres are from the functional ones
@@ -398,7 +426,8 @@ def calibrate_from_trials(
     target = Path(output) if output is not None else None
     if target is not None:
         write_subject_osim(generic_path, target, subject, fit.factors, name=name)
-    result = SubjectCalibration(None, subject, factors, None, target, tuple(warnings), fit, tuple(centres))
+    result = SubjectCalibration(None, subject, factors, None, target, tuple(warnings), fit, tuple(centres),
+                                None if height is None or generic_height is None else (height, generic_height))
     if report is not None:
         write_text_atomic(report, json.dumps(result.report(), indent=1) + "\n")
     return result

@@ -103,7 +103,7 @@ class TriangulationSettings:
     min_agreement: float = 0.5
     max_pair_dissent: int | None = None
     trajectory_gate_m: float | None = 0.02
-    trajectory_window: int = 3
+    trajectory_window: int = 5
     robust: str = "ransac"
     criterion: str = "each"
     refine: bool = True

@@ -131,3 +131,28 @@ def test_mutated_files_long_run(data_dir, tmp_path, name, suffix, cases):
     reader = {".trc": read_markers, ".c3d": lambda p: read_markers(p, isolate=True), ".osim": load_osim}[suffix]
     out = _run(reader, data_dir / name, suffix, tmp_path, cases, seed=11, limit_s=60.0)
     print(name, out)
+
+
+@pytest.mark.slow
+def test_a_c3d_that_sets_the_parser_spinning_is_refused_soon(data_dir, tmp_path):
+    """Case 4345 of the long run (seed 11) keeps ezc3d busy for over a minute: the isolated
+    parse refuses it with a typed error naming the file once its time limit (10 s plus 5 s per
+    MB) has passed, not after a minute."""
+    from casmocap.errors import FileFormatError
+    from casmocap.io import read_markers
+    from casmocap.io.c3d import isolation_limits
+
+    source = data_dir / "osim-core-c3d" / "test_walking.c3d"
+    data = source.read_bytes()
+    rng = np.random.default_rng(11)
+    for _ in range(4345):
+        _mutate(data, rng)
+    path = tmp_path / "m4345.c3d"
+    path.write_bytes(_mutate(data, rng))
+    limit = isolation_limits(path)[1]
+    assert limit < 15.0
+    t = time.perf_counter()
+    with pytest.raises(FileFormatError, match="did not finish") as info:
+        read_markers(path, isolate=True)
+    assert str(path) in str(info.value)
+    assert time.perf_counter() - t < limit + 5.0

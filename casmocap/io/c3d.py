@@ -165,10 +165,13 @@ def read_c3d_with_report(
 
 
 #: the isolated parser's limits: address space of the child (a base for the interpreter and
-#: numpy, plus room proportional to the file), and time (a base plus a rate per megabyte)
+#: numpy, plus room proportional to the file), and time (a base plus a rate per megabyte). The
+#: child's start-up and the parse of a shared trial (0.8 MB) take 0.35 s; ezc3d reads tens of MB
+#: per second: 10 s plus 5 s per MB leaves a margin of ten or more for a busy machine, and refuses a
+#: file that sets the parser spinning (one mutated 0.6 MB trial in 1e4) in 13 s, not a minute.
 MEMORY_BASE_BYTES = 3 << 30
 MEMORY_PER_FILE_BYTE = 64
-TIME_BASE_S = 60.0
+TIME_BASE_S = 10.0
 TIME_PER_MB_S = 5.0
 
 

@@ -109,7 +109,7 @@ def test_mutated_c3d_files_isolated(data_dir, tmp_path):
     assert out["refused"] + out["read"] == max(CASES // 10, 10)
 
 
-#: cases of the long run per file (CASMOCAP_FUZZ_LONG_CASES for the TRC files,
+#: cases of the long run per file (CASMOCAP_FUZZ_LONG_CASES for the TRC and MOT files,
 #: CASMOCAP_FUZZ_LONG_C3D for the C3D file, whose isolated parse costs about 0.35 s each,
 #: CASMOCAP_FUZZ_LONG_OSIM for the model, a third of the TRC count unless given)
 LONG_TEXT = int(os.environ.get("CASMOCAP_FUZZ_LONG_CASES", "3000"))
@@ -123,12 +123,14 @@ LONG_OSIM = int(os.environ.get("CASMOCAP_FUZZ_LONG_OSIM", str(max(LONG_TEXT // 3
     ("osim-gait2392-walk/subject01_walk1.trc", ".trc", LONG_TEXT),
     ("osim-core-c3d/test_walking.c3d", ".c3d", LONG_C3D),
     ("osim-gait2392-walk/subject01_simbody.osim", ".osim", LONG_OSIM),
+    ("opensim46-reference/osim-gait2392-walk/subject01_walk1_ik_opensim46.mot", ".mot", LONG_TEXT),
 ])
 def test_mutated_files_long_run(data_dir, tmp_path, name, suffix, cases):
-    from casmocap.io import read_markers
+    from casmocap.io import read_markers, read_motion
     from casmocap.model.osim import load_osim
 
-    reader = {".trc": read_markers, ".c3d": lambda p: read_markers(p, isolate=True), ".osim": load_osim}[suffix]
+    reader = {".trc": read_markers, ".c3d": lambda p: read_markers(p, isolate=True), ".osim": load_osim,
+              ".mot": read_motion}[suffix]
     out = _run(reader, data_dir / name, suffix, tmp_path, cases, seed=11, limit_s=60.0)
     print(name, out)
 

@@ -152,19 +152,23 @@ def synthetic_section(quick: bool) -> None:
 
 def linear_section(quick: bool) -> None:
     rng = np.random.default_rng(1)
-    x = _synthetic(rng, 60 if quick else 200)
+    n_frames = 60 if quick else 200
+    x = _synthetic(rng, n_frames)
     sensors = linear_rig(4, rng=rng)
-    print("\n### Linear sensors (4 stations x 2 sensors, 0.5 units of noise, threshold 3 units)\n")
-    print("| outliers | max leverage | reconstructed | median [mm] | p95 [mm] | gross (> 5 cm) |")
-    print("|---|---|---|---|---|---|")
+    print("\n### Linear sensors (4 stations x 2 sensors, 0.5 units of noise, threshold 3 units; readings as a trial)\n")
+    print("| outliers | max leverage | trajectory gate | reconstructed | median [mm] | p95 [mm] | gross (> 5 cm) |")
+    print("|---|---|---|---|---|---|---|")
     for rate in (0.0, 0.1, 0.2):
         u = np.stack([s.read(x) for s in sensors], axis=1) + rng.normal(0, 0.5, (len(x), len(sensors)))
         out = rng.random(u.shape) < rate
         u[out] += rng.uniform(-300, 300, int(out.sum()))
-        for lev in (0.95, 1.0):
-            got, _, _, _ = triangulate_linear(sensors, u, max_residual=3.0, max_leverage=lev)
-            err = np.linalg.norm(got - x, axis=1)
-            print(f"| {rate:.0%} | {lev:g}{' (default)' if lev == 0.95 else ' (off)'} | {np.isfinite(err).mean():.1%} "
+        for lev, gate in ((0.95, 0.02), (0.95, None), (1.0, None)):
+            got, _, _, _ = triangulate_linear(sensors, u.reshape(n_frames, -1, len(sensors)), max_residual=3.0,
+                                              max_leverage=lev, trajectory_gate_m=gate)
+            err = np.linalg.norm(got.reshape(-1, 3) - x, axis=1)
+            default = lev == 0.95 and gate == 0.02
+            print(f"| {rate:.0%} | {lev:g}{' (off)' if lev == 1.0 else ''} | {'off' if gate is None else f'{gate * 1e3:g} mm'}"
+                  f"{' (default)' if default else ''} | {np.isfinite(err).mean():.1%} "
                   f"| {np.nanmedian(err) * 1e3:.2f} | {np.nanpercentile(err, 95) * 1e3:.2f} | {int(np.sum(err > GROSS_M))} |")
 
 

@@ -19,12 +19,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
-from casmocap.cameras.triangulation import _solve3
+from casmocap.cameras.triangulation import _solve3, judged_by_trajectory, off_trajectory
 
 #: reasons a marker is not reconstructed
 TOO_FEW_SENSORS = "fewer than min_sensors sensors read it"
 NO_AGREEMENT = "no min_sensors sensors agree within max_residual"
 UNCHECKED = "a reading no other reading checks (leverage above max_leverage)"
+OFF_TRAJECTORY = "it lies off its marker's trajectory"
 
 
 @dataclass(frozen=True)
@@ -88,7 +89,8 @@ def _leverage(p1: NDArray, p2: NDArray, u: NDArray, use: NDArray, x: NDArray) ->
 
 def triangulate_linear(
     sensors: tuple[LinearSensor, ...] | list[LinearSensor], readings: ArrayLike, *, min_sensors: int = 3,
-    max_residual: float = 5.0, max_leverage: float = 0.95,
+    max_residual: float = 5.0, max_leverage: float = 0.95, trajectory_gate_m: float | None = 0.02,
+    trajectory_window: int = 5,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.str_]]:
     """Markers from linear-sensor readings.
 
@@ -99,24 +101,39 @@ def triangulate_linear(
     that a good sensor looks worst).
 
     Args:
-        readings: (n, n_sensors) [sensor units], NaN where a sensor does not read the marker.
+        readings: (..., n_sensors) [sensor units], NaN where a sensor does not read the marker;
+            (frames, markers, n_sensors) for a trial.
         min_sensors: at least 3.
         max_residual: a sensor whose reading is off by more disagrees [units].
         max_leverage: a marker one of whose readings no other reading checks (its leverage
             above this: e.g. the only two horizontal readings of a marker fix its horizontal
             position exactly, an outlier among them shifts it unseen) is NaN; 1 accepts all.
+        trajectory_gate_m: for a trial, every marker is also checked against its trajectory:
+            the checked points of the same marker before and after it (within this [m] of what
+            they say, as :func:`casmocap.cameras.triangulation.off_trajectory` judges it). A
+            marker off it is refused; an unchecked marker on it is kept (its neighbours check
+            it); an unchecked marker with no checked point of its marker within
+            ``trajectory_window`` frames stays NaN. None: no such check, unchecked markers NaN.
+            Measured (4 stations x 2 sensors, 20 % outliers): 78.5 -> 95.4 % reconstructed,
+            31 -> 3 gross errors (BENCHMARKS.md section 9). Unlike camera triangulation, which
+            checks only its two-camera points (the keypoints of markerless video jump from
+            frame to frame, and their neighbours are no reference for points that several
+            cameras agree on), every marker is checked: linear sensors read active markers.
+        trajectory_window: frames searched on each side.
 
     Returns:
-        (points (n, 3), RMS residual (n,), sensors used (n, n_sensors), reason (n,)).
+        (points (..., 3), RMS residual (...,), sensors used (..., n_sensors), reason (...,)).
     """
     from itertools import combinations
 
     if min_sensors < 3:
         raise ValueError(f"min_sensors must be at least 3 (three planes meet in a point), got {min_sensors}")
     u = np.asarray(readings, dtype=float)
+    if u.ndim < 2 or u.shape[-1] != len(sensors):
+        raise ValueError(f"readings of shape {u.shape}, but {len(sensors)} sensors given")
+    lead = u.shape[:-1]
+    u = u.reshape(-1, u.shape[-1])
     n, s = u.shape
-    if s != len(sensors):
-        raise ValueError(f"readings for {s} sensors, but {len(sensors)} sensors given")
     p1 = np.array([c.matrix[0] for c in sensors])  # (s, 4)
     p2 = np.array([c.matrix[1] for c in sensors])
     seen = np.isfinite(u)
@@ -152,7 +169,15 @@ def triangulate_linear(
     if ok.any() and max_leverage < 1.0:
         lev = _leverage(p1, p2, u[ok], used[ok], x[ok])
         unchecked[np.flatnonzero(ok)[np.any(lev > max_leverage, axis=1)]] = True
-        ok &= ~unchecked
+    off = np.zeros(n, dtype=bool)
+    if trajectory_gate_m is not None and len(lead) == 2 and lead[0] >= 3 and unchecked.any():
+        test, reference = ok.reshape(lead), (ok & ~unchecked).reshape(lead)
+        judged = judged_by_trajectory(test, reference, trajectory_window).ravel()
+        off = off_trajectory(x.reshape(*lead, 3), test, reference, trajectory_gate_m, trajectory_window).ravel()
+        unchecked &= ~(judged & ~off)  # on its trajectory: checked by its neighbours
+        off &= judged
+        unchecked &= ~off
+    ok &= ~unchecked & ~off
     x[~ok] = np.nan
     rms = np.sqrt(np.sum(np.where(used & ok[:, None], err**2, 0.0), axis=1) / np.maximum(used.sum(axis=1), 1))
     rms[~ok] = np.nan
@@ -160,8 +185,9 @@ def triangulate_linear(
     reason[~enough] = TOO_FEW_SENSORS
     reason[enough & ~ok] = NO_AGREEMENT
     reason[unchecked] = UNCHECKED
+    reason[off] = OFF_TRAJECTORY
     used &= ok[:, None]
-    return x, rms, used, reason.astype(str)
+    return x.reshape(*lead, 3), rms.reshape(lead), used.reshape(*lead, s), reason.astype(str).reshape(lead)
 
 
 def calibrate_linear_sensor(points: ArrayLike, readings: ArrayLike, name: str = "sensor") -> tuple[LinearSensor, float]:

@@ -288,24 +288,37 @@ def triangulate(
 def _off_trajectory(x: NDArray, used: NDArray, st: TriangulationSettings) -> NDArray[np.bool_]:
     """The two-camera points of a trial (x: (frames, markers, 3)) that lie off their marker's
     trajectory (see ``TriangulationSettings.trajectory_gate_m``): (frames, markers) mask."""
-    n_f, n_m = x.shape[:2]
     ok = np.isfinite(x).all(axis=-1)
     n_used = used.sum(axis=-1)
-    test = ok & (n_used == 2)
-    reference = ok & (n_used >= 3)
+    return off_trajectory(x, ok & (n_used == 2), ok & (n_used >= 3), float(st.trajectory_gate_m or 0.0),
+                          st.trajectory_window)
+
+
+def off_trajectory(
+    x: NDArray, test: NDArray[np.bool_], reference: NDArray[np.bool_], gate: float, window: int
+) -> NDArray[np.bool_]:
+    """Which ``test`` points of a trial lie off their marker's trajectory: (frames, markers) mask.
+
+    Args:
+        x: (frames, markers, 3) points [m].
+        test: (frames, markers) the points to check (those too few views check).
+        reference: (frames, markers) the points the trajectory is taken from.
+        gate: the distance allowed [m], before the widenings below.
+        window: frames searched on each side.
+
+    A test point is compared with the linear interpolation of its marker's nearest reference
+    points on both sides within ``window`` frames (the gate widened linearly with the frames
+    they span beyond 2), else with the nearest one on one side (the gate widened by twice the
+    marker's 95th-percentile move per frame between reference points, per frame of the gap); the
+    gate also widens with the marker's jitter (5 times the median distance of its reference
+    points to the midpoint of their reference neighbours). A test point with no reference point
+    within the window is not judged (False).
+    """
+    n_f, n_m = x.shape[:2]
     if not test.any() or not reference.any():
-        return np.zeros(ok.shape, dtype=bool)
-    frames = np.arange(n_f)[:, None]
-    # nearest reference frame before and after each frame, per marker (-1 / n_f where none)
-    before = np.maximum.accumulate(np.where(reference, frames, -1), axis=0)
-    before = np.vstack([np.full((1, n_m), -1), before[:-1]])
-    after = np.minimum.accumulate(np.where(reference, frames, n_f)[::-1], axis=0)[::-1]
-    after = np.vstack([after[1:], np.full((1, n_m), n_f)])
-    w = st.trajectory_window
-    has_before = (before >= 0) & (frames - before <= w)
-    has_after = (after < n_f) & (after - frames <= w)
-    # the marker's own jitter (reference points against the midpoint of reference neighbours) and
-    # its speed (95th percentile of the reference points' moves per frame)
+        return np.zeros((n_f, n_m), dtype=bool)
+    before, after, has_before, has_after = _reference_neighbours(reference, window)
+    # the marker's own jitter and its speed (95th percentile of its moves per frame)
     inner = reference[1:-1] & reference[:-2] & reference[2:]
     jitter = np.linalg.norm(x[1:-1] - 0.5 * (x[:-2] + x[2:]), axis=-1)
     pairs = reference[1:] & reference[:-1]
@@ -317,24 +330,40 @@ def _off_trajectory(x: NDArray, used: NDArray, st: TriangulationSettings) -> NDA
             scale[m] = np.median(jitter[inner[:, m], m])
         if pairs[:, m].any():
             speed[m] = np.percentile(moves[pairs[:, m], m], 95)
-    base = np.maximum(float(st.trajectory_gate_m or 0.0), 5.0 * scale)
-    out = np.zeros(ok.shape, dtype=bool)
+    base = np.maximum(gate, 5.0 * scale)
+    out = np.zeros((n_f, n_m), dtype=bool)
     # between two reference points: their linear interpolation, the gate widened with the span
     fi, mi = np.nonzero(test & has_before & has_after)
     if fi.size:
         b, a = before[fi, mi], after[fi, mi]
         t = ((fi - b) / (a - b))[:, None]
         predicted = (1.0 - t) * x[b, mi] + t * x[a, mi]
-        gate = base[mi] * np.maximum(1.0, 0.5 * (a - b))
-        out[fi, mi] = np.linalg.norm(x[fi, mi] - predicted, axis=-1) > gate
-    # on one side only (the trial's ends, a gap): the nearest reference point, the gate widened by
-    # twice the marker's fast moves per frame of the gap
+        out[fi, mi] = np.linalg.norm(x[fi, mi] - predicted, axis=-1) > base[mi] * np.maximum(1.0, 0.5 * (a - b))
+    # on one side only (the trial's ends, a gap): the nearest reference point
     fi, mi = np.nonzero(test & (has_before ^ has_after))
     if fi.size:
         near = np.where(has_before[fi, mi], before[fi, mi], after[fi, mi])
-        gate = base[mi] + 2.0 * speed[mi] * np.abs(fi - near)
-        out[fi, mi] = np.linalg.norm(x[fi, mi] - x[near, mi], axis=-1) > gate
+        out[fi, mi] = np.linalg.norm(x[fi, mi] - x[near, mi], axis=-1) > base[mi] + 2.0 * speed[mi] * np.abs(fi - near)
     return out
+
+
+def _reference_neighbours(reference: NDArray[np.bool_], window: int) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Per frame and marker, the nearest reference frame before and after (-1 / n_frames where
+    none), and whether each is within ``window`` frames."""
+    n_f, n_m = reference.shape
+    frames = np.arange(n_f)[:, None]
+    before = np.maximum.accumulate(np.where(reference, frames, -1), axis=0)
+    before = np.vstack([np.full((1, n_m), -1), before[:-1]])
+    after = np.minimum.accumulate(np.where(reference, frames, n_f)[::-1], axis=0)[::-1]
+    after = np.vstack([after[1:], np.full((1, n_m), n_f)])
+    return before, after, (before >= 0) & (frames - before <= window), (after < n_f) & (after - frames <= window)
+
+
+def judged_by_trajectory(test: NDArray[np.bool_], reference: NDArray[np.bool_], window: int) -> NDArray[np.bool_]:
+    """Which ``test`` points :func:`off_trajectory` judges (a reference point of their marker
+    within ``window`` frames on at least one side)."""
+    _, _, has_before, has_after = _reference_neighbours(reference, window)
+    return test & (has_before | has_after)
 
 
 def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> tuple[NDArray, ...]:

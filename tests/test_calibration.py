@@ -811,3 +811,29 @@ def test_height_prior_scales_the_bodies_no_marker_measures(tmp_path, data_dir, c
     assert main([*args, "--height", "-1", "--generic-height", "1.7", "-o", str(tmp_path / "x.osim")]) == 2
     assert "--height must be > 0" in capsys.readouterr().err
     assert not (tmp_path / "x.osim").exists()
+
+
+def test_calibrate_then_ik_recovers_the_true_coordinates(tmp_path, data_dir):
+    """subject02's walk alone, 6 frames fitted from the generic model, then IK of the whole walk
+    on the subject model: the coordinates of the subject's true model within the calibration
+    issue's goal (1 deg RMS mean, its bar 2; the truth file's mtp columns are not coordinates of
+    the true model, whose toes are welded) and the segment lengths within 2 %."""
+    from casmocap.calibration import calibrate_from_trials
+    from casmocap.hierarchy import single_level
+    from casmocap.io import read_motion
+    from casmocap.reconstruct import TrialReconstructor
+
+    base = data_dir / "nimble-arnold2013-synthetic"
+    walk = read_markers(base / "subject02" / "trials" / "walk2" / "markers.trc")
+    truth, true_model = read_motion(base / "subject02" / "coordinates.sto"), load_osim(base / "subject02" / "subject02.osim")
+    subject = calibrate_from_trials(base / "unscaled_generic.osim", [base / "subject02" / "trials" / "walk2" / "markers.trc"],
+                                    frames=6).model
+    q = TrialReconstructor(subject, single_level(subject, [m for m in subject.marker_names if m in walk.names])).run(walk).q
+    rms = [float(np.degrees(np.sqrt(np.mean((q[:, subject.q_index(n)] - truth.column(n)[: len(q)]) ** 2))))
+           for n in true_model.q_names if subject.coordinate(n).is_rotational]
+    assert np.mean(rms) < 1.0
+    for a, b in (("femur_r", "tibia_r"), ("tibia_l", "talus_l"), ("femur_r", "femur_l")):
+        def length(model, a=a, b=b):
+            poses = Kinematics(model).body_poses(model.default_q())
+            return float(np.linalg.norm(poses[a].translation - poses[b].translation))
+        assert length(subject) == pytest.approx(length(true_model), rel=0.02)

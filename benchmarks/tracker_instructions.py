@@ -62,12 +62,14 @@ rec.run(markers, start=float(markers.times[50]), end=float(markers.times[52 + n]
 
 
 def count(tree: Path, cache: Path, frames: int, codegen: bool | str, data: Path, script: str = REPLAY) -> int:
+    # run outside any checkout: ``python -c`` puts the working folder first on the path, which
+    # would shadow ``tree`` when this is started from a checkout's root
     env = dict(os.environ, PYTHONPATH=str(tree), CASMOCAP_CACHE=str(cache))
     mode = codegen if isinstance(codegen, str) else ("1" if codegen else "0")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "callgrind.out"
         done = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-c", script,
-                               str(frames), mode, str(data)], env=env, capture_output=True, text=True)
+                               str(frames), mode, str(data)], env=env, capture_output=True, text=True, cwd=tmp)
     found = re.search(r"Collected : (\d+)", done.stderr)
     if done.returncode != 0 or found is None:
         raise RuntimeError(done.stderr[-2000:])
@@ -88,14 +90,14 @@ def main() -> int:
         frames = args.frames or 40
         print(f"tree: {tree}\n\n| Gait2392 walk, hierarchy | instructions per frame [millions] |\n|---|---|")
         for kind in ("single", "pelvis_feet"):
-            subprocess.run([sys.executable, "-c", GAIT, "1", kind, str(data)], env=env, check=True)  # fill the cache
+            subprocess.run([sys.executable, "-c", GAIT, "1", kind, str(data)], env=env, check=True, cwd=cache)  # fill the cache
             base = count(tree, cache, 0, kind, data, GAIT)
             full = count(tree, cache, frames, kind, data, GAIT)
             print(f"| {kind.replace('_', '/')} | {(full - base) / frames / 1e6:.2f} |")
         return 0
     args.frames = args.frames or 100
     for codegen in ("0", "1"):  # fill the cache (functions, compiled libraries) outside the count
-        subprocess.run([sys.executable, "-c", REPLAY, "1", codegen, str(data)], env=env, check=True)
+        subprocess.run([sys.executable, "-c", REPLAY, "1", codegen, str(data)], env=env, check=True, cwd=cache)
     print(f"tree: {tree}\n\n| functions | instructions per frame [millions] |\n|---|---|")
     for codegen in (False, True):
         base = count(tree, cache, 0, codegen, data)

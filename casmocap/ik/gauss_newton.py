@@ -64,9 +64,12 @@ VIOLATION_DEAD_ZONE = 0.5
 #: the steps' contraction ratio must be below this for the distance to the limit to be estimated
 #: from it (a slower contraction is no evidence of convergence)
 MAX_CONTRACTION = 0.1
+#: the same from one ratio alone (the first two steps of a frame): only a contraction this fast,
+#: Newton's quadratic convergence near an optimum, is taken as evidence
+SINGLE_CONTRACTION = 0.01
 
 
-def _within_tolerance(step: float, taken: list[float], tol: float) -> bool:
+def _within_tolerance(step: float, taken: list[float], tol: float, single: bool = False) -> bool:
     """Whether the posture after a step of size ``step`` is within ``tol`` of the limit of the
     iterations, estimated from the sizes ``taken`` of the two steps before it.
 
@@ -75,14 +78,22 @@ def _within_tolerance(step: float, taken: list[float], tol: float) -> bool:
     (the geometric tail of the later steps; Newton's quadratic convergence only shrinks the later
     ratios). The estimate is used where the last ratio is below MAX_CONTRACTION and the one before
     it below 0.5 (the steps have contracted twice in a row: one step shortened by a bound is no
-    contraction). This ends a frame without the step that the bare test ``s <= tol`` would compute
-    at its last point (and without the curvature there), where the posture then moves by less
-    than ``tol``.
+    contraction), or, with one ratio only (the frame's second step) and where ``single`` allows
+    it (nothing can have shortened the step: no level-0 rows, no bound reached), where that ratio
+    is below SINGLE_CONTRACTION. This ends a frame without the step that the bare test ``s <= tol`` would
+    compute at its last point (and without the curvature there), where the posture then moves by
+    less than ``tol``.
     """
-    if step <= 0.0 or not all(0.0 < t < np.inf for t in taken):
+    if step <= 0.0 or not 0.0 < taken[1] < np.inf:
         return False
     rho = step / taken[1]
-    return rho < MAX_CONTRACTION and taken[1] < 0.5 * taken[0] and step * rho / (1.0 - rho) <= tol
+    if taken[0] == np.inf:
+        if not single:
+            return False
+        # one ratio only (no step, or a cut one, before the last two): only a contraction as fast
+        # as Newton's near an optimum counts (on an exact fit the steps go 2e-3, 2e-6, 2e-9 rad)
+        return rho < SINGLE_CONTRACTION and step * rho / (1.0 - rho) <= tol
+    return 0.0 < taken[0] and rho < MAX_CONTRACTION and taken[1] < 0.5 * taken[0] and step * rho / (1.0 - rho) <= tol
 
 
 @dataclass(frozen=True)
@@ -168,6 +179,7 @@ class HierarchicalGaussNewton:
         # held on its boundary (most rows never are); False where the row is linear
         self._constraints_fn: ca.Function | None = named.get("constraints")
         self._row_hessians: list[BufferedFunction | bool | None] = [None] * int(meta.get("n_rows", 0))
+        self._has_rows = int(meta.get("n_rows", 0)) > 0
         self._row_hessian_values: dict[int, list[tuple[bytes, NDArray]]] = {}
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._task_parameters = TaskParameters(model, hierarchy)
@@ -246,6 +258,17 @@ class HierarchicalGaussNewton:
         self._coupling_on = False
         if self._ipopt is not None:
             self._ipopt.reset_warm_start()
+
+    def _nothing_held(self, q: NDArray, dq: NDArray) -> bool:
+        """Whether nothing can have shortened the step ``dq`` from ``q``: the problem has no
+        level-0 rows (a contact that becomes active stops a step short of where the objectives
+        alone would take it), and no free coordinate is on a bound before or after it."""
+        if self._has_rows:
+            return False
+        free = ~self._fixed
+        after = q[free] + dq[free]
+        return not (np.any(q[free] <= self._lb[free]) or np.any(q[free] >= self._ub[free])
+                    or np.any(after <= self._lb[free]) or np.any(after >= self._ub[free]))
 
     def active_limits(self, q: NDArray, tol: float = 1e-6) -> tuple[str, ...]:
         return limits_hit(self.model, self._lb, self._ub, q, tol)
@@ -575,7 +598,7 @@ class HierarchicalGaussNewton:
                 point.q = np.clip(point.q + dq, self._lb, self._ub)
                 converged = True
                 break
-            if feasible and _within_tolerance(biggest, taken, st.step_tol):
+            if feasible and _within_tolerance(biggest, taken, st.step_tol, self._nothing_held(point.q, dq)):
                 # the step is still above the objectives' round-off: its point is evaluated, so
                 # that the objectives reported are those of the posture returned
                 point = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)

@@ -256,3 +256,40 @@ def test_results_do_not_depend_on_the_blas_thread_count(repo_root):
         runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
     assert runs[0]["iterations"] == runs[1]["iterations"]
     assert np.array_equal(np.array(runs[0]["q"]), np.array(runs[1]["q"]))
+
+
+def test_the_stopping_rule_trusts_one_ratio_only_when_it_is_newtons_and_nothing_shortened_the_step():
+    """The distance to the limit estimated from the steps' contraction: two ratios below 0.1 and
+    0.5, or one (the frame's second step) below 0.01 where nothing can have shortened the step;
+    a slower single contraction, or one from a step a bound or a contact may have cut, is no
+    evidence."""
+    from casmocap.ik.gauss_newton import _within_tolerance
+
+    inf = np.inf
+    assert _within_tolerance(2e-6, [inf, 2e-3], 1e-8, single=True)  # 1e-3: Newton near an exact fit
+    assert not _within_tolerance(2e-6, [inf, 2e-3], 1e-8, single=False)  # a contact may have cut it
+    assert not _within_tolerance(2e-5, [inf, 1e-3], 1e-8, single=True)  # 2e-2: too slow for one ratio
+    assert not _within_tolerance(1e-5, [inf, 2e-3], 1e-8, single=True)  # fast, but the tail is above tol
+    assert _within_tolerance(1e-8, [1e-3, 2e-6], 1e-8)  # two ratios, 2e-3 then 5e-3
+    assert not _within_tolerance(1e-8, [3e-6, 2e-6], 1e-8)  # the step before did not contract
+    assert not _within_tolerance(2e-6, [inf, inf], 1e-8, single=True)  # no step before
+
+
+def test_an_exact_fit_ends_in_two_steps_without_losing_the_truth(data_dir):
+    """Arnold2013 subject01's markers on its own model, frame after frame from the last postures:
+    once the start extrapolates the motion, every frame ends after its second step (the steps go
+    2e-3, 2e-6 rad: the third would be below step_tol), the truth recovered to 1e-8 deg."""
+    from casmocap.fk import q_from_motion
+    from casmocap.io import read_motion
+
+    folder = data_dir / "nimble-arnold2013-synthetic" / "subject01"
+    model = load_osim(folder / "subject01.osim")
+    walk = read_markers(folder / "trials" / "walk2" / "markers.trc")
+    recon = TrialReconstructor(model).run(walk, end=float(walk.times[40]))
+    iterations = [r.iterations for r in recon.records]
+    assert iterations[5:] == [2] * (len(iterations) - 5) and max(iterations[1:5]) <= 3
+    motion = read_motion(folder / "coordinates.sto", rotational=model)
+    truth = q_from_motion(model, motion)
+    idx = [int(np.argmin(np.abs(motion.times - t))) for t in walk.times[: len(recon.q)]]
+    rot = [i for i, n in enumerate(model.q_names) if model.coordinate(n).is_rotational]
+    assert np.degrees(np.abs(recon.q[:, rot] - truth[idx][:, rot])).max() < 1e-8

@@ -251,7 +251,10 @@ def triangulate(
 
     Args:
         rig: the calibrated cameras.
-        pixels: (..., n_cameras, 2) detections [px], NaN where a camera does not see the point.
+        pixels: (..., n_cameras, 2) detections [px], NaN where a camera does not see the point;
+            a 4-D array is taken as a trial, (frames, markers, n_cameras, 2), and its two-camera
+            points are checked against their markers' trajectories (``trajectory_gate_m``; pass
+            the points flat, or set it to None, for detections that are not frames of markers).
         confidence: (..., n_cameras) detection confidences (weights; below ``min_confidence``
             ignored), or None (all 1).
         settings: see :class:`TriangulationSettings`.

@@ -589,7 +589,7 @@ class TrialReconstructor:
         meas = positions[self._used_idx]
         visible = ~np.isnan(meas[:, 0])
         own = np.where(visible, np.linalg.norm(meas - at, axis=1), 0.0)
-        bad = self._outliers(result.q, positions, at, own)
+        bad = self._outliers(result.q, positions, own)
         if not bad:
             return None
         # partners: the other misfit markers (both labels of an exchanged pair are off their places)
@@ -616,18 +616,17 @@ class TrialReconstructor:
                 return again, swapped, frame, (self._used[a], self._used[b])
         return None
 
-    def _outliers(
-        self, q: NDArray, measured: NDArray, model_markers: NDArray | None = None, errors: NDArray | None = None
-    ) -> list[str]:
+    def _outliers(self, q: NDArray, measured: NDArray, errors: NDArray | None = None) -> list[str]:
         """The used markers far off the model while the others fit (an outlier or a swap): a
         residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median; the worst first.
-        ``errors``: the used markers' distances to ``model_markers`` [m] where already computed."""
+        ``errors``: the used markers' distances to the model's markers at ``q`` [m] where already
+        computed."""
         meas = measured[self._used_idx]
         vis = ~np.isnan(meas[:, 0])
         if vis.sum() < 4:
             return []
         if errors is None:
-            at = self._model_markers(q)[self._used_idx] if model_markers is None else model_markers
+            at = self._model_markers(q)[self._used_idx]
             e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
         else:
             e_mm = errors[vis] * 1e3
@@ -665,7 +664,7 @@ class TrialReconstructor:
             self._unobserved_cache = (key, names, mask)
         unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
-        flags += [f"outlier:{m}" for m in self._outliers(result.q, measured, model_markers, err)]
+        flags += [f"outlier:{m}" for m in self._outliers(result.q, measured, err)]
         success = result.success
         loose = set(unobserved) - self._held
         if loose:

@@ -170,13 +170,11 @@ def triangulate_linear(
         lev = _leverage(p1, p2, u[ok], used[ok], x[ok])
         unchecked[np.flatnonzero(ok)[np.any(lev > max_leverage, axis=1)]] = True
     off = np.zeros(n, dtype=bool)
-    if trajectory_gate_m is not None and len(lead) == 2 and lead[0] >= 3 and unchecked.any():
+    if trajectory_gate_m is not None and len(lead) == 2 and lead[0] >= 3:
         test, reference = ok.reshape(lead), (ok & ~unchecked).reshape(lead)
-        judged = judged_by_trajectory(test, reference, trajectory_window).ravel()
         off = off_trajectory(x.reshape(*lead, 3), test, reference, trajectory_gate_m, trajectory_window).ravel()
-        unchecked &= ~(judged & ~off)  # on its trajectory: checked by its neighbours
-        off &= judged
-        unchecked &= ~off
+        # judged on its trajectory: refused off it (off), checked by its neighbours on it
+        unchecked &= ~judged_by_trajectory(test, reference, trajectory_window).ravel()
     ok &= ~unchecked & ~off
     x[~ok] = np.nan
     rms = np.sqrt(np.sum(np.where(used & ok[:, None], err**2, 0.0), axis=1) / np.maximum(used.sum(axis=1), 1))

@@ -222,6 +222,15 @@ def _selected_level(
     return step, observed
 
 
+def _curvature_terms(level: LinearisedLevel) -> NDArray | None:
+    """The level's second-order terms beyond ``J'J`` (its residual curvature plus the Lagrangian
+    curvature of the constraints it moves on), or None where it has neither."""
+    terms = [t for t in (level.curvature, level.coupling) if t is not None]
+    if not terms:
+        return None
+    return terms[0] if len(terms) == 1 else terms[0] + terms[1]
+
+
 def _top_bound(m: NDArray) -> float:
     """An upper bound of the largest eigenvalue of the symmetric positive definite ``m`` that is
     close to it (its Frobenius norm: within a factor sqrt(n)), for the damping of a step that is
@@ -254,9 +263,8 @@ def _basis_level(
     if not _positive_definite_shifted(m, -threshold):
         return None
     g, seen = gp[observed], basis[:, observed]
-    terms = [t for t in (level.curvature, level.coupling) if t is not None]
-    if terms:
-        extra = terms[0] if len(terms) == 1 else terms[0] + terms[1]
+    extra = _curvature_terms(level)
+    if extra is not None:
         c = seen.T @ extra @ seen
         if _positive_definite_shifted(0.5 * m + c, threshold):
             newton = m + c
@@ -282,10 +290,9 @@ def _second_order_split(
     the other, linear convergence); on the Newton model it stays with the level, as the tolerance
     rule asks (a lower level moves the higher one's objective only within its tolerance).
     """
-    terms = [t for t in (level.curvature, level.coupling) if t is not None]
-    if not terms or gn.shape[0] == 0:
+    extra = _curvature_terms(level)
+    if extra is None or gn.shape[0] == 0:
         return None
-    extra = terms[0] if len(terms) == 1 else terms[0] + terms[1]
     c = basis.T @ extra @ basis
     scale = max(float(np.max(np.diag(gn))), 1e-300)
     # positive semi-definite up to the rank threshold: a Cholesky factorisation, not eigenvalues

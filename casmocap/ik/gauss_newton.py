@@ -259,7 +259,7 @@ class HierarchicalGaussNewton:
         if self._ipopt is not None:
             self._ipopt.reset_warm_start()
 
-    def _nothing_held(self, q: NDArray, dq: NDArray) -> bool:
+    def _step_unshortened(self, q: NDArray, dq: NDArray) -> bool:
         """Whether nothing can have shortened the step ``dq`` from ``q``: the problem has no
         level-0 rows (a contact that becomes active stops a step short of where the objectives
         alone would take it), and no free coordinate is on a bound before or after it."""
@@ -598,7 +598,9 @@ class HierarchicalGaussNewton:
                 point.q = np.clip(point.q + dq, self._lb, self._ub)
                 converged = True
                 break
-            if feasible and _within_tolerance(biggest, taken, st.step_tol, self._nothing_held(point.q, dq)):
+            # (whether the step can have been shortened is asked only where one ratio is all there is)
+            single = taken[0] == np.inf and self._step_unshortened(point.q, dq)
+            if feasible and _within_tolerance(biggest, taken, st.step_tol, single):
                 # the step is still above the objectives' round-off: its point is evaluated, so
                 # that the objectives reported are those of the posture returned
                 point = self._evaluate(np.clip(point.q + dq, self._lb, self._ub), p)

@@ -33,6 +33,7 @@ from casmocap.collision import (
 )
 from casmocap.errors import FileFormatError, MeshError, ModelError, UnitsError
 from casmocap.hierarchy import default_marker_hierarchy
+from casmocap.ik.gauss_newton import GaussNewtonSettings
 from casmocap.kinematics import Kinematics
 from casmocap.model.human import human
 from casmocap.motion import MarkerTrajectories
@@ -287,6 +288,25 @@ def test_the_body_stays_out_of_the_floor_where_the_markers_do_not(sunk):
     f1_slow = np.array([r.objectives[0] for r in slow.records])
     assert min(contacts.clearances(q).min() for q in slow.q) >= -2e-8
     assert np.all(f1_fast <= f1_slow * (1 + 1e-5))
+
+
+def test_rows_a_step_reaches_join_its_working_set_on_the_same_linearisation(sunk):
+    """The feet's contact rows, still clear of the floor at a frame's start, are reached by its
+    first steps one after the other. Each one reached joins the step's working set and the step
+    is computed again on the same linearisation, instead of the step stopping on it and the
+    row being held from the next iteration on: the same postures in fewer iterations."""
+    model, lowered, _ = sunk
+    env = Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))
+    joined = TrialReconstructor(model, environment=env).run(lowered)
+    stopped = TrialReconstructor(model, environment=env, gauss_newton=GaussNewtonSettings(blocking_joins=False)).run(lowered)
+    for result in (joined, stopped):
+        assert all(r.success and "fallback" not in r.flags for r in result.records)
+    np.testing.assert_allclose(np.degrees(joined.q), np.degrees(stopped.q), atol=1e-5)
+    f_joined = np.array([r.objectives[0] for r in joined.records])
+    f_stopped = np.array([r.objectives[0] for r in stopped.records])
+    np.testing.assert_allclose(f_joined, f_stopped, rtol=1e-6)
+    iterations = [sum(r.iterations for r in result.records) for result in (joined, stopped)]
+    assert iterations[0] < 0.7 * iterations[1], iterations
 
 
 @pytest.mark.parametrize("kind", ["box", "mesh"])

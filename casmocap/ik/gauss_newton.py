@@ -52,8 +52,14 @@ from casmocap.tasks import FrameData
 from casmocap.threads import single_threaded
 
 #: A level-0 inequality within this of its boundary [m or rad] is held on it when a step would
-#: cross it; one farther away blocks the step where it is reached (a ratio test).
+#: cross it; one farther away blocks the step where it is reached: it joins the step's working
+#: set on the same linearisation, or the step stops there (a ratio test; see ``JOIN_REACH``).
 BOUNDARY_M = 1e-6
+#: a blocking row joins the step's working set (see :meth:`HierarchicalGaussNewton._step`) unless
+#: the step along the joined rows is over this many times the length of the step stopped on the
+#: first of them: beyond the rows' linearisation (measured on the contact scenarios: 3 and 10
+#: cost the floor-mesh walk 40 % and 15 % more iterations, no limit cost the chair squat 15 %)
+JOIN_REACH = 100.0
 #: an inequality held on its boundary within this of it [m or rad] is held where it is, not
 #: driven to exactly zero (see ``_step``)
 HOLD_M = 1e-9
@@ -124,6 +130,10 @@ class GaussNewtonSettings:
         curvature_refresh: the curvature is evaluated afresh when the posture moved by more
             than this since its last evaluation [rad or m].
         active_set_passes: passes of the active-set loop per iteration.
+        blocking_joins: a level-0 inequality still clear of its boundary that a step reaches
+            joins the working set and the step is computed again on the same linearisation
+            (off: the step stops where it reaches it, and the row is held from the next
+            iteration on).
         feasibility_tol: largest level-0 constraint violation of a converged frame [m or rad].
         codegen: compile residuals and Jacobians to C.
         fallback: re-solve non-converged frames with IPOPT.
@@ -142,6 +152,7 @@ class GaussNewtonSettings:
     reuse_curvature: bool = True
     curvature_refresh: float = 1e-4
     active_set_passes: int = 4
+    blocking_joins: bool = True
     feasibility_tol: float = 1e-9
     codegen: bool = False
     fallback: bool = True
@@ -324,6 +335,7 @@ class HierarchicalGaussNewton:
         dq = dq0
         eq_rows = eq_rhs = None
         used = active.copy()  # the inequalities in eq_rows
+        before_join = None
         for _ in range(self.settings.active_set_passes):
             used = active.copy()
             eq_rows = np.vstack([point.eq_jac, point.ineq_jac[active]]) if point.eq.size or active.any() else None
@@ -346,15 +358,36 @@ class HierarchicalGaussNewton:
                 # would halve the step at every iteration
                 crossing &= self._lowest_along(point, dq) < -self.settings.feasibility_tol
             # only constraints at their boundary (or violated) are held on it; one still clear
-            # of it blocks the step instead (below): pinning it to its boundary at once could
-            # force a step that is worse than not moving
+            # of it blocks the step instead (below): pinning every crossing row to its boundary
+            # at once could force a step that is worse than not moving (the first one reached
+            # joins the working set, then the next one the new step reaches, ...)
             crossing &= point.ineq <= BOUNDARY_M
             if not (below.any() or above.any() or crossing.any()):
+                if self.settings.blocking_joins and point.ineq.size:
+                    # the first row still clear of its boundary that the step reaches joins the
+                    # working set on this linearisation (a primal active-set iteration of the
+                    # step's QP: the step from there along the row's boundary is at least as
+                    # good for every level as stopping on it), instead of costing an evaluation
+                    lin = point.ineq_jac @ dq
+                    blocking = ~active & (point.ineq > BOUNDARY_M) & (point.ineq + lin < 0.0)
+                    if blocking.any():
+                        blocking &= self._lowest_along(point, dq) < 0.0
+                    if blocking.any():
+                        if before_join is None:
+                            before_join = (dq, used, eq_rows, eq_rhs, free.copy(), dq0.copy())
+                        ratios = np.where(blocking, point.ineq / np.maximum(-lin, 1e-300), np.inf)
+                        active[int(np.argmin(ratios))] = True
+                        continue
                 break
             dq0[below] = self._lb[below] - q[below]
             dq0[above] = self._ub[above] - q[above]
             free = free & ~below & ~above
             active |= crossing
+        if before_join is not None and np.max(np.abs(dq)) > JOIN_REACH * self._blocked_length(point, *before_join[:2]):
+            # sliding along the joined rows' linearised boundaries asks for a far larger move
+            # than stopping on the first of them: beyond where their linearisation can be
+            # trusted; the step stops there instead (the ratio test below)
+            dq, used, eq_rows, eq_rhs, free, dq0 = before_join
         if eq_rows is not None and self._constraints_fn is not None and levels and levels[0].residual.size:
             # Newton on a curved constraint needs the constraint's curvature: the Hessian of the
             # top level's Lagrangian adds -sum mu_i hess(c_i), with the multipliers mu of the
@@ -386,6 +419,15 @@ class HierarchicalGaussNewton:
             if blocking.any():
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
+
+    @staticmethod
+    def _blocked_length(point: Point, dq: NDArray, used: NDArray[np.bool_]) -> float:
+        """Largest component of ``dq`` stopped where it reaches the first level-0 inequality
+        still clear of its boundary (outside ``used``)."""
+        lin = point.ineq_jac @ dq
+        blocking = ~used & (point.ineq > BOUNDARY_M) & (point.ineq + lin < 0.0)
+        alpha = float(np.min(point.ineq[blocking] / -lin[blocking])) if blocking.any() else 1.0
+        return min(alpha, 1.0) * float(np.max(np.abs(dq)))
 
     def _bounded_step(self, point: Point, lam: float, levels: list[LinearisedLevel]) -> NDArray:
         """:meth:`_step` where level 0 has no rows (joint limits only): the same active set of

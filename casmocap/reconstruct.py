@@ -187,18 +187,6 @@ class FrameState:
             self.q_good = np.asarray(self.q_good, dtype=float)
 
 
-class _Once:
-    """A value computed on first call and kept."""
-
-    def __init__(self, make: Callable[[], Any]):
-        self._make, self._done, self._value = make, False, None
-
-    def __call__(self) -> Any:
-        if not self._done:
-            self._value, self._done = self._make(), True
-        return self._value
-
-
 class TrialReconstructor:
     """Reusable driver: one solver, many trials (the solver graph is built once)."""
 
@@ -482,11 +470,6 @@ class TrialReconstructor:
         frame = FrameData(MarkerPositions(self._marker_index, positions), dict(targets or {}), state.q_good)
         t0 = time.perf_counter()
         notes: list[str] = []
-        # the rows taken at the last good posture, where the last frame's settle test took them
-        # (no distance query), serve the frame's first solve, rather than rows taken at its
-        # extrapolated start
-        q_good = state.q_good
-        prior = _Once(lambda: self._parameters_at(q_good)) if q_good is not None and self._relinearised else None
         if state.q_good is None:
             q_start = self._root_fit(frame, self.model.default_q())
             notes.append("root_fit")
@@ -495,7 +478,7 @@ class TrialReconstructor:
             if state.still is not None:
                 velocity[state.still] = 0.0
             q_start = state.q_good + velocity
-            if self.contacts is not None and self.contacts.starts_inside(q_start, prior):
+            if self.contacts is not None and self.contacts.penetrates(q_start):
                 # the extrapolation would start inside an obstacle: start from the last good
                 # posture, which is outside (pushing a start back out costs more than the
                 # extrapolation saves)
@@ -512,7 +495,7 @@ class TrialReconstructor:
             if not self.contacts.penetrates(free.q, tol=0.0):
                 result = free
         if result is None and self._relinearised:
-            result, frame = self._solve_settled(frame, q_start, deadline, prior() if prior is not None else None)
+            result, frame = self._solve_settled(frame, q_start, deadline)
         elif result is None:
             result = self._solve(frame, q_start, deadline)
         if self.undo_swaps and self.contacts is None and result.success:
@@ -557,18 +540,13 @@ class TrialReconstructor:
             return solver.solve(frame, q_start, budget_ms=(deadline - time.perf_counter()) * 1e3)
         return solver.solve(frame, q_start)
 
-    def _parameters_at(self, q: NDArray) -> dict[str, NDArray]:
-        """The parameterised constraints' parameters linearised at posture q."""
-        return {c.name: c.relinearise(q, None)[0] for c in self._relinearised}  # type: ignore[misc]
-
     def _solve_settled(
-        self, frame: FrameData, q_start: NDArray, deadline: float | None, params: dict[str, NDArray] | None = None
+        self, frame: FrameData, q_start: NDArray, deadline: float | None
     ) -> tuple[IKResult, FrameData]:
-        """Solve from ``q_start`` with the parameterised constraints' ``params`` (default:
-        linearised at the start), then again from each solution with them re-taken there, until
-        they agree with the exact constraints at the solution (at most :data:`SETTLE_ROUNDS`
-        solves; ``contact_unsettled`` otherwise)."""
-        params = self._parameters_at(q_start) if params is None else params
+        """Solve with the parameterised constraints linearised at the start, then again from each
+        solution with them re-taken there, until they agree with the exact constraints at the
+        solution (at most :data:`SETTLE_ROUNDS` solves; ``contact_unsettled`` otherwise)."""
+        params = {c.name: c.relinearise(q_start, None)[0] for c in self._relinearised}  # type: ignore[misc]
         frame = replace(frame, constraint_parameters=params)
         result = self._solve(frame, q_start, deadline)
         iterations, rounds, settled = result.iterations, 1, False

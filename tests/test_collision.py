@@ -309,34 +309,6 @@ def test_rows_a_step_reaches_join_its_working_set_on_the_same_linearisation(sunk
     assert iterations[0] < 0.7 * iterations[1], iterations
 
 
-def test_a_frame_in_contact_queries_distances_only_at_its_solutions(sunk, tmp_path, monkeypatch):
-    """The frame's first rows are those its predecessor's settle test took at the posture it
-    starts from (no query at the extrapolated start, which is tested against those rows): one
-    mesh query per solve, at its solution."""
-    model, lowered, _ = sunk
-    _box_mesh(np.array([0.0, -0.25, 0.0]), [8.0, 0.5, 8.0]).export(tmp_path / "slab.stl")
-    (tmp_path / "slab.toml").write_text('units = "m"\n[[obstacle]]\nname = "slab"\nmesh = "slab.stl"\n')
-    reconstructor = TrialReconstructor(model, environment=Environment(load_scene(tmp_path / "slab.toml")))
-    queries, solves = [0], [0]
-    mesh_type = type(reconstructor.contacts.linearised[0])
-    features, solve = mesh_type.segment_features, reconstructor.solver.solve
-
-    def counted_features(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        queries[0] += 1
-        return features(self, *args, **kwargs)
-
-    def counted_solve(*args, **kwargs):  # type: ignore[no-untyped-def]
-        solves[0] += 1
-        return solve(*args, **kwargs)
-
-    monkeypatch.setattr(mesh_type, "segment_features", counted_features)
-    monkeypatch.setattr(reconstructor.solver, "solve", counted_solve)
-    result = reconstructor.run(lowered)
-    assert all("contact" in r.flags for r in result.records)
-    # the first frame's start (a root fit) is queried too
-    assert queries[0] <= solves[0] + 1, (queries, solves)
-
-
 @pytest.mark.parametrize("kind", ["box", "mesh"])
 def test_a_floor_slab_holds_like_the_plane_and_the_independent_check_agrees(sunk, kind, tmp_path):
     """Linearised obstacles (separating planes re-taken until they settle) against the exact

@@ -27,7 +27,7 @@ by a kilometre), so a far-away scene costs no distance queries and leaves every 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -357,24 +357,17 @@ class Contacts:
         self._closest_memo = [(key, (near, f)), *self._closest_memo[: 2 * len(self.linearised) - 1]]
         return near.copy(), Features(*(x.copy() for x in f))
 
-    def _near(self, a: NDArray, b: NDArray, o: Obstacle) -> NDArray[np.bool_]:
-        """The broad phase: the proxies whose core, grown by radius + margin + :data:`SEARCH_M`,
-        meets the bounding box of linearised obstacle ``o``."""
+    def _features_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
         reach = self.radii + self.margin + SEARCH_M
         lo, hi = o.bounds  # type: ignore[union-attr]
         near = np.all((np.maximum(a, b) + reach[:, None] >= lo) & (np.minimum(a, b) - reach[:, None] <= hi), axis=1)
+        n = len(a)
+        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
+                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
         if isinstance(o, MeshObstacle) and (~near).any():
             # a proxy wholly inside a large mesh is not near its surface: catch it
             far = np.flatnonzero(~near)
             near[far[o.inside(a[far])]] = True
-        return near
-
-    def _features_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
-        reach = self.radii + self.margin + SEARCH_M
-        near = self._near(a, b, o)
-        n = len(a)
-        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
-                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
         idx = np.flatnonzero(near)
         if idx.size:
             if isinstance(o, MeshObstacle):
@@ -520,33 +513,8 @@ class Contacts:
         return self._min_clearance(q) < self.margin - tol
 
     def far(self, q: NDArray) -> bool:
-        """Whether every pair at q is beyond the broad phase's reach (margin + :data:`SEARCH_M`):
-        no proxy near the bounding box of a linearised obstacle (no distance query is made), the
-        analytic and self-collision pairs farther than that by their exact clearances."""
-        a, b = self.proxy_ends(q)
-        limit = self.margin + SEARCH_M - 1e-9
-        for o in self.scene.obstacles:
-            if isinstance(o, (HalfSpace, Sphere)):
-                if np.any(o.segment_distance(a, b) - self.radii < limit):
-                    return False
-            elif self._near(a, b, o).any():
-                return False
-        return not (self.self_pairs and float(self._self_closest(q)[0].min()) < limit)
-
-    def starts_inside(self, q: NDArray, params: Callable[[], Mapping[str, NDArray]] | None = None) -> bool:
-        """Whether posture q is deeper than the margin (less :data:`SETTLE_TOL_M`) in an
-        obstacle: for the linearised obstacles by the rows of the parameters ``params()`` gives
-        (features taken at another posture: no distance query) where given, else exactly, the
-        others exactly. Whether a frame would start inside (a choice of its start, not a
-        constraint)."""
-        a, b = self.proxy_ends(q)
-        values = [o.segment_distance(a, b) - self.radii for o in self.analytic]
-        if self.linearised:
-            lin = params().get("non_penetration_linearised") if params is not None else None
-            values.append(self._seen(a, b, lin) if lin is not None else self.clearances(q))
-        if self.self_pairs:
-            values.append(self._self_closest(q)[0])
-        return any(bool(np.any(v < self.margin - SETTLE_TOL_M)) for v in values if v.size)
+        """Whether every pair at q is beyond the broad phase's reach (margin + :data:`SEARCH_M`)."""
+        return self._min_clearance(q) >= self.margin + SEARCH_M - 1e-9  # (the bound of pairs out of reach)
 
     def clearances(self, q: NDArray) -> NDArray[np.float64]:
         """Exact clearance of every pair (:attr:`pair_names` order) at posture q [m]; a pair farther

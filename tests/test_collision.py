@@ -309,6 +309,33 @@ def test_rows_a_step_reaches_join_its_working_set_on_the_same_linearisation(sunk
     assert iterations[0] < 0.7 * iterations[1], iterations
 
 
+def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(sunk, monkeypatch):
+    """The feet held on the floor by one step start the next step's working set (their
+    multipliers say the markers push them into it): the same postures with fewer hierarchical
+    steps than where each step first tries without them."""
+    from casmocap.ik import gauss_newton
+
+    model, lowered, _ = sunk
+    env = Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))
+    calls = [0]
+    step = gauss_newton.hierarchical_step
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return step(*args, **kwargs)
+
+    monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
+    results, counts = [], []
+    for warm in (True, False):
+        reconstructor = TrialReconstructor(model, environment=env, gauss_newton=GaussNewtonSettings(warm_working_set=warm))
+        calls[0] = 0
+        results.append(reconstructor.run(lowered))
+        counts.append(calls[0])
+    assert all(r.success and "fallback" not in r.flags for result in results for r in result.records)
+    np.testing.assert_allclose(np.degrees(results[0].q), np.degrees(results[1].q), atol=1e-6)
+    assert counts[0] < counts[1], counts
+
+
 @pytest.mark.parametrize("kind", ["box", "mesh"])
 def test_a_floor_slab_holds_like_the_plane_and_the_independent_check_agrees(sunk, kind, tmp_path):
     """Linearised obstacles (separating planes re-taken until they settle) against the exact

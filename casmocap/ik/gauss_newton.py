@@ -60,6 +60,14 @@ BOUNDARY_M = 1e-6
 #: first of them: beyond the rows' linearisation (measured on the contact scenarios: 3 and 10
 #: cost the floor-mesh walk 40 % and 15 % more iterations, no limit cost the chair squat 15 %)
 JOIN_REACH = 100.0
+#: a row the last step held with a multiplier above this fraction of the largest starts the
+#: next step's working set; one of them whose multiplier falls below minus this fraction sends
+#: the step back to an empty working set (from 1e-9 to 1e-3 the contact scenarios' iterations
+#: and times did not change)
+WARM_MU = 1e-6
+#: such a row starts the working set where it is within this of its boundary [m or rad] (a row
+#: held on a curved contact is lifted off by the curvature along the step: a few micrometres)
+WARM_BOUNDARY_M = 1e-4
 #: an inequality held on its boundary within this of it [m or rad] is held where it is, not
 #: driven to exactly zero (see ``_step``)
 HOLD_M = 1e-9
@@ -130,6 +138,9 @@ class GaussNewtonSettings:
         curvature_refresh: the curvature is evaluated afresh when the posture moved by more
             than this since its last evaluation [rad or m].
         active_set_passes: passes of the active-set loop per iteration.
+        warm_working_set: the level-0 inequalities the last step held with a positive multiplier
+            (see ``WARM_MU``) and still on their boundary start the step's working set (off:
+            every step starts from an empty one and holds the rows its passes cross).
         blocking_joins: a level-0 inequality still clear of its boundary that a step reaches
             joins the working set and the step is computed again on the same linearisation
             (off: the step stops where it reaches it, and the row is held from the next
@@ -153,6 +164,7 @@ class GaussNewtonSettings:
     curvature_refresh: float = 1e-4
     active_set_passes: int = 4
     blocking_joins: bool = True
+    warm_working_set: bool = True
     feasibility_tol: float = 1e-9
     codegen: bool = False
     fallback: bool = True
@@ -192,6 +204,9 @@ class HierarchicalGaussNewton:
         self._row_hessians: list[BufferedFunction | bool | None] = [None] * int(meta.get("n_rows", 0))
         self._has_rows = int(meta.get("n_rows", 0)) > 0
         self._row_hessian_values: dict[int, list[tuple[bytes, NDArray]]] = {}
+        #: the level-0 inequalities' multipliers at the last step (the top level's), for the
+        #: next step's working set
+        self._row_mu: NDArray | None = None
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._task_parameters = TaskParameters(model, hierarchy)
         self._lb, self._ub = solver_bounds(model, hierarchy)
@@ -325,13 +340,34 @@ class HierarchicalGaussNewton:
 
     def _step(self, point: Point, lam: float, levels: list[LinearisedLevel] | None = None) -> NDArray:
         """The hierarchical step with the level-0 active set (bounds, equalities, inequalities)."""
-        q = point.q
         levels = point.levels if levels is None else levels
         if not (point.eq.size or point.ineq.size):
             return self._bounded_step(point, lam, levels)
+        mu = self._row_mu
+        if self.settings.warm_working_set and mu is not None and mu.size == point.ineq.size and mu.any():
+            # the rows the last step held with a clearly positive multiplier (the top level
+            # pushes into them) and that are still on their boundary start in the working set,
+            # instead of a first pass without them finding that its step crosses them; a row
+            # whose multiplier then turns negative is not one to hold (the top level would move
+            # off it), and the step is taken again from an empty working set
+            start = (mu > WARM_MU * float(np.max(np.abs(mu)))) & (point.ineq <= WARM_BOUNDARY_M)
+            if start.any():
+                dq_warm = self._rows_step(point, lam, levels, start)
+                if dq_warm is not None:
+                    return dq_warm
+        dq_rows = self._rows_step(point, lam, levels, np.zeros(point.ineq.size, dtype=bool))
+        assert dq_rows is not None
+        return dq_rows
+
+    def _rows_step(
+        self, point: Point, lam: float, levels: list[LinearisedLevel], start: NDArray[np.bool_]
+    ) -> NDArray | None:
+        """:meth:`_step` where level 0 has rows, from the working set ``start``; None where a row
+        of ``start`` is held with a negative multiplier."""
+        q = point.q
         free = ~self._fixed
         dq0 = np.zeros_like(q)
-        active = np.zeros(point.ineq.size, dtype=bool)
+        active = start.copy()
         dq = dq0
         eq_rows = eq_rhs = None
         used = active.copy()  # the inequalities in eq_rows
@@ -400,10 +436,16 @@ class HierarchicalGaussNewton:
             weights = np.zeros(point.eq.size + point.ineq.size)
             weights[: point.eq.size] = mu[: point.eq.size]
             weights[point.eq.size + np.flatnonzero(used)] = mu[point.eq.size:]
+            row_mu = weights[point.eq.size:]
+            if start.any() and np.any(row_mu[start] < -WARM_MU * float(np.max(np.abs(row_mu)))):
+                return None
+            self._row_mu = row_mu.copy()
             c_curv = self._weighted_row_hessians(q, point.p, weights)
             lagrangian = replace(top, coupling=-c_curv)
             levels = [lagrangian, *levels[1:]]
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+        else:
+            self._row_mu = None
         if self._coupling_on and len(levels) > 1:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
@@ -582,6 +624,7 @@ class HierarchicalGaussNewton:
 
     def _solve(self, frame: FrameData, q_initial: NDArray[np.float64], budget_ms: float | None) -> IKResult:
         t0 = time.perf_counter()
+        self._row_mu = None
         deadline = np.inf if budget_ms is None else t0 + budget_ms * 1e-3
         st = self.settings
         p_tasks = self._task_parameters(frame)

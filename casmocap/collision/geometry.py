@@ -76,16 +76,14 @@ def closest_segment_triangle(a: NDArray, b: NDArray, tri: NDArray) -> tuple[NDAr
         distance (n,), point on the segment (n, 3), point on the triangle (n, 3).
     """
     n = a.shape[0]
-    cands_p = [a, b]
-    cands_y = [trimesh.triangles.closest_point(tri, a), trimesh.triangles.closest_point(tri, b)]
-    for i, j in ((0, 1), (1, 2), (2, 0)):
-        _, _, c1, c2 = closest_segment_segment(a, b, tri[:, i], tri[:, j])
-        cands_p.append(c1)
-        cands_y.append(c2)
+    # each kind of candidate in one batch over every pair (the ends with the triangle, the
+    # segment with its three edges): the arrays are small, and a call costs more than its rows
+    ends_y = trimesh.triangles.closest_point(np.concatenate([tri, tri]), np.concatenate([a, b]))
+    edge_a, edge_b = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2]]), np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0]])
+    _, _, c1, c2 = closest_segment_segment(np.tile(a, (3, 1)), np.tile(b, (3, 1)), edge_a, edge_b)
     hit, point = segment_triangle_intersection(a, b, tri)
-    cands_p.append(point)
-    cands_y.append(point)
-    ps, ys = np.stack(cands_p), np.stack(cands_y)  # (k, n, 3)
+    ps = np.concatenate([a[None], b[None], c1.reshape(3, n, 3), point[None]])  # (k, n, 3)
+    ys = np.concatenate([ends_y.reshape(2, n, 3), c2.reshape(3, n, 3), point[None]])
     dist = np.linalg.norm(ps - ys, axis=2)
     dist[-1] = np.where(hit, 0.0, np.inf)
     best = np.argmin(dist, axis=0)

@@ -252,7 +252,14 @@ class HierarchicalGaussNewton:
         # p: the tasks' parameters, then the parameterised inequalities'
         p = ca.vertcat(sym.p, sym.p_constraints)
         outputs += [ca.densify(h), ca.densify(ca.jacobian(h, q)), ca.densify(c_all), ca.densify(ca.jacobian(c_all, q))]
-        functions = {"levels": ca.Function("casmocap_gn_levels", [q, p], outputs)}
+        # level-0 rows built from points of the bodies (the contact rows: the proxies' ends)
+        # repeat the body frames that the markers' residuals compute: CasADi's common
+        # subexpression elimination merges them (measured with the built-in human's 63 contact
+        # rows: 294 -> 198 us per evaluation, the same values to the last bit; 0.17 s more to
+        # build, once per structure: the function cache keeps it). Without rows it saves 3 %:
+        # not worth its build time on a cold cache
+        options = {"cse": True} if c_all.numel() else {}
+        functions = {"levels": ca.Function("casmocap_gn_levels", [q, p], outputs, options)}
         # residual curvature sum_i u_i hess(r_i) of the levels whose residuals are nonlinear in q
         curved, curvatures, u_parts = [], [], []
         for k, rw in enumerate(weighted):

@@ -138,9 +138,10 @@ class GaussNewtonSettings:
         curvature_refresh: the curvature is evaluated afresh when the posture moved by more
             than this since its last evaluation [rad or m].
         active_set_passes: passes of the active-set loop per iteration.
-        warm_working_set: the level-0 inequalities the last step held with a positive multiplier
-            (see ``WARM_MU``) and still on their boundary start the step's working set (off:
-            every step starts from an empty one and holds the rows its passes cross).
+        warm_working_set: the level-0 inequalities the last step of the frame held with a
+            positive multiplier (see ``WARM_MU``) and still within ``WARM_BOUNDARY_M`` of their
+            boundary start the step's working set (off: every step starts from an empty one and
+            holds the rows its passes cross).
         blocking_joins: a level-0 inequality still clear of its boundary that a step reaches
             joins the working set and the step is computed again on the same linearisation
             (off: the step stops where it reaches it, and the row is held from the next
@@ -255,9 +256,9 @@ class HierarchicalGaussNewton:
         # level-0 rows built from points of the bodies (the contact rows: the proxies' ends)
         # repeat the body frames that the markers' residuals compute: CasADi's common
         # subexpression elimination merges them (measured with the built-in human's 63 contact
-        # rows: 294 -> 198 us per evaluation, the same values to the last bit; 0.17 s more to
-        # build, once per structure: the function cache keeps it). Without rows it saves 3 %:
-        # not worth its build time on a cold cache
+        # rows: 294 -> 198 us per evaluation alone, 246 -> 213 us within a trial, the same
+        # values; 0.17 s more to build, once per structure: the function cache keeps it).
+        # Without rows it saves 3 %: not worth its build time on a cold cache
         options = {"cse": True} if c_all.numel() else {}
         functions = {"levels": ca.Function("casmocap_gn_levels", [q, p], outputs, options)}
         # residual curvature sum_i u_i hess(r_i) of the levels whose residuals are nonlinear in q

@@ -258,7 +258,7 @@ def _pool_workers() -> list[int]:
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the pool's worker through /proc (Linux)")
 def test_a_killed_worker_loses_no_trial(tmp_path, data_dir):
     """The pool's worker is killed (SIGKILL, as the kernel's out-of-memory killer does) while it
-    solves: the trials it held are solved again one by one, every trial ends done, and the .mot
+    holds the trials: the trials it held are solved again one by one, every trial ends done, and the .mot
     files equal those of an undisturbed run."""
     import signal
     import threading
@@ -276,8 +276,9 @@ def test_a_killed_worker_loses_no_trial(tmp_path, data_dir):
             running = manifest.is_file() and '"running"' in manifest.read_text()
             workers = _pool_workers()
             if running and workers:
-                time.sleep(1.0)  # into the solve (the worker's imports take about that)
-                for pid in _pool_workers():
+                # at once: the worker holds the trials from here on (it imports, then solves them
+                # in about a second on a fast machine: a pause here could let it finish first)
+                for pid in workers:
                     os.kill(pid, signal.SIGKILL)
                     killed.append(pid)
             time.sleep(0.05)

@@ -309,6 +309,27 @@ def test_rows_a_step_reaches_join_its_working_set_on_the_same_linearisation(sunk
     assert iterations[0] < 0.7 * iterations[1], iterations
 
 
+def test_a_join_that_would_slide_far_beyond_its_linearisation_stops_the_step_on_the_row(monkeypatch):
+    """The chair squat: joined to the seat's rows, some steps would slide 0.3 rad along their
+    linearised planes, where the first row reached stopped the step at under a hundredth of that;
+    those steps stop on the row (``JOIN_REACH``) and the squat takes fewer iterations than
+    without the limit, every frame clear of the seat and on the fast path."""
+    from casmocap.ik import gauss_newton
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-squat-chair").load(100)
+    iterations = []
+    for reach in (gauss_newton.JOIN_REACH, np.inf):
+        monkeypatch.setattr(gauss_newton, "JOIN_REACH", reach)
+        reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+        result = reconstructor.run(problem.trajectories)
+        if reach != np.inf:
+            assert all(r.success and "fallback" not in r.flags for r in result.records)
+            assert min(reconstructor.contacts.clearances(q).min() for q in result.q) >= -1e-8
+        iterations.append(sum(r.iterations for r in result.records))
+    assert iterations[0] < iterations[1], iterations
+
+
 def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(sunk, monkeypatch):
     """The feet held on the floor by one step start the next step's working set (their
     multipliers say the markers push them into it): the same postures with fewer hierarchical

@@ -16,7 +16,9 @@ proxies go a few centimetres into them):
   analytic obstacle sampled at 801 points per core; its worst penetration, and its difference
   from the per-frame record's ``min_clearance_mm``;
 - time per frame of casmocap's fast path with and without the scene, measured in the same run,
-  alternating, idle and beside ``--busy`` CPU-bound processes: the ratio is the cost of the scene.
+  alternating, idle and beside ``--busy`` CPU-bound processes: the ratio is the cost of the scene;
+- (without ``-p``) the same for a scene whose obstacles are all far away, with the postures and
+  iterations compared with no scene.
 """
 
 from __future__ import annotations
@@ -91,6 +93,47 @@ def timing(problem, loads: list[int], repeats: int = 2) -> dict:
     return out
 
 
+def far_scene(loads: list[int], repeats: int = 3) -> dict:
+    """A scene whose obstacles are all far away (a plane 50 m below, a sphere 80 m up, a box 30 m
+    and a mesh 40 m away) on a 100-frame walk of the built-in human: the postures and iterations
+    against no scene, and ms/frame of both (alternating, best of ``repeats``) per load."""
+    import trimesh
+
+    from casmocap.collision import Box, Environment, HalfSpace, Scene, Sphere
+    from casmocap.model import human
+    from casmocap.synthetic import markers_from_motion, walking
+
+    model = human()
+    markers = markers_from_motion(model, walking(model, 100, 100.0, 1.3, np.random.default_rng(1)))
+    shed = trimesh.creation.box([1.0, 1.0, 1.0])
+    shed.apply_translation([40.0, 0.0, 0.0])
+    scene = Scene((
+        HalfSpace("deep", np.array([0.0, -50.0, 0.0]), np.array([0.0, 1.0, 0.0])),
+        Sphere("moon", np.array([0.0, 80.0, 0.0]), 1.0),
+        Box("crate", np.array([0.0, 0.0, 30.0]), np.ones(3), np.eye(3)),
+        MeshObstacle("shed", shed),
+    ))
+    with_scene = TrialReconstructor(model, environment=Environment(scene))
+    without = TrialReconstructor(model)
+    far, free = with_scene.run(markers), without.run(markers)
+    out: dict = {
+        "max_coordinate_difference_deg": float(np.degrees(np.max(np.abs(far.q - free.q)))),
+        "same_iterations": [r.iterations for r in far.records] == [r.iterations for r in free.records],
+    }
+    for load in loads:
+        times: dict[str, list[float]] = {"scene": [], "none": []}
+        with busy(load):
+            for _ in range(repeats):
+                for key, driver in (("scene", with_scene), ("none", without)):
+                    t0 = time.perf_counter()
+                    driver.run(markers)
+                    times[key].append((time.perf_counter() - t0) * 1e3 / len(markers.times))
+        scene_ms, none_ms = min(times["scene"]), min(times["none"])
+        out["idle" if load == 0 else f"busy{load}"] = {"scene_ms_per_frame": scene_ms, "none_ms_per_frame": none_ms,
+                                                      "ratio": scene_ms / none_ms}
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, help="first frames of each scenario (default: all)")
@@ -152,6 +195,17 @@ def main() -> int:
               f"{res['record_vs_independent_max_diff_mm'] or 0:.2e} mm; solver-vs-exact clearance "
               f"{res['clearance_error_max_mm']:.2e} mm; flags {res['frames_flagged']}")
         for label, t in res["timing"].items():
+            print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
+                  f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x")
+        print(flush=True)
+    if not args.problem:
+        far = far_scene([0, args.busy])
+        results["far scene"] = far
+        print("## a far scene (4 obstacles 30-80 m away), built-in human walk, 100 frames")
+        print(f"postures against no scene: {far['max_coordinate_difference_deg']:.1e} deg at most; "
+              f"same iterations on every frame: {far['same_iterations']}")
+        for label in ("idle", f"busy{args.busy}"):
+            t = far[label]
             print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
                   f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x")
         print(flush=True)

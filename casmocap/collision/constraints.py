@@ -36,6 +36,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
+from casmocap.buffered import BufferedFunction
 from casmocap.collision.geometry import closest_segment_segment
 from casmocap.collision.proxies import Proxy, proxies_for
 from casmocap.collision.scene import (
@@ -153,6 +154,9 @@ class Contacts:
                 raise ModelError(f"proxy '{p.name}' is on body '{p.body}', which model '{model.name}' lacks", element=p.body)
         self._check_sizes()
         self._ends_fn = self.kin.points_function([(p.body, x) for p in self.proxies for x in (p.a, p.b)])
+        # evaluated into preallocated arrays: CasADi's generic call converts to and from DM, which
+        # costs more than this small function (twice per frame near a scene)
+        self._ends_buffered = BufferedFunction(self._ends_fn)
         self.radii = np.array([p.radius for p in self.proxies])
         self.analytic = tuple(o for o in self.scene.obstacles if isinstance(o, (HalfSpace, Sphere)))
         self.linearised = tuple(o for o in self.scene.obstacles if not isinstance(o, (HalfSpace, Sphere)))
@@ -342,7 +346,7 @@ class Contacts:
     # -- numeric ----------------------------------------------------------------------------------
     def proxy_ends(self, q: NDArray) -> tuple[NDArray, NDArray]:
         """World positions of every proxy's ends a, b (n_proxies, 3) at posture q [m]."""
-        ends = np.asarray(self._ends_fn(np.asarray(q, dtype=float))).T
+        ends = self._ends_buffered(np.asarray(q, dtype=float))[0].T
         return ends[0::2], ends[1::2]
 
     def _features(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
@@ -357,17 +361,20 @@ class Contacts:
         self._closest_memo = [(key, (near, f)), *self._closest_memo[: 2 * len(self.linearised) - 1]]
         return near.copy(), Features(*(x.copy() for x in f))
 
-    def _features_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
+    def _near(self, a: NDArray, b: NDArray, o: Obstacle) -> NDArray[np.bool_]:
+        """The broad phase: the proxies whose core, grown by radius + margin + :data:`SEARCH_M`,
+        meets the bounding box of linearised obstacle ``o`` (a proxy inside the obstacle, however
+        large, is within its box: near)."""
         reach = self.radii + self.margin + SEARCH_M
         lo, hi = o.bounds  # type: ignore[union-attr]
-        near = np.all((np.maximum(a, b) + reach[:, None] >= lo) & (np.minimum(a, b) - reach[:, None] <= hi), axis=1)
+        return np.all((np.maximum(a, b) + reach[:, None] >= lo) & (np.minimum(a, b) - reach[:, None] <= hi), axis=1)
+
+    def _features_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
+        reach = self.radii + self.margin + SEARCH_M
+        near = self._near(a, b, o)
         n = len(a)
         out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
                        np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
-        if isinstance(o, MeshObstacle) and (~near).any():
-            # a proxy wholly inside a large mesh is not near its surface: catch it
-            far = np.flatnonzero(~near)
-            near[far[o.inside(a[far])]] = True
         idx = np.flatnonzero(near)
         if idx.size:
             if isinstance(o, MeshObstacle):
@@ -535,6 +542,8 @@ class Contacts:
         for j, o in enumerate(self.scene.obstacles):
             if isinstance(o, (HalfSpace, Sphere)):
                 values = o.segment_distance(a, b) - self.radii
+            elif not self._near(a, b, o).any():  # the broad phase alone: every proxy out of reach
+                values = np.full(len(a), self.margin + SEARCH_M)
             else:
                 near, sd, _, _ = self._closest(a, b, o)
                 values = np.where(near, sd, self.margin + SEARCH_M + self.radii) - self.radii

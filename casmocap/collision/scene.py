@@ -113,9 +113,12 @@ class Sphere:
         return ca.sqrt(ca.sumsqr(nearest - c) + 1e-24) - self.radius - radius
 
     def segment_distance(self, a: NDArray, b: NDArray) -> NDArray[np.float64]:
-        c = np.broadcast_to(self.center, a.shape)
-        _, _, p, _ = closest_segment_segment(a, b, c, c)
-        return self.signed_distance(p)
+        """(n,) smallest signed distance over each segment a-b (n, 3) [m]: from the centre's
+        projection on the segment, clamped to its ends (as :meth:`segment_clearance`)."""
+        ab = b - a
+        length2 = np.einsum("ij,ij->i", ab, ab)
+        t = np.clip(np.einsum("ij,ij->i", self.center - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
+        return self.signed_distance(a + t[:, None] * ab)
 
     def extent(self) -> float:
         return 2.0 * self.radius

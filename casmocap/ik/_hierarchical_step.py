@@ -304,6 +304,43 @@ def _second_order_split(
     return evals, evecs, basis.T @ (extra @ dq)
 
 
+@dataclass(frozen=True)
+class RowSpace:
+    """Where the levels of a step move: the step so far (``dq0`` and the level-0 rows' least-norm
+    step), the free variables as a selection, or the orthonormal basis of the free directions the
+    rows leave (None: every selected variable is free)."""
+
+    dq: NDArray[np.float64]
+    selected: NDArray[np.intp]
+    basis: NDArray[np.float64] | None
+
+
+def row_space(
+    free: NDArray[np.bool_],
+    dq0: NDArray[np.float64],
+    rank_tol: float,
+    eq_rows: NDArray[np.float64] | None = None,
+    eq_rhs: NDArray[np.float64] | None = None,
+) -> RowSpace:
+    """The :class:`RowSpace` of a step (see :func:`hierarchical_step`): computed once where the
+    same rows serve several steps (the constraints' curvature taken again on the same rows)."""
+    dq = dq0.copy()
+    selected = np.flatnonzero(free)
+    basis: NDArray | None = None
+    if eq_rows is not None and eq_rhs is not None and eq_rows.shape[0] and selected.size:
+        # the rows' least-norm step and null space on the variables they involve; the free
+        # variables they do not involve stay coordinate axes of the basis (a level that does not
+        # see them then leaves them to the levels below without an eigendecomposition)
+        involved = np.any(eq_rows[:, selected] != 0.0, axis=0)
+        rows_on, rest = selected[involved], selected[~involved]
+        z0, null = min_norm_solve(eq_rows[:, rows_on], eq_rhs - eq_rows @ dq, rank_tol)
+        dq[rows_on] += z0
+        basis = np.zeros((dq.size, null.shape[1] + rest.size))
+        basis[rows_on, : null.shape[1]] = null
+        basis[rest, null.shape[1]:] = np.eye(rest.size)
+    return RowSpace(dq, selected, basis)
+
+
 def hierarchical_step(
     levels: list[LinearisedLevel],
     free: NDArray[np.bool_],
@@ -312,6 +349,7 @@ def hierarchical_step(
     rank_tol: float,
     eq_rows: NDArray[np.float64] | None = None,
     eq_rhs: NDArray[np.float64] | None = None,
+    rows: RowSpace | None = None,
 ) -> NDArray[np.float64]:
     """One hierarchical (Gauss-)Newton step.
 
@@ -324,24 +362,16 @@ def hierarchical_step(
         rank_tol: relative singular-value threshold of the null spaces.
         eq_rows: (n_eq, n_q) active level-0 constraints, linearised: ``eq_rows @ dq = eq_rhs``.
         eq_rhs: (n_eq,).
+        rows: the :func:`row_space` of (free, dq0, eq_rows, eq_rhs), where already computed.
 
     Returns:
         dq: (n_q,) the step [rad, m].
     """
-    dq = dq0.copy()
-    selected = np.flatnonzero(free)
-    basis: NDArray | None = None  # a general orthonormal basis once the free set is no selection
-    if eq_rows is not None and eq_rhs is not None and eq_rows.shape[0] and selected.size:
-        # the rows' least-norm step and null space on the variables they involve; the free
-        # variables they do not involve stay coordinate axes of the basis (a level that does not
-        # see them then leaves them to the levels below without an eigendecomposition)
-        involved = np.any(eq_rows[:, selected] != 0.0, axis=0)
-        rows_on, rest = selected[involved], selected[~involved]
-        z0, null = min_norm_solve(eq_rows[:, rows_on], eq_rhs - eq_rows @ dq, rank_tol)
-        dq[rows_on] += z0
-        basis = np.zeros((dq.size, null.shape[1] + rest.size))
-        basis[rows_on, : null.shape[1]] = null
-        basis[rest, null.shape[1]:] = np.eye(rest.size)
+    if rows is None:
+        rows = row_space(free, dq0, rank_tol, eq_rows, eq_rhs)
+    dq = rows.dq.copy()
+    selected = rows.selected
+    basis = rows.basis  # a general orthonormal basis once the free set is no selection
     for level in levels:
         if level.residual.size == 0:
             continue

@@ -42,7 +42,12 @@ from casmocap.function_cache import load_or_build, structure_key
 from casmocap.hierarchy import Hierarchy, TaskParameters, constraint_parameters, symbolic_levels
 from casmocap.ik._common import ReachCheck, limits_hit, solver_bounds, task_objectives_function
 from casmocap.ik._gn_state import BufferedFunction, Point, judge
-from casmocap.ik._hierarchical_step import LinearisedLevel, hierarchical_step, structural_null_space
+from casmocap.ik._hierarchical_step import (
+    LinearisedLevel,
+    hierarchical_step,
+    row_space,
+    structural_null_space,
+)
 from casmocap.ik.base import IKResult, LevelStats
 from casmocap.ik.codegen import compile_function
 from casmocap.ik.lexicographic import IpoptSettings, LexicographicSolver
@@ -390,7 +395,8 @@ class HierarchicalGaussNewton:
             held = point.ineq[active]
             eq_rhs = (np.concatenate([-point.eq, -np.where(held > HOLD_M, held, np.minimum(held, 0.0))])
                       if eq_rows is not None else None)
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+            space = row_space(free, dq0, self.settings.rank_tol, eq_rows, eq_rhs)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space)
             q_new = q + dq
             below = free & (q_new < self._lb)
             above = free & (q_new > self._ub)
@@ -418,7 +424,7 @@ class HierarchicalGaussNewton:
                         blocking &= self._lowest_along(point, dq) < 0.0
                     if blocking.any():
                         if before_join is None:
-                            before_join = (dq, used, eq_rows, eq_rhs, free.copy(), dq0.copy())
+                            before_join = (dq, used, eq_rows, eq_rhs, free.copy(), dq0.copy(), space)
                         ratios = np.where(blocking, point.ineq / np.maximum(-lin, 1e-300), np.inf)
                         active[int(np.argmin(ratios))] = True
                         continue
@@ -427,11 +433,15 @@ class HierarchicalGaussNewton:
             dq0[above] = self._ub[above] - q[above]
             free = free & ~below & ~above
             active |= crossing
+        else:
+            # the passes ran out after moving variables onto their bounds: the steps below take
+            # them there (on the last pass's rows)
+            space = row_space(free, dq0, self.settings.rank_tol, eq_rows, eq_rhs)
         if before_join is not None and np.max(np.abs(dq)) > JOIN_REACH * self._blocked_length(point, *before_join[:2]):
             # sliding along the joined rows' linearised boundaries asks for a far larger move
             # than stopping on the first of them: beyond where their linearisation can be
             # trusted; the step stops there instead (the ratio test below)
-            dq, used, eq_rows, eq_rhs, free, dq0 = before_join
+            dq, used, eq_rows, eq_rhs, free, dq0, space = before_join
         if eq_rows is not None and self._constraints_fn is not None and levels and levels[0].residual.size:
             # Newton on a curved constraint needs the constraint's curvature: the Hessian of the
             # top level's Lagrangian adds -sum mu_i hess(c_i), with the multipliers mu of the
@@ -451,13 +461,13 @@ class HierarchicalGaussNewton:
             c_curv = self._weighted_row_hessians(q, point.p, weights)
             lagrangian = replace(top, coupling=-c_curv)
             levels = [lagrangian, *levels[1:]]
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space)
         else:
             self._row_mu = None
         if self._coupling_on and len(levels) > 1:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
-                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, eq_rows, eq_rhs)
+                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, rows=space)
         held = point.ineq[used]
         self._held = (used, np.where((held >= 0.0) & (held <= HOLD_M), held, 0.0))
         if point.ineq.size:

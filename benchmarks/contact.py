@@ -17,6 +17,8 @@ proxies go a few centimetres into them):
   from the per-frame record's ``min_clearance_mm``;
 - time per frame of casmocap's fast path with and without the scene, measured in the same run,
   alternating, idle and beside ``--busy`` CPU-bound processes: the ratio is the cost of the scene;
+- level 1 against IPOPT per level started from the fast path's solution of each frame, with the
+  same rows (where IPOPT finds it lower, the fast path stopped short of the optimum);
 - (without ``-p``) the same for a scene whose obstacles are all far away, with the postures and
   iterations compared with no scene.
 """
@@ -69,6 +71,36 @@ def independent_penetration(problem, q: np.ndarray, n: int = 801) -> np.ndarray:
                     sd = o.signed_distance(pts)
                 out[k] = min(out[k], float(sd.min()) - p.radius)
     return out
+
+
+def against_ipopt(reconstructor: TrialReconstructor, problem, rec) -> dict:
+    """Per frame, IPOPT per level started from the fast path's solution with the rows the fast
+    path ended with: where it finds a level-1 objective lower by more than 1e-6 relative (both
+    evaluated by the same function, IPOPT's posture clear of every obstacle within 1e-7 m), the
+    fast path stopped short of the optimum."""
+    from casmocap.tasks import FrameData, MarkerPositions
+
+    assert problem.trajectories is not None
+    solver = reconstructor.solver
+    ipopt = solver._ipopt_solver()
+    positions = problem.trajectories.select(problem.model.marker_names).positions
+    index = {m: k for k, m in enumerate(problem.model.marker_names)}
+    worse, worst, at = 0, 0.0, None
+    for i, q in enumerate(rec.q):
+        frame = FrameData(MarkerPositions(index, positions[i]), {}, rec.q[i - 1] if i else q)
+        frame = replace(frame, constraint_parameters={c.name: c.relinearise(q, None)[0]  # type: ignore[misc]
+                                                      for c in reconstructor._relinearised})
+        ipopt.reset_warm_start()
+        res = ipopt.solve(frame, q)
+        if reconstructor.contacts is not None and reconstructor.contacts.clearances(res.q).min() < -1e-7:
+            continue
+        f_fast, f_ipopt = solver.objectives(q, frame)[0], solver.objectives(res.q, frame)[0]
+        rel = (f_fast - f_ipopt) / max(f_ipopt, 1e-12)
+        if rel > 1e-6:
+            worse += 1
+            if rel > worst:
+                worst, at = rel, i
+    return {"frames_ipopt_lower": worse, "worst_relative": worst, "worst_frame": at}
 
 
 def timing(problem, loads: list[int], repeats: int = 2) -> dict:
@@ -166,7 +198,8 @@ def main() -> int:
                 row["note"] = "solved without the scene (no obstacles in OpenSim), scored with it"
             rows["opensim-ik"] = row
         # casmocap's records against the independent check
-        rec = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment).run(problem.trajectories)
+        reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+        rec = reconstructor.run(problem.trajectories)
         check = independent_penetration(problem, rec.q)
         reported = np.array([r.contact.min_clearance_mm for r in rec.records])
         near = check < 0.04  # the records give a lower bound for pairs beyond the broad phase's reach
@@ -179,6 +212,7 @@ def main() -> int:
             "frames_flagged": {flag: sum(any(f.startswith(flag) for f in r.flags) for r in rec.records)
                                for flag in ("contact", "infeasible_contact", "contact_unsettled", "fallback")},
             "timing": timing(problem, [0, args.busy]),
+            "against_ipopt": against_ipopt(reconstructor, problem, rec),
         }
         res = results[problem.name]
         print("| method | max penetration [mm] | discrepancy [mm] | frames in contact | success | ms/frame (median) |")
@@ -197,6 +231,9 @@ def main() -> int:
         for label, t in res["timing"].items():
             print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
                   f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x")
+        a = res["against_ipopt"]
+        print(f"IPOPT per level from the fast path's solutions (same rows) finds level 1 lower by > 1e-6 on "
+              f"{a['frames_ipopt_lower']} of {problem.n_frames} frames (worst {a['worst_relative']:.2e}, frame {a['worst_frame']})")
         print(flush=True)
     if not args.problem:
         far = far_scene([0, args.busy])

@@ -330,6 +330,37 @@ def test_a_join_that_would_slide_far_beyond_its_linearisation_stops_the_step_on_
     assert iterations[0] < iterations[1], iterations
 
 
+@pytest.mark.xfail(strict=True, reason="known defect: where level 1's Newton model is indefinite on the "
+                   "free directions the held rows leave, the fast path's Gauss-Newton fallback converges to a "
+                   "stationary point that is no minimum and reports it converged (BENCHMARKS.md section 7)")
+def test_no_contact_frame_of_the_chair_squat_stops_short_of_ipopts_level_one():
+    """Each frame of the chair squat's second squat solved again by IPOPT per level from the fast
+    path's solution with the same rows: IPOPT must find no lower marker objective."""
+    from dataclasses import replace as replace_dc
+
+    from casmocap.tasks import FrameData, MarkerPositions
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-squat-chair").load(100)
+    reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+    result = reconstructor.run(problem.trajectories)
+    solver = reconstructor.solver
+    ipopt = solver._ipopt_solver()
+    positions = problem.trajectories.select(problem.model.marker_names).positions
+    index = {m: k for k, m in enumerate(problem.model.marker_names)}
+    excess = []
+    for i in range(60, 90):
+        q = result.q[i]
+        frame = FrameData(MarkerPositions(index, positions[i]), {}, result.q[i - 1])
+        frame = replace_dc(frame, constraint_parameters={c.name: c.relinearise(q, None)[0] for c in reconstructor._relinearised})
+        ipopt.reset_warm_start()
+        judged = ipopt.solve(frame, q)
+        assert reconstructor.contacts.clearances(judged.q).min() >= -1e-7
+        f_fast, f_ipopt = solver.objectives(q, frame)[0], solver.objectives(judged.q, frame)[0]
+        excess.append((f_fast - f_ipopt) / f_ipopt)
+    assert max(excess) <= 1e-6, max(excess)
+
+
 def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(sunk, monkeypatch):
     """The feet held on the floor by one step start the next step's working set (their
     multipliers say the markers push them into it): the same postures with fewer hierarchical

@@ -103,13 +103,10 @@ def against_ipopt(reconstructor: TrialReconstructor, problem, rec) -> dict:
     return {"frames_ipopt_lower": worse, "worst_relative": worst, "worst_frame": at}
 
 
-def timing(problem, loads: list[int], repeats: int = 2) -> dict:
-    """ms/frame of the fast path with and without the scene, alternating, per load."""
-    assert problem.trajectories is not None
-    with_scene = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
-    without = TrialReconstructor(problem.model, problem.hierarchy)
-    for driver in (with_scene, without):  # warm-up: graphs built, caches filled
-        driver.run(problem.trajectories)
+def _alternating(with_scene: TrialReconstructor, without: TrialReconstructor, trajectories, loads: list[int],
+                 repeats: int) -> dict:
+    """ms/frame of the two drivers on the same trajectories, run one after the other ``repeats``
+    times (best of them), per load: {"idle" | "busyN": {scene, none, ratio}}."""
     out = {}
     for load in loads:
         times: dict[str, list[float]] = {"scene": [], "none": []}
@@ -117,12 +114,22 @@ def timing(problem, loads: list[int], repeats: int = 2) -> dict:
             for _ in range(repeats):
                 for key, driver in (("scene", with_scene), ("none", without)):
                     t0 = time.perf_counter()
-                    rec = driver.run(problem.trajectories)
+                    rec = driver.run(trajectories)
                     times[key].append((time.perf_counter() - t0) * 1e3 / len(rec.records))
-        label = "idle" if load == 0 else f"busy{load}"
         scene, none = min(times["scene"]), min(times["none"])
-        out[label] = {"scene_ms_per_frame": scene, "none_ms_per_frame": none, "ratio": scene / none}
+        out["idle" if load == 0 else f"busy{load}"] = {"scene_ms_per_frame": scene, "none_ms_per_frame": none,
+                                                      "ratio": scene / none}
     return out
+
+
+def timing(problem, loads: list[int], repeats: int = 2) -> dict:
+    """ms/frame of the fast path with and without the scene, alternating, per load."""
+    assert problem.trajectories is not None
+    with_scene = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+    without = TrialReconstructor(problem.model, problem.hierarchy)
+    for driver in (with_scene, without):  # warm-up: graphs built, caches filled
+        driver.run(problem.trajectories)
+    return _alternating(with_scene, without, problem.trajectories, loads, repeats)
 
 
 def far_scene(loads: list[int], repeats: int = 3) -> dict:
@@ -152,17 +159,7 @@ def far_scene(loads: list[int], repeats: int = 3) -> dict:
         "max_coordinate_difference_deg": float(np.degrees(np.max(np.abs(far.q - free.q)))),
         "same_iterations": [r.iterations for r in far.records] == [r.iterations for r in free.records],
     }
-    for load in loads:
-        times: dict[str, list[float]] = {"scene": [], "none": []}
-        with busy(load):
-            for _ in range(repeats):
-                for key, driver in (("scene", with_scene), ("none", without)):
-                    t0 = time.perf_counter()
-                    driver.run(markers)
-                    times[key].append((time.perf_counter() - t0) * 1e3 / len(markers.times))
-        scene_ms, none_ms = min(times["scene"]), min(times["none"])
-        out["idle" if load == 0 else f"busy{load}"] = {"scene_ms_per_frame": scene_ms, "none_ms_per_frame": none_ms,
-                                                      "ratio": scene_ms / none_ms}
+    out.update(_alternating(with_scene, without, markers, loads, repeats))
     return out
 
 

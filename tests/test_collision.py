@@ -309,33 +309,11 @@ def test_rows_a_step_reaches_join_its_working_set_on_the_same_linearisation(sunk
     assert iterations[0] < 0.7 * iterations[1], iterations
 
 
-def test_a_join_that_would_slide_far_beyond_its_linearisation_stops_the_step_on_the_row(monkeypatch):
-    """The chair squat: joined to the seat's rows, some steps would slide 0.3 rad along their
-    linearised planes, where the first row reached stopped the step at under a hundredth of that;
-    those steps stop on the row (``JOIN_REACH``) and the squat takes fewer iterations than
-    without the limit, every frame clear of the seat and on the fast path."""
-    from casmocap.ik import gauss_newton
-    from problems import contact
-
-    problem = next(p for p in contact.PROBLEMS if p.name == "contact-squat-chair").load(100)
-    iterations = []
-    for reach in (gauss_newton.JOIN_REACH, np.inf):
-        monkeypatch.setattr(gauss_newton, "JOIN_REACH", reach)
-        reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
-        result = reconstructor.run(problem.trajectories)
-        if reach != np.inf:
-            assert all(r.success and "fallback" not in r.flags for r in result.records)
-            assert min(reconstructor.contacts.clearances(q).min() for q in result.q) >= -1e-8
-        iterations.append(sum(r.iterations for r in result.records))
-    assert iterations[0] < iterations[1], iterations
-
-
-@pytest.mark.xfail(strict=True, reason="known defect: where level 1's Newton model is indefinite on the "
-                   "free directions the held rows leave, the fast path's Gauss-Newton fallback converges to a "
-                   "stationary point that is no minimum and reports it converged (BENCHMARKS.md section 7)")
 def test_no_contact_frame_of_the_chair_squat_stops_short_of_ipopts_level_one():
     """Each frame of the chair squat's second squat solved again by IPOPT per level from the fast
-    path's solution with the same rows: IPOPT must find no lower marker objective."""
+    path's solution with the same rows: IPOPT must find no lower marker objective (the trunk
+    pressed against its spinal limits there: before bounds the levels pull back inside were
+    released, the fast path held one and stopped up to 10 % above the optimum)."""
     from dataclasses import replace as replace_dc
 
     from casmocap.tasks import FrameData, MarkerPositions

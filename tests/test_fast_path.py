@@ -293,3 +293,44 @@ def test_an_exact_fit_ends_in_two_steps_without_losing_the_truth(data_dir):
     idx = [int(np.argmin(np.abs(motion.times - t))) for t in walk.times[: len(recon.q)]]
     rot = [i for i, n in enumerate(model.q_names) if model.coordinate(n).is_rotational]
     assert np.degrees(np.abs(recon.q[:, rot] - truth[idx][:, rot])).max() < 1e-8
+
+
+def test_bounds_the_levels_pull_back_inside_are_released():
+    """Markers of postures beyond two to five joint limits at once (about 3-10 cm residuals):
+    the step with every variable free leaves more bounds than the optimum holds, and a variable
+    held on its bound together with another may be pulled back inside once the other is held
+    (the multiplier of its bound has the wrong sign). On every frame the fast path must end where
+    IPOPT started from its own solution finds no lower marker objective, and hold only bounds
+    whose multipliers push outwards (before bounds were released and joined one at a time, it
+    stopped short on about a quarter of such frames, by up to 16 %)."""
+    model = leg_model()
+    kin = Kinematics(model)
+    rng = np.random.default_rng(5)
+    h = Hierarchy((Level((MarkerTask("markers", model.marker_names),)),))
+    fast = HierarchicalGaussNewton(model, h, kinematics=kin)
+    judge = LexicographicSolver(model, h, kinematics=kin)
+    lo, hi = model.q_bounds()
+    limited = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 4.0))
+    held = 0
+    for _ in range(40):
+        q_true = random_q(model, rng)
+        beyond = rng.choice(limited, size=int(rng.integers(2, 6)), replace=False)
+        side = rng.random(beyond.size) < 0.5
+        q_true[beyond] = np.where(side, lo[beyond] - rng.uniform(0.1, 0.6, beyond.size),
+                                  hi[beyond] + rng.uniform(0.1, 0.6, beyond.size))
+        pos = kin.markers(q_true) + rng.normal(0, 2e-3, (len(model.markers), 3))
+        frame = frame_data_from_markers(model.marker_names, pos)
+        a = fast.solve(frame, np.clip(q_true, lo + 0.05, hi - 0.05))
+        assert a.success
+        judge.reset_warm_start()
+        b = judge.solve(frame, a.q)
+        assert a.objectives[0] <= b.objectives[0] * (1 + 1e-6) + 1e-12, (a.objectives[0], b.objectives[0])
+
+        eye = np.eye(model.n_q) * 1e-7
+        gradient = np.array([(np.sum((kin.markers(a.q + e) - pos) ** 2) - np.sum((kin.markers(a.q - e) - pos) ** 2)) / 2e-7
+                             for e in eye])
+        at_lo, at_hi = a.q <= lo, a.q >= hi
+        scale = float(np.max(np.abs(gradient)))
+        assert np.all(gradient[at_lo] >= -1e-6 * scale) and np.all(gradient[at_hi] <= 1e-6 * scale)
+        held += int(at_lo.sum() + at_hi.sum())
+    assert held >= 40

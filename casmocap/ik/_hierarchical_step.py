@@ -222,7 +222,7 @@ def _selected_level(
     return step, observed
 
 
-def _curvature_terms(level: LinearisedLevel) -> NDArray | None:
+def second_order_terms(level: LinearisedLevel) -> NDArray | None:
     """The level's second-order terms beyond ``J'J`` (its residual curvature plus the Lagrangian
     curvature of the constraints it moves on), or None where it has neither."""
     terms = [t for t in (level.curvature, level.coupling) if t is not None]
@@ -263,7 +263,7 @@ def _basis_level(
     if not _positive_definite_shifted(m, -threshold):
         return None
     g, seen = gp[observed], basis[:, observed]
-    extra = _curvature_terms(level)
+    extra = second_order_terms(level)
     if extra is not None:
         c = seen.T @ extra @ seen
         if _positive_definite_shifted(0.5 * m + c, threshold):
@@ -290,7 +290,7 @@ def _second_order_split(
     the other, linear convergence); on the Newton model it stays with the level, as the tolerance
     rule asks (a lower level moves the higher one's objective only within its tolerance).
     """
-    extra = _curvature_terms(level)
+    extra = second_order_terms(level)
     if extra is None or gn.shape[0] == 0:
         return None
     c = basis.T @ extra @ basis

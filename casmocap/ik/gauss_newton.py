@@ -46,6 +46,7 @@ from casmocap.ik._hierarchical_step import (
     LinearisedLevel,
     hierarchical_step,
     row_space,
+    second_order_terms,
     structural_null_space,
 )
 from casmocap.ik.base import IKResult, LevelStats
@@ -58,13 +59,8 @@ from casmocap.threads import single_threaded
 
 #: A level-0 inequality within this of its boundary [m or rad] is held on it when a step would
 #: cross it; one farther away blocks the step where it is reached: it joins the step's working
-#: set on the same linearisation, or the step stops there (a ratio test; see ``JOIN_REACH``).
+#: set on the same linearisation (or, with ``blocking_joins`` off, the step stops there).
 BOUNDARY_M = 1e-6
-#: a blocking row joins the step's working set (see :meth:`HierarchicalGaussNewton._step`) unless
-#: the step along the joined rows is over this many times the length of the step stopped on the
-#: first of them: beyond the rows' linearisation (measured on the contact scenarios: 3 and 10
-#: cost the floor-mesh walk 40 % and 15 % more iterations, no limit cost the chair squat 15 %)
-JOIN_REACH = 100.0
 #: a row the last step held with a multiplier above this fraction of the largest starts the
 #: next step's working set; one of them whose multiplier falls below minus this fraction sends
 #: the step back to an empty working set (from 1e-9 to 1e-3 the contact scenarios' iterations
@@ -78,6 +74,12 @@ WARM_BOUNDARY_M = 1e-4
 HOLD_M = 1e-9
 #: constraint violations below this fraction of ``feasibility_tol`` count as none in the merit
 VIOLATION_DEAD_ZONE = 0.5
+#: a bound or level-0 inequality held by a step is released where a level's multiplier of it has
+#: the wrong sign by more than this fraction of the level's largest model-gradient component (the
+#: level would move off it), the first level that does not leave it to the levels below deciding
+RELEASE_MU = 1e-6
+#: at most this many such releases per step (each costs one more pass of the active-set loop)
+MAX_RELEASES = 2
 
 
 #: the steps' contraction ratio must be below this for the distance to the limit to be estimated
@@ -384,8 +386,12 @@ class HierarchicalGaussNewton:
         dq = dq0
         eq_rows = eq_rhs = None
         used = active.copy()  # the inequalities in eq_rows
-        before_join = None
-        for _ in range(self.settings.active_set_passes):
+        passes, releases = self.settings.active_set_passes, 0
+        released = np.zeros(q.size, dtype=bool)
+        released_rows = np.zeros(point.ineq.size, dtype=bool)
+        ran_out = True
+        while passes > 0:
+            passes -= 1
             used = active.copy()
             eq_rows = np.vstack([point.eq_jac, point.ineq_jac[active]]) if point.eq.size or active.any() else None
             # an inequality held on its boundary: a violated one is brought back to it; one still
@@ -412,36 +418,61 @@ class HierarchicalGaussNewton:
             # at once could force a step that is worse than not moving (the first one reached
             # joins the working set, then the next one the new step reaches, ...)
             crossing &= point.ineq <= BOUNDARY_M
-            if not (below.any() or above.any() or crossing.any()):
-                if self.settings.blocking_joins and point.ineq.size:
-                    # the first row still clear of its boundary that the step reaches joins the
-                    # working set on this linearisation (a primal active-set iteration of the
-                    # step's QP: the step from there along the row's boundary is at least as
-                    # good for every level as stopping on it), instead of costing an evaluation
-                    lin = point.ineq_jac @ dq
-                    blocking = ~active & (point.ineq > BOUNDARY_M) & (point.ineq + lin < 0.0)
-                    if blocking.any():
-                        blocking &= self._lowest_along(point, dq) < 0.0
-                    if blocking.any():
-                        if before_join is None:
-                            before_join = (dq, used, eq_rows, eq_rhs, free.copy(), dq0.copy(), space)
-                        ratios = np.where(blocking, point.ineq / np.maximum(-lin, 1e-300), np.inf)
-                        active[int(np.argmin(ratios))] = True
-                        continue
-                break
-            dq0[below] = self._lb[below] - q[below]
-            dq0[above] = self._ub[above] - q[above]
-            free = free & ~below & ~above
-            active |= crossing
-        else:
+            out = below | above
+            at_bound = (below & (q <= self._lb)) | (above & (q >= self._ub))
+            if at_bound.any() or crossing.any():
+                # what the step crosses where it starts (variables on their bounds, rows on
+                # their boundaries) is held at once
+                free = free & ~at_bound
+                active |= crossing
+                continue
+            # then the first bound or row that the step reaches from inside joins the working
+            # set, and the step is computed again (a primal active-set iteration of the step's
+            # QP: the step from there on is at least as good for every level as stopping there);
+            # holding every bound the step crosses at once, as a projection would, can hold one
+            # that the levels pull back inside once another is held
+            alpha = np.full(q.size, np.inf)
+            alpha[below] = (self._lb[below] - q[below]) / dq[below]
+            alpha[above] = (self._ub[above] - q[above]) / dq[above]
+            ratios = None
+            if self.settings.blocking_joins and point.ineq.size:
+                # a row still clear of its boundary joins on this linearisation, instead of
+                # the step stopping there and costing an evaluation
+                lin = point.ineq_jac @ dq
+                blocking = ~active & (point.ineq > BOUNDARY_M) & (point.ineq + lin < 0.0)
+                if blocking.any():
+                    blocking &= self._lowest_along(point, dq) < 0.0
+                if blocking.any():
+                    ratios = np.where(blocking, point.ineq / np.maximum(-lin, 1e-300), np.inf)
+            if out.any() and (ratios is None or float(np.min(alpha)) <= float(np.min(ratios))):
+                j = int(np.argmin(alpha))
+                dq0[j] = (self._lb[j] if below[j] else self._ub[j]) - q[j]
+                free = free.copy()
+                free[j] = False
+                continue
+            if ratios is not None:
+                active[int(np.argmin(ratios))] = True
+                continue
+            if releases < MAX_RELEASES and ((free | self._fixed).sum() < q.size or active.any()):
+                release, release_rows = self._wrong_multipliers(
+                    point, levels, free, dq, eq_rows, released, np.flatnonzero(active) if active.any() else None,
+                    released_rows)
+                if release.any() or release_rows.any():
+                    # a bound or row held that the levels would move off: the step is taken
+                    # again without it (see ``_wrong_multipliers``)
+                    free, released = free | release, released | release
+                    dq0[release] = 0.0
+                    active &= ~release_rows
+                    released_rows |= release_rows
+                    releases += 1
+                    passes += 1
+                    continue
+            ran_out = False
+            break
+        if ran_out:
             # the passes ran out after moving variables onto their bounds: the steps below take
             # them there (on the last pass's rows)
             space = row_space(free, dq0, self.settings.rank_tol, eq_rows, eq_rhs)
-        if before_join is not None and np.max(np.abs(dq)) > JOIN_REACH * self._blocked_length(point, *before_join[:2]):
-            # sliding along the joined rows' linearised boundaries asks for a far larger move
-            # than stopping on the first of them: beyond where their linearisation can be
-            # trusted; the step stops there instead (the ratio test below)
-            dq, used, eq_rows, eq_rhs, free, dq0, space = before_join
         if eq_rows is not None and self._constraints_fn is not None and levels and levels[0].residual.size:
             # Newton on a curved constraint needs the constraint's curvature: the Hessian of the
             # top level's Lagrangian adds -sum mu_i hess(c_i), with the multipliers mu of the
@@ -480,14 +511,84 @@ class HierarchicalGaussNewton:
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
 
-    @staticmethod
-    def _blocked_length(point: Point, dq: NDArray, used: NDArray[np.bool_]) -> float:
-        """Largest component of ``dq`` stopped where it reaches the first level-0 inequality
-        still clear of its boundary (outside ``used``)."""
-        lin = point.ineq_jac @ dq
-        blocking = ~used & (point.ineq > BOUNDARY_M) & (point.ineq + lin < 0.0)
-        alpha = float(np.min(point.ineq[blocking] / -lin[blocking])) if blocking.any() else 1.0
-        return min(alpha, 1.0) * float(np.max(np.abs(dq)))
+    def _wrong_multipliers(
+        self,
+        point: Point,
+        levels: list[LinearisedLevel],
+        free: NDArray[np.bool_],
+        dq: NDArray,
+        eq_rows: NDArray | None,
+        released: NDArray[np.bool_],
+        rows: NDArray[np.intp] | None,
+        released_rows: NDArray[np.bool_] | None = None,
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """The variables held on a bound and the level-0 inequalities held on their boundary
+        by the step ``dq`` that the levels would move off: their multipliers have the wrong sign.
+
+        The passes of the active-set loop hold what a step crosses, all at once; a variable held
+        on its bound because the step with it free went out, together with another one that
+        went out, may be pulled back inside once that other one is held (the multiplier of its
+        bound has the wrong sign): holding it then stops the frame at a point that is no minimum
+        (the chair squat's trunk held on a spinal limit, level 1 10 % above the optimum IPOPT
+        finds). Releasing it is the primal active-set method's step (Nocedal & Wright,
+        Numerical Optimization, 2nd ed., section 16.5): the step without it moves it inside.
+
+        Per level, highest first, with the model gradient ``G_k`` at the step: the multipliers
+        come from ``G_k = A' mu + sum_j<k J_j' eta_j + nu`` on the free variables (A: the
+        level-0 rows; the higher levels' Jacobians fix what they decide), ``nu`` the remainder
+        on the held variables; a level decides for a held variable or row where the magnitude of
+        its multiplier exceeds ``RELEASE_MU`` times its largest gradient component (below, it
+        leaves it to the levels below). What was released before in this step does not qualify.
+        """
+        q = point.q
+        bound = ~free & ~self._fixed & ~released
+        n_eq = point.eq.size
+        candidates_rows = np.zeros(point.ineq.size, dtype=bool)
+        if rows is not None:
+            candidates_rows[rows] = True
+            if released_rows is not None:
+                candidates_rows &= ~released_rows
+        release = np.zeros(q.size, dtype=bool)
+        release_rows = np.zeros(point.ineq.size, dtype=bool)
+        if not (bound.any() or candidates_rows.any()):
+            return release, release_rows
+        undecided, undecided_rows = bound.copy(), candidates_rows.copy()
+        higher: list[NDArray] = []
+        for level in levels:
+            if not level.residual.size:
+                continue
+            g = level.model_gradient(dq)
+            extra = second_order_terms(level)
+            if extra is not None:
+                g = g + extra @ dq
+            scale = float(np.max(np.abs(g)))
+            if scale <= 0.0:
+                higher.append(level.jacobian)
+                continue
+            stacked = [m for m in ([eq_rows] if eq_rows is not None else []) + higher]
+            if stacked:
+                a = np.vstack(stacked)
+                coef = np.linalg.lstsq(a[:, free].T, g[free], rcond=None)[0]
+                nu = g - a.T @ coef
+                row_mu = coef[n_eq: n_eq + rows.size] if rows is not None and eq_rows is not None else np.zeros(0)
+            else:
+                nu, row_mu = g, np.zeros(0)
+            tol = RELEASE_MU * scale
+            # at a lower bound the level must not fall as the variable rises (nu >= 0), at an
+            # upper bound the reverse; a held row c >= 0 must have mu >= 0
+            at_lower = q + dq <= self._lb
+            wrong = undecided & np.where(at_lower, nu < -tol, nu > tol)
+            release |= wrong
+            undecided &= ~(np.abs(nu) > tol)
+            if rows is not None and row_mu.size:
+                mu_full = np.zeros(point.ineq.size)
+                mu_full[rows] = row_mu
+                release_rows |= undecided_rows & (mu_full < -tol)
+                undecided_rows &= ~(np.abs(mu_full) > tol)
+            if not (undecided.any() or undecided_rows.any()):
+                break
+            higher.append(level.jacobian)
+        return release, release_rows
 
     def _bounded_step(self, point: Point, lam: float, levels: list[LinearisedLevel]) -> NDArray:
         """:meth:`_step` where level 0 has no rows (joint limits only): the same active set of
@@ -496,14 +597,40 @@ class HierarchicalGaussNewton:
         free = ~self._fixed
         dq0 = np.zeros_like(q)
         dq = dq0
-        for _ in range(self.settings.active_set_passes):
+        passes, releases = self.settings.active_set_passes, 0
+        released = np.zeros(q.size, dtype=bool)
+        while passes > 0:
+            passes -= 1
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol)
             q_new = q + dq
-            out = free & ((q_new < lb) | (q_new > ub))
-            if not out.any():
-                break
-            dq0[out] = np.clip(q_new[out], lb[out], ub[out]) - q[out]
-            free = free & ~out
+            below, above = free & (q_new < lb), free & (q_new > ub)
+            out = below | above
+            if out.any():
+                # the variables on their bounds that the step takes out are held at once, then
+                # the first bound reached from inside (as in ``_rows_step``)
+                at_bound = (below & (q <= lb)) | (above & (q >= ub))
+                if at_bound.any():
+                    free = free & ~at_bound
+                    continue
+                alpha = np.full(q.size, np.inf)
+                alpha[below] = (lb[below] - q[below]) / dq[below]
+                alpha[above] = (ub[above] - q[above]) / dq[above]
+                j = int(np.argmin(alpha))
+                dq0[j] = (lb[j] if below[j] else ub[j]) - q[j]
+                free = free.copy()
+                free[j] = False
+                continue
+            if releases < MAX_RELEASES and (free | self._fixed).sum() < q.size:
+                release, _ = self._wrong_multipliers(point, levels, free, dq, None, released, None)
+                if release.any():
+                    # a variable held on its bound that the levels would move off: the step
+                    # is taken again with it free (see ``_wrong_multipliers``)
+                    free, released = free | release, released | release
+                    dq0[release] = 0.0
+                    releases += 1
+                    passes += 1
+                    continue
+            break
         if self._coupling_on and len(levels) > 1:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:

@@ -84,12 +84,13 @@ class LinearisedLevel:
 
 def _newton_system(
     gn: NDArray, g: NDArray, dq: NDArray, level: LinearisedLevel, directions: NDArray, damping: float
-) -> tuple[NDArray, NDArray]:
+) -> tuple[NDArray, NDArray, NDArray | None]:
     """The system matrix and gradient of a level's step on some directions.
 
     ``gn`` is Gauss-Newton's curvature on the directions, ``g`` the model gradient there;
     ``directions`` is either an index array of variables (the directions are coordinate axes) or
-    an (n_q, k) matrix of orthonormal columns. Returns (matrix, gradient).
+    an (n_q, k) matrix of orthonormal columns. Returns (matrix, gradient, the second-order terms
+    used (n_q, n_q), or None where the step is Gauss-Newton's).
     """
     if directions.ndim == 1:
         def project(m: NDArray) -> NDArray:
@@ -118,7 +119,8 @@ def _newton_system(
         terms, system = [level.curvature], gn + s_d
     for t in terms:
         g = g + project_vec(t @ dq)
-    return _shifted(system, damping), g
+    used = None if not terms else (terms[0] if len(terms) == 1 else terms[0] + terms[1])
+    return _shifted(system, damping), g, used
 
 
 def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, NDArray]:
@@ -182,7 +184,7 @@ def structural_null_space(level: LinearisedLevel, free: NDArray[np.bool_], rank_
 
 def _selected_level(
     level: LinearisedLevel, selected: NDArray[np.intp], dq: NDArray, lam: float, rank_tol: float
-) -> tuple[NDArray, NDArray[np.bool_]] | None:
+) -> tuple[NDArray, NDArray[np.bool_], NDArray | None] | None:
     """A level's step on a set of variables by Cholesky, when its null space is structural.
 
     The level's null space within the selected variables is spanned by the variables its
@@ -197,7 +199,7 @@ def _selected_level(
     norms = jtj.diagonal() if everything else jtj.diagonal()[selected]
     scale = float(norms.sum())
     if scale <= 0.0:
-        return np.zeros(selected.size), np.zeros(selected.size, dtype=bool)
+        return np.zeros(selected.size), np.zeros(selected.size, dtype=bool), None
     threshold = rank_tol**2 * scale  # trace >= largest eigenvalue: a slightly stricter test
     observed = norms > threshold
     if observed.all():
@@ -213,13 +215,13 @@ def _selected_level(
         d = m.diagonal()
         step = np.zeros(selected.size)
         step[observed] = -g / (d + lam * float(d.max()))
-        return step, observed
+        return step, observed, None
     if not _positive_definite_shifted(m, -threshold):
         return None
-    system, g = _newton_system(m, g, dq, level, idx, lam * float(m.diagonal().max()))
+    system, g, used = _newton_system(m, g, dq, level, idx, lam * float(m.diagonal().max()))
     step = np.zeros(selected.size)
     step[observed] = -_spd_solve(system, g)
-    return step, observed
+    return step, observed, used
 
 
 def second_order_terms(level: LinearisedLevel) -> NDArray | None:
@@ -240,7 +242,7 @@ def _top_bound(m: NDArray) -> float:
 
 def _basis_level(
     level: LinearisedLevel, gn: NDArray, gp: NDArray, basis: NDArray, dq: NDArray, lam: float, rank_tol: float
-) -> tuple[NDArray, NDArray[np.bool_]] | None:
+) -> tuple[NDArray, NDArray[np.bool_], NDArray | None] | None:
     """:func:`_selected_level` on the columns of an orthonormal ``basis`` (the free directions
     left by active level-0 rows): where the level's projected ``J'J`` (``gn``) is positive
     definite on the columns it sees (a Cholesky factorisation proves it), its null space is
@@ -252,11 +254,11 @@ def _basis_level(
     The damping is relative to :func:`_top_bound` (the trace, also a bound, damps a step that
     went beyond the model's reach so much more than the eigendecomposition's that the frames of
     the Gait2392 walk against a box took 8 iterations instead of 6). Returns (step on the seen
-    columns, which columns it sees), or None."""
+    columns, which columns it sees, the second-order terms used or None), or None."""
     norms = gn.diagonal()
     scale = float(norms.sum())
     if scale <= 0.0:
-        return np.zeros(0), np.zeros(norms.size, dtype=bool)
+        return np.zeros(0), np.zeros(norms.size, dtype=bool), None
     threshold = rank_tol**2 * scale
     observed = norms > threshold
     m = gn if observed.all() else _principal(gn, observed)
@@ -268,10 +270,10 @@ def _basis_level(
         c = seen.T @ extra @ seen
         if _positive_definite_shifted(0.5 * m + c, threshold):
             newton = m + c
-            return -_spd_solve(_shifted(newton, lam * _top_bound(newton)), g + seen.T @ (extra @ dq)), observed
+            return -_spd_solve(_shifted(newton, lam * _top_bound(newton)), g + seen.T @ (extra @ dq)), observed, extra
     # the eigendecomposition's fallback on a range that is every seen column
-    system, g = _newton_system(m, g, dq, level, seen, lam * _top_bound(m))
-    return -_spd_solve(system, g), observed
+    system, g, used = _newton_system(m, g, dq, level, seen, lam * _top_bound(m))
+    return -_spd_solve(system, g), observed, used
 
 
 def _second_order_split(
@@ -341,6 +343,82 @@ def row_space(
     return RowSpace(dq, selected, basis)
 
 
+def _level_step(
+    level: LinearisedLevel,
+    dq: NDArray[np.float64],
+    selected: NDArray[np.intp],
+    basis: NDArray[np.float64] | None,
+    lam: float,
+    rank_tol: float,
+) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64] | None, NDArray | None] | None:
+    """One level's part of :func:`hierarchical_step`: from the step so far ``dq`` and where the
+    level may move (the variables ``selected`` or the orthonormal ``basis``), the step with the
+    level's part added, where the levels below may move, and the second-order terms of the model
+    the level's step minimised (None: Gauss-Newton's); None where nothing is left to move. The
+    inputs are not changed."""
+    if basis is None:
+        if selected.size == 0:
+            return None
+        fast = _selected_level(level, selected, dq, lam, rank_tol)
+        if fast is not None:
+            step, observed, used = fast
+            dq = dq.copy()
+            dq[selected] += step
+            return dq, selected[~observed], None, used
+        basis = np.eye(dq.size)[:, selected]
+    if basis.shape[1] == 0:
+        return None
+    gp = basis.T @ level.model_gradient(dq)
+    gn = basis.T @ level.jtj @ basis
+    fast_basis = _basis_level(level, gn, gp, basis, dq, lam, rank_tol)
+    if fast_basis is not None:
+        z, observed, used = fast_basis
+        return dq + basis[:, observed] @ z, selected, basis[:, ~observed], used
+    newton = _second_order_split(level, gn, basis, dq, rank_tol)
+    if newton is not None:
+        # range and null space of the level's Newton model: directions along which its
+        # objective curves (at second order) belong to it, whatever its Jacobian's rank
+        evals, evecs, g_extra = newton
+        top = float(evals[-1])
+        observed = evals > rank_tol**2 * top
+        rng = evecs[:, observed]
+        z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ (gp + g_extra))
+        return dq + basis @ z, selected, basis @ evecs[:, ~observed], second_order_terms(level)
+    evals, evecs = np.linalg.eigh(gn)
+    top = float(evals[-1])
+    if top <= 0.0:
+        return dq, selected, basis, None  # the level does not depend on the free directions
+    observed = evals > rank_tol**2 * top
+    rng = evecs[:, observed]
+    used = None
+    if level.curvature is None and level.coupling is None:
+        z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
+    else:
+        system, g_r, used = _newton_system(np.diag(evals[observed]), rng.T @ gp, dq, level, basis @ rng, lam * top)
+        z = -rng @ _spd_solve(system, g_r)
+    return dq + basis @ z, selected, basis @ evecs[:, ~observed], used
+
+
+def _pin(
+    dq: NDArray[np.float64],
+    selected: NDArray[np.intp],
+    basis: NDArray[np.float64] | None,
+    idx: NDArray[np.intp],
+    target: NDArray[np.float64],
+    rank_tol: float,
+) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64] | None]:
+    """The step so far moved so that the variables ``idx`` take the step ``target``, within
+    where the level may move (the least-norm move there), and that space without them: they
+    are held for this level and the levels below."""
+    dq = dq.copy()
+    if basis is None:
+        movable = np.isin(idx, selected)
+        dq[idx[movable]] = target[movable]
+        return dq, selected[~np.isin(selected, idx)], None
+    z0, null = min_norm_solve(basis[idx, :], target - dq[idx], rank_tol)
+    return dq + basis @ z0, selected, basis @ null
+
+
 def hierarchical_step(
     levels: list[LinearisedLevel],
     free: NDArray[np.bool_],
@@ -350,6 +428,8 @@ def hierarchical_step(
     eq_rows: NDArray[np.float64] | None = None,
     eq_rhs: NDArray[np.float64] | None = None,
     rows: RowSpace | None = None,
+    guard: tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]] | None = None,
+    models: list[NDArray | None] | None = None,
 ) -> NDArray[np.float64]:
     """One hierarchical (Gauss-)Newton step.
 
@@ -363,6 +443,14 @@ def hierarchical_step(
         eq_rows: (n_eq, n_q) active level-0 constraints, linearised: ``eq_rows @ dq = eq_rhs``.
         eq_rhs: (n_eq,).
         rows: the :func:`row_space` of (free, dq0, eq_rows, eq_rhs), where already computed.
+        guard: free variables (indices) and the lowest and highest step each may take (a
+            bound): where a level's step takes one beyond, the level's step is taken again with
+            it held there, for that level and the levels below (a bound that only a lower level
+            pushes against is held for the lower levels only, the higher ones keeping the move
+            away from it that they asked for).
+        models: where given, filled with each level's second-order terms beyond ``J'J`` that
+            its step minimised (None: a Gauss-Newton step, or a level that did not move), for
+            the multipliers of the levels' models at the step.
 
     Returns:
         dq: (n_q,) the step [rad, m].
@@ -372,52 +460,31 @@ def hierarchical_step(
     dq = rows.dq.copy()
     selected = rows.selected
     basis = rows.basis  # a general orthonormal basis once the free set is no selection
-    for level in levels:
+    held = np.zeros(0, dtype=np.intp)
+    if models is not None:
+        models[:] = [None] * len(levels)
+    for k, level in enumerate(levels):
         if level.residual.size == 0:
             continue
-        if basis is None:
-            if selected.size == 0:
-                break
-            fast = _selected_level(level, selected, dq, lam, rank_tol)
-            if fast is not None:
-                step, observed = fast
-                dq[selected] += step
-                selected = selected[~observed]
-                continue
-            basis = np.eye(dq.size)[:, selected]
-        if basis.shape[1] == 0:
+        out = _level_step(level, dq, selected, basis, lam, rank_tol)
+        if out is None:
             break
-        gp = basis.T @ level.model_gradient(dq)
-        gn = basis.T @ level.jtj @ basis
-        fast_basis = _basis_level(level, gn, gp, basis, dq, lam, rank_tol)
-        if fast_basis is not None:
-            z, observed = fast_basis
-            dq = dq + basis[:, observed] @ z
-            basis = basis[:, ~observed]
-            continue
-        newton = _second_order_split(level, gn, basis, dq, rank_tol)
-        if newton is not None:
-            # range and null space of the level's Newton model: directions along which its
-            # objective curves (at second order) belong to it, whatever its Jacobian's rank
-            evals, evecs, g_extra = newton
-            top = float(evals[-1])
-            observed = evals > rank_tol**2 * top
-            rng = evecs[:, observed]
-            z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ (gp + g_extra))
-            dq = dq + basis @ z
-            basis = basis @ evecs[:, ~observed]
-            continue
-        evals, evecs = np.linalg.eigh(gn)
-        top = float(evals[-1])
-        if top <= 0.0:
-            continue  # the level does not depend on the free directions
-        observed = evals > rank_tol**2 * top
-        rng = evecs[:, observed]
-        if level.curvature is None and level.coupling is None:
-            z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
-        else:
-            system, g_r = _newton_system(np.diag(evals[observed]), rng.T @ gp, dq, level, basis @ rng, lam * top)
-            z = -rng @ _spd_solve(system, g_r)
-        dq = dq + basis @ z
-        basis = basis @ evecs[:, ~observed]
+        if guard is not None:
+            idx, low, high = guard
+            for _ in range(idx.size):
+                beyond = ((out[0][idx] < low) | (out[0][idx] > high)) & ~np.isin(idx, held)
+                if not beyond.any():
+                    break
+                pinned = idx[beyond]
+                target = np.where(out[0][pinned] < low[beyond], low[beyond], high[beyond])
+                dq, selected, basis = _pin(dq, selected, basis, pinned, target, rank_tol)
+                held = np.concatenate([held, pinned])
+                out = _level_step(level, dq, selected, basis, lam, rank_tol)
+                if out is None:
+                    break
+            if out is None:
+                break
+        dq, selected, basis, used = out
+        if models is not None:
+            models[k] = used
     return dq

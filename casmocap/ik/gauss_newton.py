@@ -46,7 +46,6 @@ from casmocap.ik._hierarchical_step import (
     LinearisedLevel,
     hierarchical_step,
     row_space,
-    second_order_terms,
     structural_null_space,
 )
 from casmocap.ik.base import IKResult, LevelStats
@@ -389,6 +388,8 @@ class HierarchicalGaussNewton:
         passes, releases = self.settings.active_set_passes, 0
         released = np.zeros(q.size, dtype=bool)
         released_rows = np.zeros(point.ineq.size, dtype=bool)
+        guard = None
+        models: list[NDArray | None] = []
         ran_out = True
         while passes > 0:
             passes -= 1
@@ -402,10 +403,12 @@ class HierarchicalGaussNewton:
             eq_rhs = (np.concatenate([-point.eq, -np.where(held > HOLD_M, held, np.minimum(held, 0.0))])
                       if eq_rows is not None else None)
             space = row_space(free, dq0, self.settings.rank_tol, eq_rows, eq_rhs)
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard,
+                                   models=models)
             q_new = q + dq
-            below = free & (q_new < self._lb)
-            above = free & (q_new > self._ub)
+            # (a released variable is kept within its bounds by the levels themselves: guard)
+            below = free & (q_new < self._lb) & ~released
+            above = free & (q_new > self._ub) & ~released
             crossing = (point.ineq + point.ineq_jac @ dq < -self.settings.feasibility_tol) & ~active
             if crossing.any():
                 # to second order along the step: a row whose linearisation crosses but whose
@@ -455,13 +458,14 @@ class HierarchicalGaussNewton:
                 continue
             if releases < MAX_RELEASES and ((free | self._fixed).sum() < q.size or active.any()):
                 release, release_rows = self._wrong_multipliers(
-                    point, levels, free, dq, eq_rows, released, np.flatnonzero(active) if active.any() else None,
-                    released_rows)
+                    point, levels, models, free, dq, eq_rows, released,
+                    np.flatnonzero(active) if active.any() else None, released_rows)
                 if release.any() or release_rows.any():
                     # a bound or row held that the levels would move off: the step is taken
                     # again without it (see ``_wrong_multipliers``)
                     free, released = free | release, released | release
                     dq0[release] = 0.0
+                    guard = self._guard(q, released)
                     active &= ~release_rows
                     released_rows |= release_rows
                     releases += 1
@@ -492,13 +496,13 @@ class HierarchicalGaussNewton:
             c_curv = self._weighted_row_hessians(q, point.p, weights)
             lagrangian = replace(top, coupling=-c_curv)
             levels = [lagrangian, *levels[1:]]
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard)
         else:
             self._row_mu = None
         if self._coupling_on and len(levels) > 1:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
-                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, rows=space)
+                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard)
         held = point.ineq[used]
         self._held = (used, np.where((held >= 0.0) & (held <= HOLD_M), held, 0.0))
         if point.ineq.size:
@@ -511,10 +515,18 @@ class HierarchicalGaussNewton:
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
 
+    def _guard(self, q: NDArray, released: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray, NDArray]:
+        """The released variables and the steps their bounds allow, for
+        :func:`hierarchical_step`'s ``guard``: a level below the one that released a variable may
+        push it back against its bound; there it is held for that level and the ones below only."""
+        idx = np.flatnonzero(released)
+        return idx, self._lb[idx] - q[idx], self._ub[idx] - q[idx]
+
     def _wrong_multipliers(
         self,
         point: Point,
         levels: list[LinearisedLevel],
+        models: list[NDArray | None],
         free: NDArray[np.bool_],
         dq: NDArray,
         eq_rows: NDArray | None,
@@ -533,7 +545,8 @@ class HierarchicalGaussNewton:
         finds). Releasing it is the primal active-set method's step (Nocedal & Wright,
         Numerical Optimization, 2nd ed., section 16.5): the step without it moves it inside.
 
-        Per level, highest first, with the model gradient ``G_k`` at the step: the multipliers
+        Per level, highest first, with the gradient ``G_k`` at the step of the model the level's
+        step minimised (``models``, from :func:`hierarchical_step`): the multipliers
         come from ``G_k = A' mu + sum_j<k J_j' eta_j + nu`` on the free variables (A: the
         level-0 rows; the higher levels' Jacobians fix what they decide), ``nu`` the remainder
         on the held variables; a level decides for a held variable or row where the magnitude of
@@ -554,11 +567,13 @@ class HierarchicalGaussNewton:
             return release, release_rows
         undecided, undecided_rows = bound.copy(), candidates_rows.copy()
         higher: list[NDArray] = []
-        for level in levels:
+        for level, extra in zip(levels, models):
             if not level.residual.size:
                 continue
+            # the gradient at the step of the model the level's step minimised (Newton's or
+            # Gauss-Newton's: they differ by the curvature times the step, which can turn a
+            # multiplier's sign where the step is long)
             g = level.model_gradient(dq)
-            extra = second_order_terms(level)
             if extra is not None:
                 g = g + extra @ dq
             scale = float(np.max(np.abs(g)))
@@ -599,11 +614,14 @@ class HierarchicalGaussNewton:
         dq = dq0
         passes, releases = self.settings.active_set_passes, 0
         released = np.zeros(q.size, dtype=bool)
+        guard = None
+        models: list[NDArray | None] = []
         while passes > 0:
             passes -= 1
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, guard=guard, models=models)
             q_new = q + dq
-            below, above = free & (q_new < lb), free & (q_new > ub)
+            # (a released variable is kept within its bounds by the levels themselves: guard)
+            below, above = free & (q_new < lb) & ~released, free & (q_new > ub) & ~released
             out = below | above
             if out.any():
                 # the variables on their bounds that the step takes out are held at once, then
@@ -621,12 +639,13 @@ class HierarchicalGaussNewton:
                 free[j] = False
                 continue
             if releases < MAX_RELEASES and (free | self._fixed).sum() < q.size:
-                release, _ = self._wrong_multipliers(point, levels, free, dq, None, released, None)
+                release, _ = self._wrong_multipliers(point, levels, models, free, dq, None, released, None)
                 if release.any():
                     # a variable held on its bound that the levels would move off: the step
                     # is taken again with it free (see ``_wrong_multipliers``)
                     free, released = free | release, released | release
                     dq0[release] = 0.0
+                    guard = self._guard(q, released)
                     releases += 1
                     passes += 1
                     continue
@@ -634,7 +653,7 @@ class HierarchicalGaussNewton:
         if self._coupling_on and len(levels) > 1:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
-                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol)
+                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, guard=guard)
         self._held = (np.zeros(0, dtype=bool), point.ineq)
         return dq
 

@@ -18,7 +18,8 @@ proxies go a few centimetres into them):
 - time per frame of casmocap's fast path with and without the scene, measured in the same run,
   alternating, idle and beside ``--busy`` CPU-bound processes: the ratio is the cost of the scene;
 - level 1 against IPOPT per level started from the fast path's solution of each frame, with the
-  same rows (where IPOPT finds it lower, the fast path stopped short of the optimum);
+  rows re-taken there (where IPOPT finds it lower, the fast path stopped short of the optimum;
+  where IPOPT's posture is inside the obstacle, the frame is not compared);
 - (without ``-p``) the same for a scene whose obstacles are all far away, with the postures and
   iterations compared with no scene.
 """
@@ -37,6 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.optimality import ipopt_from_solution  # noqa: E402
 from benchmarks.real_data_speed import busy  # noqa: E402
 from casmocap.benchmark import ProblemUnavailable, compare, load_entrants, select  # noqa: E402
 from casmocap.collision import Contacts, MeshObstacle  # noqa: E402
@@ -71,36 +73,6 @@ def independent_penetration(problem, q: np.ndarray, n: int = 801) -> np.ndarray:
                     sd = o.signed_distance(pts)
                 out[k] = min(out[k], float(sd.min()) - p.radius)
     return out
-
-
-def against_ipopt(reconstructor: TrialReconstructor, problem, rec) -> dict:
-    """Per frame, IPOPT per level started from the fast path's solution with the rows the fast
-    path ended with: where it finds a level-1 objective lower by more than 1e-6 relative (both
-    evaluated by the same function, IPOPT's posture clear of every obstacle within 1e-7 m), the
-    fast path stopped short of the optimum."""
-    from casmocap.tasks import FrameData, MarkerPositions
-
-    assert problem.trajectories is not None
-    solver = reconstructor.solver
-    ipopt = solver._ipopt_solver()
-    positions = problem.trajectories.select(problem.model.marker_names).positions
-    index = {m: k for k, m in enumerate(problem.model.marker_names)}
-    worse, worst, at = 0, 0.0, None
-    for i, q in enumerate(rec.q):
-        frame = FrameData(MarkerPositions(index, positions[i]), {}, rec.q[i - 1] if i else q)
-        frame = replace(frame, constraint_parameters={c.name: c.relinearise(q, None)[0]  # type: ignore[misc]
-                                                      for c in reconstructor._relinearised})
-        ipopt.reset_warm_start()
-        res = ipopt.solve(frame, q)
-        if reconstructor.contacts is not None and reconstructor.contacts.clearances(res.q).min() < -1e-7:
-            continue
-        f_fast, f_ipopt = solver.objectives(q, frame)[0], solver.objectives(res.q, frame)[0]
-        rel = (f_fast - f_ipopt) / max(f_ipopt, 1e-12)
-        if rel > 1e-6:
-            worse += 1
-            if rel > worst:
-                worst, at = rel, i
-    return {"frames_ipopt_lower": worse, "worst_relative": worst, "worst_frame": at}
 
 
 def _alternating(with_scene: TrialReconstructor, without: TrialReconstructor, trajectories, loads: list[int],
@@ -209,7 +181,7 @@ def main() -> int:
             "frames_flagged": {flag: sum(any(f.startswith(flag) for f in r.flags) for r in rec.records)
                                for flag in ("contact", "infeasible_contact", "contact_unsettled", "fallback")},
             "timing": timing(problem, [0, args.busy]),
-            "against_ipopt": against_ipopt(reconstructor, problem, rec),
+            "against_ipopt": ipopt_from_solution(reconstructor, problem.model, problem.trajectories, rec, contacts=True),
         }
         res = results[problem.name]
         print("| method | max penetration [mm] | discrepancy [mm] | frames in contact | success | ms/frame (median) |")
@@ -229,8 +201,9 @@ def main() -> int:
             print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
                   f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x")
         a = res["against_ipopt"]
-        print(f"IPOPT per level from the fast path's solutions (same rows) finds level 1 lower by > 1e-6 on "
-              f"{a['frames_ipopt_lower']} of {problem.n_frames} frames (worst {a['worst_relative']:.2e}, frame {a['worst_frame']})")
+        print(f"IPOPT per level from the fast path's solutions (rows re-taken there) finds level 1 lower by > 1e-6 on "
+              f"{a['frames_ipopt_lower']} of {problem.n_frames} frames (worst {a['worst_relative']:.2e}, frame {a['worst_frame']}); "
+              f"{a['not_compared']} not compared (IPOPT's posture inside the obstacle)")
         print(flush=True)
     if not args.problem:
         far = far_scene([0, args.busy])

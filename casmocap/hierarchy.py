@@ -70,6 +70,11 @@ class Inequality:
     the constraint evaluated with ``p_old`` already agrees with the exact one there (the frame is
     then solved; otherwise it is solved again from ``q`` with the new parameters). The parameters
     travel in :attr:`casmocap.tasks.FrameData.constraint_parameters` under the inequality's name.
+    ``conservative(p)``, where given, says whether the constraint with parameters ``p`` may be
+    stricter than the exact one away from the posture it was taken at (a safe half-space in
+    place of a curved boundary): a frame settled on such parameters is solved once more from its
+    solution with parameters taken afresh there (see
+    :meth:`casmocap.reconstruct.TrialReconstructor._solve_settled`).
     """
 
     name: str
@@ -77,6 +82,7 @@ class Inequality:
     lower: float = 0.0
     n_params: int = 0
     relinearise: Relinearise | None = None
+    conservative: Callable[[NDArray[np.float64]], bool] | None = None
 
     def __post_init__(self) -> None:
         if self.n_params < 0 or (self.n_params > 0) != (self.relinearise is not None):

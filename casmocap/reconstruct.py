@@ -62,6 +62,9 @@ CONTACT_COLUMNS = (
 
 #: most solves of one frame while parameterised constraints (contacts with meshes, boxes) settle
 SETTLE_ROUNDS = 8
+#: most solves of a settled frame solved again without the separating planes it was held by
+#: (see :meth:`TrialReconstructor._without_separating_planes`)
+PLANE_RETRY_ROUNDS = 3
 
 
 @dataclass(frozen=True)
@@ -547,9 +550,22 @@ class TrialReconstructor:
         solution with them re-taken there, until they agree with the exact constraints at the
         solution (at most :data:`SETTLE_ROUNDS` solves; ``contact_unsettled`` otherwise)."""
         params = {c.name: c.relinearise(q_start, None)[0] for c in self._relinearised}  # type: ignore[misc]
+        result, frame, params, settled, iterations = self._settle(frame, params, q_start, deadline, SETTLE_ROUNDS)
+        if settled and not (deadline is not None and time.perf_counter() > deadline):
+            result, frame, extra = self._without_separating_planes(result, frame, params, deadline)
+            iterations += extra
+        flags = result.flags if settled else (*result.flags, "contact_unsettled")
+        return replace(result, iterations=iterations, flags=flags), frame
+
+    def _settle(
+        self, frame: FrameData, params: dict[str, NDArray], q_start: NDArray, deadline: float | None, rounds: int
+    ) -> tuple[IKResult, FrameData, dict[str, NDArray], bool, int]:
+        """Solve from ``q_start`` with the rows ``params``, re-taking them at each solution until
+        they agree with the exact constraints there, at most ``rounds`` solves. Returns (the last
+        result, its frame, its rows, whether they settled, the iterations of all the solves)."""
         frame = replace(frame, constraint_parameters=params)
         result = self._solve(frame, q_start, deadline)
-        iterations, rounds, settled = result.iterations, 1, False
+        iterations, done = result.iterations, 1
         while True:
             new: dict[str, NDArray] = {}
             settled = True
@@ -557,15 +573,33 @@ class TrialReconstructor:
                 new[c.name], ok = c.relinearise(result.q, params[c.name])  # type: ignore[misc]
                 settled &= ok
             out_of_time = deadline is not None and time.perf_counter() > deadline
-            if settled or rounds >= SETTLE_ROUNDS or out_of_time:
-                break
+            if settled or done >= rounds or out_of_time:
+                return result, frame, params, settled, iterations
             params = new
             frame = replace(frame, constraint_parameters=params)
             result = self._solve(frame, result.q, deadline)
             iterations += result.iterations
-            rounds += 1
-        flags = result.flags if settled else (*result.flags, "contact_unsettled")
-        return replace(result, iterations=iterations, flags=flags), frame
+            done += 1
+
+    def _without_separating_planes(
+        self, result: IKResult, frame: FrameData, params: dict[str, NDArray], deadline: float | None
+    ) -> tuple[IKResult, FrameData, int]:
+        """A settled frame whose rows hold a pair by its separating plane at an edge or a vertex
+        (where the core went into the face beside it during the re-takes) solved again from its
+        solution with the closest features' exact rows there, re-taken as before (at most
+        :data:`PLANE_RETRY_ROUNDS` solves): the plane is safe, but it excludes the free space
+        round the edge, so the markers may be fitted better sliding round it. Kept where that
+        settles (no proxy inside the obstacle, the rows exact at its solution) with level 1's
+        objective lower; otherwise the frame stays as it was. Returns (result, frame, iterations
+        of the extra solves)."""
+        if not any(c.conservative is not None and c.conservative(params[c.name]) for c in self._relinearised):
+            return result, frame, 0
+        fresh = {c.name: c.relinearise(result.q, None)[0] for c in self._relinearised}  # type: ignore[misc]
+        again, again_frame, _, settled, iterations = self._settle(frame, fresh, result.q, deadline, PLANE_RETRY_ROUNDS)
+        better = again.objectives[0] < result.objectives[0] * (1.0 - 1e-9)
+        if settled and again.success and "fallback" not in again.flags and better:
+            return again, again_frame, iterations
+        return result, frame, iterations
 
     def _model_markers(self, q: NDArray) -> NDArray:
         """Every model marker at posture q (n_markers, 3) [m]; the last posture's kept (a frame's

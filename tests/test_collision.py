@@ -339,6 +339,31 @@ def test_no_contact_frame_of_the_chair_squat_stops_short_of_ipopts_level_one():
     assert max(excess) <= 1e-6, max(excess)
 
 
+def test_a_frame_held_by_a_separating_plane_at_an_edge_is_solved_again_without_it(data_dir, monkeypatch):
+    """The Gait2392 walk against a box: where the shank's capsule went into the face beside the
+    edge it was held off, the frame settles on the separating plane there, which excludes the
+    free space round the edge. Solved again from there with the exact rows, re-taken until they
+    settle, the shank slides round the edge: level 1 lower on some frames (by over 1 % on at
+    least one), higher on none, every frame clear of the box and settled."""
+    from casmocap import reconstruct
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-gait2392-box").load(22)
+    runs = []
+    for retry in (True, False):
+        if not retry:
+            monkeypatch.setattr(reconstruct.TrialReconstructor, "_without_separating_planes",
+                                lambda self, result, frame, params, deadline: (result, frame, 0))
+        driver = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+        result = driver.run(problem.trajectories)
+        assert all(r.success and "contact_unsettled" not in r.flags for r in result.records)
+        assert min(driver.contacts.clearances(q).min() for q in result.q) >= -1e-8
+        runs.append(np.array([r.objectives[0] for r in result.records]))
+    change = (runs[0] - runs[1]) / runs[1]
+    assert change.max() <= 1e-9, change.max()
+    assert change.min() < -0.01, change.min()
+
+
 def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(sunk, monkeypatch):
     """The feet held on the floor by one step start the next step's working set (their
     multipliers say the markers push them into it): the same postures with fewer hierarchical

@@ -219,6 +219,7 @@ class Contacts:
             out.append(Inequality(
                 "non_penetration_linearised", self._linearised_rows, self.margin,
                 n_params=PAIR_PARAMS * len(self._lin_pairs), relinearise=self.relinearise,
+                conservative=self.held_by_planes,
             ))
         if self.self_pairs:
             out.append(Inequality(
@@ -389,6 +390,15 @@ class Contacts:
         """(near, core signed distance, point, normal) of every proxy against a linearised obstacle."""
         near, f = self._features(a, b, o)
         return near, f.sd, f.p, f.normal
+
+    @staticmethod
+    def held_by_planes(params: NDArray) -> bool:
+        """Whether rows with these parameters (:meth:`relinearise`'s) hold some pair by its
+        separating plane in place of its closest edge or vertex: a half-space that excludes
+        part of the free space round the edge (the rows are then safe, but an optimum on them
+        may not be one of the obstacle's exact clearance)."""
+        table = np.asarray(params).reshape(-1, PAIR_PARAMS)
+        return bool(np.any(table[:, 18] > 0.0))
 
     def relinearise(self, q: NDArray, p_old: NDArray | None) -> tuple[NDArray, bool]:
         """The rows' features at posture q (see :meth:`_linearised_rows`), and whether ``p_old``

@@ -350,19 +350,22 @@ def _level_step(
     basis: NDArray[np.float64] | None,
     lam: float,
     rank_tol: float,
+    inplace: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64] | None, NDArray | None] | None:
     """One level's part of :func:`hierarchical_step`: from the step so far ``dq`` and where the
     level may move (the variables ``selected`` or the orthonormal ``basis``), the step with the
     level's part added, where the levels below may move, and the second-order terms of the model
     the level's step minimised (None: Gauss-Newton's); None where nothing is left to move. The
-    inputs are not changed."""
+    inputs are not changed, except ``dq`` where ``inplace`` (no copy: the common case, a step with
+    no guarded variable, whose levels never take a part again)."""
     if basis is None:
         if selected.size == 0:
             return None
         fast = _selected_level(level, selected, dq, lam, rank_tol)
         if fast is not None:
             step, observed, used = fast
-            dq = dq.copy()
+            if not inplace:
+                dq = dq.copy()
             dq[selected] += step
             return dq, selected[~observed], None, used
         basis = np.eye(dq.size)[:, selected]
@@ -460,16 +463,16 @@ def hierarchical_step(
     dq = rows.dq.copy()
     selected = rows.selected
     basis = rows.basis  # a general orthonormal basis once the free set is no selection
-    held = np.zeros(0, dtype=np.intp)
+    held = np.zeros(0, dtype=np.intp) if guard is not None else None
     if models is not None:
         models[:] = [None] * len(levels)
     for k, level in enumerate(levels):
         if level.residual.size == 0:
             continue
-        out = _level_step(level, dq, selected, basis, lam, rank_tol)
+        out = _level_step(level, dq, selected, basis, lam, rank_tol, inplace=guard is None)
         if out is None:
             break
-        if guard is not None:
+        if guard is not None and held is not None:
             idx, low, high = guard
             for _ in range(idx.size):
                 beyond = ((out[0][idx] < low) | (out[0][idx] > high)) & ~np.isin(idx, held)

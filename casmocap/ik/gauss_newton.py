@@ -613,17 +613,20 @@ class HierarchicalGaussNewton:
         dq0 = np.zeros_like(q)
         dq = dq0
         passes, releases = self.settings.active_set_passes, 0
-        released = np.zeros(q.size, dtype=bool)
+        released: NDArray[np.bool_] | None = None  # (allocated on the first release)
+        held_any = False  # whether this step holds a variable on a bound
         guard = None
         models: list[NDArray | None] = []
         while passes > 0:
             passes -= 1
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, guard=guard, models=models)
             q_new = q + dq
-            # (a released variable is kept within its bounds by the levels themselves: guard)
-            below, above = free & (q_new < lb) & ~released, free & (q_new > ub) & ~released
-            out = below | above
+            out = free & ((q_new < lb) | (q_new > ub))
+            if released is not None:
+                out &= ~released  # kept within its bounds by the levels themselves (guard)
             if out.any():
+                held_any = True
+                below, above = out & (q_new < lb), out & (q_new > ub)
                 # the variables on their bounds that the step takes out are held at once, then
                 # the first bound reached from inside (as in ``_rows_step``)
                 at_bound = (below & (q <= lb)) | (above & (q >= ub))
@@ -638,7 +641,9 @@ class HierarchicalGaussNewton:
                 free = free.copy()
                 free[j] = False
                 continue
-            if releases < MAX_RELEASES and (free | self._fixed).sum() < q.size:
+            if held_any and releases < MAX_RELEASES:
+                if released is None:
+                    released = np.zeros(q.size, dtype=bool)
                 release, _ = self._wrong_multipliers(point, levels, models, free, dq, None, released, None)
                 if release.any():
                     # a variable held on its bound that the levels would move off: the step

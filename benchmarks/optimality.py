@@ -107,7 +107,7 @@ def real_trials(data: Path) -> list[dict]:
 
 
 def leg_beyond_limits(n: int = 200, seed: int = 5) -> dict:
-    from _models import leg_model, random_q
+    from _models import beyond_limits, leg_model
 
     from casmocap.hierarchy import Hierarchy, Level
     from casmocap.ik.gauss_newton import HierarchicalGaussNewton
@@ -120,19 +120,13 @@ def leg_beyond_limits(n: int = 200, seed: int = 5) -> dict:
     h = Hierarchy((Level((MarkerTask("markers", model.marker_names),)),))
     fast = HierarchicalGaussNewton(model, h, kinematics=kin)
     judge = LexicographicSolver(model, h, kinematics=kin)
-    lo, hi = model.q_bounds()
-    limited = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 4.0))
     rng = np.random.default_rng(seed)
     worse, worst, fallbacks, iterations = 0, 0.0, 0, 0
     for _ in range(n):
-        q_true = random_q(model, rng)
-        beyond = rng.choice(limited, size=int(rng.integers(2, 6)), replace=False)
-        side = rng.random(beyond.size) < 0.5
-        q_true[beyond] = np.where(side, lo[beyond] - rng.uniform(0.1, 0.6, beyond.size),
-                                  hi[beyond] + rng.uniform(0.1, 0.6, beyond.size))
+        q_true, start = beyond_limits(model, rng)
         pos = kin.markers(q_true) + rng.normal(0, 2e-3, (len(model.markers), 3))
         frame = frame_data_from_markers(model.marker_names, pos)
-        a = fast.solve(frame, np.clip(q_true, lo + 0.05, hi - 0.05))
+        a = fast.solve(frame, start)
         fallbacks += "fallback" in a.flags
         iterations += a.iterations
         judge.reset_warm_start()

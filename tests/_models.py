@@ -58,3 +58,16 @@ def random_q(model: Model, rng: np.random.Generator, margin: float = 0.1) -> np.
     hi = np.minimum(hi, 1.0)
     span = hi - lo
     return lo + margin * span + (1 - 2 * margin) * span * rng.random(model.n_q)
+
+
+def beyond_limits(model: Model, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A posture with two to five of the model's limited coordinates beyond their limits (by
+    0.1-0.6 rad) and a start inside them (the posture clipped 0.05 inside each limit): the
+    markers of such a posture ask for several bounds at once. Returns (posture, start)."""
+    lo, hi = model.q_bounds()
+    limited = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 4.0))
+    q = random_q(model, rng)
+    beyond = rng.choice(limited, size=int(rng.integers(2, 6)), replace=False)
+    side = rng.random(beyond.size) < 0.5
+    q[beyond] = np.where(side, lo[beyond] - rng.uniform(0.1, 0.6, beyond.size), hi[beyond] + rng.uniform(0.1, 0.6, beyond.size))
+    return q, np.clip(q, lo + 0.05, hi - 0.05)

@@ -17,7 +17,7 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
-from _models import leg_model, random_q
+from _models import beyond_limits, leg_model, random_q
 
 from casmocap.hierarchy import (
     HardConstraints,
@@ -310,17 +310,12 @@ def test_bounds_the_levels_pull_back_inside_are_released():
     fast = HierarchicalGaussNewton(model, h, kinematics=kin)
     judge = LexicographicSolver(model, h, kinematics=kin)
     lo, hi = model.q_bounds()
-    limited = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 4.0))
     held = 0
     for _ in range(40):
-        q_true = random_q(model, rng)
-        beyond = rng.choice(limited, size=int(rng.integers(2, 6)), replace=False)
-        side = rng.random(beyond.size) < 0.5
-        q_true[beyond] = np.where(side, lo[beyond] - rng.uniform(0.1, 0.6, beyond.size),
-                                  hi[beyond] + rng.uniform(0.1, 0.6, beyond.size))
+        q_true, start = beyond_limits(model, rng)
         pos = kin.markers(q_true) + rng.normal(0, 2e-3, (len(model.markers), 3))
         frame = frame_data_from_markers(model.marker_names, pos)
-        a = fast.solve(frame, np.clip(q_true, lo + 0.05, hi - 0.05))
+        a = fast.solve(frame, start)
         assert a.success
         judge.reset_warm_start()
         b = judge.solve(frame, a.q)

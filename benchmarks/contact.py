@@ -17,9 +17,9 @@ proxies go a few centimetres into them):
   from the per-frame record's ``min_clearance_mm``;
 - time per frame of casmocap's fast path with and without the scene, measured in the same run,
   alternating, idle and beside ``--busy`` CPU-bound processes: the ratio is the cost of the scene;
-- level 1 against IPOPT per level started from the fast path's solution of each frame, with the
-  rows re-taken there (where IPOPT finds it lower, the fast path stopped short of the optimum;
-  where IPOPT's posture is inside the obstacle, the frame is not compared);
+- level 1 against IPOPT per level started from the fast path's solution of each frame, the
+  contacts settled as the reconstructor settles them (where IPOPT finds it lower, the fast path
+  stopped short of the optimum; a frame IPOPT cannot settle is not compared);
 - (without ``-p``) the same for a scene whose obstacles are all far away, with the postures and
   iterations compared with no scene.
 """
@@ -181,7 +181,9 @@ def main() -> int:
             "frames_flagged": {flag: sum(any(f.startswith(flag) for f in r.flags) for r in rec.records)
                                for flag in ("contact", "infeasible_contact", "contact_unsettled", "fallback")},
             "timing": timing(problem, [0, args.busy]),
-            "against_ipopt": ipopt_from_solution(reconstructor, problem.model, problem.trajectories, rec, contacts=True),
+            "against_ipopt": ipopt_from_solution(
+                reconstructor, problem.model, problem.trajectories, rec,
+                judge=TrialReconstructor(problem.model, problem.hierarchy, method="ipopt", environment=problem.environment)),
         }
         res = results[problem.name]
         print("| method | max penetration [mm] | discrepancy [mm] | frames in contact | success | ms/frame (median) |")
@@ -201,9 +203,9 @@ def main() -> int:
             print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
                   f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x")
         a = res["against_ipopt"]
-        print(f"IPOPT per level from the fast path's solutions (rows re-taken there) finds level 1 lower by > 1e-6 on "
-              f"{a['frames_ipopt_lower']} of {problem.n_frames} frames (worst {a['worst_relative']:.2e}, frame {a['worst_frame']}); "
-              f"{a['not_compared']} not compared (IPOPT's posture inside the obstacle)")
+        print(f"IPOPT per level from the fast path's solutions (contacts settled as the reconstructor does) finds level 1 "
+              f"lower by > 1e-6 on {a['frames_ipopt_lower']} of {problem.n_frames} frames (worst {a['worst_relative']:.2e}, "
+              f"frame {a['worst_frame']}); {a['not_compared']} not compared (unsettled)")
         print(flush=True)
     if not args.problem:
         far = far_scene([0, args.busy])

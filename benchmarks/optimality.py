@@ -20,8 +20,8 @@ Trials (every figure counts, not times: the machine's load does not change them)
   come from postures two to five joint limits beyond (by 0.1-0.6 rad, 2 mm noise), each solved
   alone from inside the limits.
 
-The contact scenarios are judged the same way by ``benchmarks/contact.py`` (with the rows each
-frame ended with).
+The contact scenarios are judged the same way by ``benchmarks/contact.py`` (IPOPT then solves
+each frame as the reconstructor solves a frame with contacts, from the fast path's posture).
 """
 
 from __future__ import annotations
@@ -46,16 +46,19 @@ from casmocap.tasks import FrameData, MarkerPositions  # noqa: E402
 EXCESS = 1e-6
 
 
-def ipopt_from_solution(reconstructor: TrialReconstructor, model, trajectories, rec, contacts: bool = False) -> dict:
+def ipopt_from_solution(reconstructor: TrialReconstructor, model, trajectories, rec,
+                        judge: TrialReconstructor | None = None) -> dict:
     """Per frame of ``rec`` (the reconstructor's solution of ``trajectories``), IPOPT per level
     started from the fast path's posture with the frame's markers and the previous frame's
-    posture (the hold level's target) and, with ``contacts``, the rows re-taken at the posture:
-    the frames where IPOPT's level-1 objective is lower by more than ``EXCESS`` relative, the
-    worst of them, where it is, and how many frames were not compared (IPOPT's posture inside an
-    obstacle by over 1e-7 m: the rows re-taken at the posture, exact there, let it through the
-    face beside an edge)."""
-    from dataclasses import replace
+    posture (the hold level's target): the frames where IPOPT's level-1 objective is lower by
+    more than ``EXCESS`` relative, the worst of them, where it is, and how many frames were not
+    compared.
 
+    With contacts, ``judge`` is a reconstructor of the same problem by IPOPT per level
+    (``method="ipopt"``, the same environment): each frame is solved by it as a frame is solved
+    with contacts (rows taken at the start, re-taken at each solution until they settle, a
+    frame held by a separating plane solved again without it), from the fast path's posture. A
+    frame it cannot settle is not compared."""
     solver = reconstructor.solver
     ipopt = solver._ipopt_solver()
     positions = trajectories.select(model.marker_names).positions
@@ -63,14 +66,15 @@ def ipopt_from_solution(reconstructor: TrialReconstructor, model, trajectories, 
     worse, worst, at, skipped = 0, 0.0, None, 0
     for i, q in enumerate(rec.q):
         frame = FrameData(MarkerPositions(index, positions[i]), {}, rec.q[i - 1] if i else q)
-        if contacts:
-            frame = replace(frame, constraint_parameters={c.name: c.relinearise(q, None)[0]  # type: ignore[misc]
-                                                          for c in reconstructor._relinearised})
-        ipopt.reset_warm_start()
-        res = ipopt.solve(frame, q)
-        if reconstructor.contacts is not None and reconstructor.contacts.clearances(res.q).min() < -1e-7:
-            skipped += 1  # IPOPT on the rows re-taken at the posture went into the obstacle
-            continue
+        if judge is not None:
+            judge.solver.reset_warm_start()
+            res, _ = judge._solve_settled(frame, q, None)
+            if "contact_unsettled" in res.flags or not res.success:
+                skipped += 1
+                continue
+        else:
+            ipopt.reset_warm_start()
+            res = ipopt.solve(frame, q)
         f_fast, f_ipopt = solver.objectives(q, frame)[0], solver.objectives(res.q, frame)[0]
         rel = (f_fast - f_ipopt) / max(f_ipopt, 1e-12)
         if rel > EXCESS:

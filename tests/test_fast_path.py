@@ -302,7 +302,9 @@ def test_bounds_the_levels_pull_back_inside_are_released():
     (the multiplier of its bound has the wrong sign). On every frame the fast path must end where
     IPOPT started from its own solution finds no lower marker objective, and hold only bounds
     whose multipliers push outwards (before bounds were released and joined one at a time, it
-    stopped short on about a quarter of such frames, by up to 16 %)."""
+    stopped short on about a quarter of such frames, by up to 16 %), without IPOPT (with residuals
+    of several centimetres Gauss-Newton converges linearly: 3 of these frames went to IPOPT before
+    a positive definite Newton model was allowed where a frame converges linearly)."""
     model = leg_model()
     kin = Kinematics(model)
     rng = np.random.default_rng(5)
@@ -316,7 +318,7 @@ def test_bounds_the_levels_pull_back_inside_are_released():
         pos = kin.markers(q_true) + rng.normal(0, 2e-3, (len(model.markers), 3))
         frame = frame_data_from_markers(model.marker_names, pos)
         a = fast.solve(frame, start)
-        assert a.success
+        assert a.success and "fallback" not in a.flags
         judge.reset_warm_start()
         b = judge.solve(frame, a.q)
         assert a.objectives[0] <= b.objectives[0] * (1 + 1e-6) + 1e-12, (a.objectives[0], b.objectives[0])

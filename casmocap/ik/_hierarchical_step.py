@@ -83,7 +83,8 @@ class LinearisedLevel:
 
 
 def _newton_system(
-    gn: NDArray, g: NDArray, dq: NDArray, level: LinearisedLevel, directions: NDArray, damping: float
+    gn: NDArray, g: NDArray, dq: NDArray, level: LinearisedLevel, directions: NDArray, damping: float,
+    keep: float = 0.5,
 ) -> tuple[NDArray, NDArray, NDArray | None]:
     """The system matrix and gradient of a level's step on some directions.
 
@@ -112,10 +113,10 @@ def _newton_system(
     system = gn
     if c_d is not None and level.coupling is not None:
         full = c_d if s_d is None else c_d + s_d
-        if _positive_definite(0.5 * gn + full) or _positive_definite_shifted(gn + full, -damping):
+        if _positive_definite(keep * gn + full) or _positive_definite_shifted(gn + full, -damping):
             terms = [level.coupling] if level.curvature is None else [level.coupling, level.curvature]
             system = gn + full
-    if not terms and s_d is not None and level.curvature is not None and _positive_definite(0.5 * gn + s_d):
+    if not terms and s_d is not None and level.curvature is not None and _positive_definite(keep * gn + s_d):
         terms, system = [level.curvature], gn + s_d
     for t in terms:
         g = g + project_vec(t @ dq)
@@ -183,7 +184,7 @@ def structural_null_space(level: LinearisedLevel, free: NDArray[np.bool_], rank_
 
 
 def _selected_level(
-    level: LinearisedLevel, selected: NDArray[np.intp], dq: NDArray, lam: float, rank_tol: float
+    level: LinearisedLevel, selected: NDArray[np.intp], dq: NDArray, lam: float, rank_tol: float, keep: float = 0.5
 ) -> tuple[NDArray, NDArray[np.bool_], NDArray | None] | None:
     """A level's step on a set of variables by Cholesky, when its null space is structural.
 
@@ -218,7 +219,7 @@ def _selected_level(
         return step, observed, None
     if not _positive_definite_shifted(m, -threshold):
         return None
-    system, g, used = _newton_system(m, g, dq, level, idx, lam * float(m.diagonal().max()))
+    system, g, used = _newton_system(m, g, dq, level, idx, lam * float(m.diagonal().max()), keep)
     step = np.zeros(selected.size)
     step[observed] = -_spd_solve(system, g)
     return step, observed, used
@@ -241,7 +242,8 @@ def _top_bound(m: NDArray) -> float:
 
 
 def _basis_level(
-    level: LinearisedLevel, gn: NDArray, gp: NDArray, basis: NDArray, dq: NDArray, lam: float, rank_tol: float
+    level: LinearisedLevel, gn: NDArray, gp: NDArray, basis: NDArray, dq: NDArray, lam: float, rank_tol: float,
+    keep: float = 0.5,
 ) -> tuple[NDArray, NDArray[np.bool_], NDArray | None] | None:
     """:func:`_selected_level` on the columns of an orthonormal ``basis`` (the free directions
     left by active level-0 rows): where the level's projected ``J'J`` (``gn``) is positive
@@ -268,16 +270,16 @@ def _basis_level(
     extra = second_order_terms(level)
     if extra is not None:
         c = seen.T @ extra @ seen
-        if _positive_definite_shifted(0.5 * m + c, threshold):
+        if _positive_definite_shifted(keep * m + c, threshold):
             newton = m + c
             return -_spd_solve(_shifted(newton, lam * _top_bound(newton)), g + seen.T @ (extra @ dq)), observed, extra
     # the eigendecomposition's fallback on a range that is every seen column
-    system, g, used = _newton_system(m, g, dq, level, seen, lam * _top_bound(m))
+    system, g, used = _newton_system(m, g, dq, level, seen, lam * _top_bound(m), keep)
     return -_spd_solve(system, g), observed, used
 
 
 def _second_order_split(
-    level: LinearisedLevel, gn: NDArray, basis: NDArray, dq: NDArray, rank_tol: float
+    level: LinearisedLevel, gn: NDArray, basis: NDArray, dq: NDArray, rank_tol: float, keep: float = 0.5
 ) -> tuple[NDArray, NDArray, NDArray] | None:
     """Eigendecomposition of a level's Newton model on an orthonormal ``basis``, where it is
     admissible: (eigenvalues, eigenvectors, the curvature terms' part of the model gradient), or
@@ -298,7 +300,7 @@ def _second_order_split(
     c = basis.T @ extra @ basis
     scale = max(float(np.max(np.diag(gn))), 1e-300)
     # positive semi-definite up to the rank threshold: a Cholesky factorisation, not eigenvalues
-    if not _positive_definite_shifted(0.5 * gn + c, rank_tol**2 * scale):
+    if not _positive_definite_shifted(keep * gn + c, rank_tol**2 * scale):
         return None
     evals, evecs = np.linalg.eigh(gn + c)
     if float(evals[-1]) <= 0.0:
@@ -351,6 +353,7 @@ def _level_step(
     lam: float,
     rank_tol: float,
     inplace: bool = False,
+    keep: float = 0.5,
 ) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64] | None, NDArray | None] | None:
     """One level's part of :func:`hierarchical_step`: from the step so far ``dq`` and where the
     level may move (the variables ``selected`` or the orthonormal ``basis``), the step with the
@@ -361,7 +364,7 @@ def _level_step(
     if basis is None:
         if selected.size == 0:
             return None
-        fast = _selected_level(level, selected, dq, lam, rank_tol)
+        fast = _selected_level(level, selected, dq, lam, rank_tol, keep)
         if fast is not None:
             step, observed, used = fast
             if not inplace:
@@ -373,11 +376,11 @@ def _level_step(
         return None
     gp = basis.T @ level.model_gradient(dq)
     gn = basis.T @ level.jtj @ basis
-    fast_basis = _basis_level(level, gn, gp, basis, dq, lam, rank_tol)
+    fast_basis = _basis_level(level, gn, gp, basis, dq, lam, rank_tol, keep)
     if fast_basis is not None:
         z, observed, used = fast_basis
         return dq + basis[:, observed] @ z, selected, basis[:, ~observed], used
-    newton = _second_order_split(level, gn, basis, dq, rank_tol)
+    newton = _second_order_split(level, gn, basis, dq, rank_tol, keep)
     if newton is not None:
         # range and null space of the level's Newton model: directions along which its
         # objective curves (at second order) belong to it, whatever its Jacobian's rank
@@ -397,7 +400,8 @@ def _level_step(
     if level.curvature is None and level.coupling is None:
         z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ gp)
     else:
-        system, g_r, used = _newton_system(np.diag(evals[observed]), rng.T @ gp, dq, level, basis @ rng, lam * top)
+        system, g_r, used = _newton_system(np.diag(evals[observed]), rng.T @ gp, dq, level, basis @ rng, lam * top,
+                                           keep)
         z = -rng @ _spd_solve(system, g_r)
     return dq + basis @ z, selected, basis @ evecs[:, ~observed], used
 
@@ -433,6 +437,7 @@ def hierarchical_step(
     rows: RowSpace | None = None,
     guard: tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]] | None = None,
     models: list[NDArray | None] | None = None,
+    newton_keep: float = 0.5,
 ) -> NDArray[np.float64]:
     """One hierarchical (Gauss-)Newton step.
 
@@ -469,7 +474,7 @@ def hierarchical_step(
     for k, level in enumerate(levels):
         if level.residual.size == 0:
             continue
-        out = _level_step(level, dq, selected, basis, lam, rank_tol, inplace=guard is None)
+        out = _level_step(level, dq, selected, basis, lam, rank_tol, inplace=guard is None, keep=newton_keep)
         if out is None:
             break
         if guard is not None and held is not None:
@@ -482,7 +487,7 @@ def hierarchical_step(
                 target = np.where(out[0][pinned] < low[beyond], low[beyond], high[beyond])
                 dq, selected, basis = _pin(dq, selected, basis, pinned, target, rank_tol)
                 held = np.concatenate([held, pinned])
-                out = _level_step(level, dq, selected, basis, lam, rank_tol)
+                out = _level_step(level, dq, selected, basis, lam, rank_tol, keep=newton_keep)
                 if out is None:
                     break
             if out is None:

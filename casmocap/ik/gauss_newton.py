@@ -73,6 +73,8 @@ WARM_BOUNDARY_M = 1e-4
 HOLD_M = 1e-9
 #: constraint violations below this fraction of ``feasibility_tol`` count as none in the merit
 VIOLATION_DEAD_ZONE = 0.5
+#: steps that shrink by less than this ratio, three in a row, are linear convergence (see ``_solve``)
+LINEAR_RATIO = 0.2
 #: a bound or level-0 inequality held by a step is released where a level's multiplier of it has
 #: the wrong sign by more than this fraction of the level's largest model-gradient component (the
 #: level would move off it), the first level that does not leave it to the levels below deciding
@@ -224,6 +226,10 @@ class HierarchicalGaussNewton:
         self._last_curvature: tuple[NDArray, dict[int, NDArray]] | None = None
         self._curvature_on = False
         self._coupling_on = False
+        #: how convex a level's Newton model must stay for its Newton step (see
+        #: :func:`casmocap.ik._hierarchical_step.hierarchical_step`): half of Gauss-Newton's,
+        #: or only positive definite once a frame converges linearly (see ``_solve``)
+        self._newton_keep = 0.5
 
     def _build_functions(self) -> tuple[list[ca.Function], dict]:
         """The CasADi Functions of the path (cached on disk by :mod:`casmocap.function_cache`).
@@ -404,7 +410,7 @@ class HierarchicalGaussNewton:
                       if eq_rows is not None else None)
             space = row_space(free, dq0, self.settings.rank_tol, eq_rows, eq_rhs)
             dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard,
-                                   models=models)
+                                   models=models, newton_keep=self._newton_keep)
             q_new = q + dq
             # (a released variable is kept within its bounds by the levels themselves: guard)
             below = free & (q_new < self._lb) & ~released
@@ -496,13 +502,13 @@ class HierarchicalGaussNewton:
             c_curv = self._weighted_row_hessians(q, point.p, weights)
             lagrangian = replace(top, coupling=-c_curv)
             levels = [lagrangian, *levels[1:]]
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard, newton_keep=self._newton_keep)
         else:
             self._row_mu = None
         if self._coupling_on and len(levels) > 1:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
-                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard)
+                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard, newton_keep=self._newton_keep)
         held = point.ineq[used]
         self._held = (used, np.where((held >= 0.0) & (held <= HOLD_M), held, 0.0))
         if point.ineq.size:
@@ -619,7 +625,7 @@ class HierarchicalGaussNewton:
         models: list[NDArray | None] = []
         while passes > 0:
             passes -= 1
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, guard=guard, models=models)
+            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, guard=guard, models=models, newton_keep=self._newton_keep)
             q_new = q + dq
             out = free & ((q_new < lb) | (q_new > ub))
             if released is not None:
@@ -658,7 +664,7 @@ class HierarchicalGaussNewton:
         if self._coupling_on and len(levels) > 1:
             coupled = self._coupled_levels(point, levels, free, dq)
             if coupled is not None:
-                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, guard=guard)
+                dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, guard=guard, newton_keep=self._newton_keep)
         self._held = (np.zeros(0, dtype=bool), point.ineq)
         return dq
 
@@ -794,6 +800,7 @@ class HierarchicalGaussNewton:
     def _solve(self, frame: FrameData, q_initial: NDArray[np.float64], budget_ms: float | None) -> IKResult:
         t0 = time.perf_counter()
         self._row_mu = None
+        self._newton_keep = 0.5
         deadline = np.inf if budget_ms is None else t0 + budget_ms * 1e-3
         st = self.settings
         p_tasks = self._task_parameters(frame)
@@ -844,6 +851,13 @@ class HierarchicalGaussNewton:
                 self._attach(point, cached)
                 dq = self._step(point, lam)
                 biggest = float(np.max(np.abs(dq))) if dq.size else 0.0
+            if (self._newton_keep < 1.0 and self._curvature_on and 0.0 < taken[0] < np.inf and taken[1] < np.inf
+                    and taken[1] > LINEAR_RATIO * taken[0] and biggest > LINEAR_RATIO * taken[1]):
+                # three accepted steps in a row shrinking by less than LINEAR_RATIO with the
+                # curvature on: linear convergence, the Gauss-Newton step of a level whose
+                # Newton model was not half as convex as Gauss-Newton's (large residuals): from
+                # here on a positive definite Newton model is enough
+                self._newton_keep = 1.0
             previous_step = biggest
             feasible = point.max_violation() <= st.feasibility_tol
             if biggest <= st.step_tol and feasible:

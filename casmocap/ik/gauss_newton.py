@@ -8,12 +8,17 @@ variables, level 2 in the null space of level 1, and so on (the hierarchical lea
 of Siciliano & Slotine 1991, as used for prioritised IK by Kanoun, Lamiraux & Wieber 2011,
 Escande, Mansard & Wieber 2014, and with second-order terms by Pfeiffer et al. 2023).
 
-Level 0 is handled by an active set rebuilt at every iteration: a variable whose step would leave
-its bounds is moved onto the bound and held there; a level-0 equality (model point constraint)
-is always active; an inequality ``c(q) >= lower`` (e.g. non-penetration) whose linearisation the
-step would violate is held at its boundary; the top level's Hessian takes the constraints'
-curvature (its Lagrangian), and a lower level that moves on the curved set where a higher level
-fits exactly takes that level's curvature the same way. The step is accepted when it decreases the objectives
+Level 0 is handled by an active set rebuilt at every iteration, a primal active-set method on the
+step's QP (Nocedal & Wright, Numerical Optimization, 2nd ed., section 16.5): what the step crosses
+where it starts (a variable on its bound, an inequality on its boundary) is held at once, then the
+first bound or inequality the step reaches from inside joins, and the step is computed again;
+once it crosses nothing, a held bound or inequality whose multiplier (per level, from the model
+that level's step minimised) says the level would move off it is released, and a lower level
+that pushes a released variable back against its bound has it held there for itself and the
+levels below only. A level-0 equality (model point constraint) is always active; inequalities
+``c(q) >= lower`` (e.g. non-penetration) are linearised; the top level's Hessian takes the
+constraints' curvature (its Lagrangian), and a lower level that moves on the curved set where a
+higher level fits exactly takes that level's curvature the same way. The step is accepted when it decreases the objectives
 lexicographically (constraint violation first, then levels 1..K, each within the tolerance
 delta_j of :mod:`casmocap.hierarchy`); a rejected step gets second-order corrections on the levels
 it spoiled, then a larger Levenberg-Marquardt damping.

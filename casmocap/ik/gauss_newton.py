@@ -418,8 +418,11 @@ class HierarchicalGaussNewton:
                                    models=models, newton_keep=self._newton_keep)
             q_new = q + dq
             # (a released variable is kept within its bounds by the levels themselves: guard)
-            below = free & (q_new < self._lb) & ~released
-            above = free & (q_new > self._ub) & ~released
+            below = free & (q_new < self._lb)
+            above = free & (q_new > self._ub)
+            if releases:
+                below &= ~released
+                above &= ~released
             crossing = (point.ineq + point.ineq_jac @ dq < -self.settings.feasibility_tol) & ~active
             if crossing.any():
                 # to second order along the step: a row whose linearisation crosses but whose
@@ -433,11 +436,13 @@ class HierarchicalGaussNewton:
             # joins the working set, then the next one the new step reaches, ...)
             crossing &= point.ineq <= BOUNDARY_M
             out = below | above
-            at_bound = (below & (q <= self._lb)) | (above & (q >= self._ub))
-            if at_bound.any() or crossing.any():
+            bound_hit = bool(out.any())
+            at_bound = ((below & (q <= self._lb)) | (above & (q >= self._ub))) if bound_hit else None
+            if (at_bound is not None and at_bound.any()) or crossing.any():
                 # what the step crosses where it starts (variables on their bounds, rows on
                 # their boundaries) is held at once
-                free = free & ~at_bound
+                if at_bound is not None:
+                    free = free & ~at_bound
                 active |= crossing
                 continue
             # then the first bound or row that the step reaches from inside joins the working
@@ -446,8 +451,9 @@ class HierarchicalGaussNewton:
             # holding every bound the step crosses at once, as a projection would, can hold one
             # that the levels pull back inside once another is held
             alpha = np.full(q.size, np.inf)
-            alpha[below] = (self._lb[below] - q[below]) / dq[below]
-            alpha[above] = (self._ub[above] - q[above]) / dq[above]
+            if bound_hit:
+                alpha[below] = (self._lb[below] - q[below]) / dq[below]
+                alpha[above] = (self._ub[above] - q[above]) / dq[above]
             ratios = None
             if self.settings.blocking_joins and point.ineq.size:
                 # a row still clear of its boundary joins on this linearisation, instead of
@@ -458,7 +464,7 @@ class HierarchicalGaussNewton:
                     blocking &= self._lowest_along(point, dq) < 0.0
                 if blocking.any():
                     ratios = np.where(blocking, point.ineq / np.maximum(-lin, 1e-300), np.inf)
-            if out.any() and (ratios is None or float(np.min(alpha)) <= float(np.min(ratios))):
+            if bound_hit and (ratios is None or float(np.min(alpha)) <= float(np.min(ratios))):
                 j = int(np.argmin(alpha))
                 dq0[j] = (self._lb[j] if below[j] else self._ub[j]) - q[j]
                 free = free.copy()
@@ -467,10 +473,13 @@ class HierarchicalGaussNewton:
             if ratios is not None:
                 active[int(np.argmin(ratios))] = True
                 continue
-            if releases < MAX_RELEASES and ((free | self._fixed).sum() < q.size or active.any()):
+            # the rows this step's passes joined are checked here; those it started with (the
+            # last step's, with positive multipliers) are checked by the multipliers below
+            joined = active & ~start & ~released_rows
+            if releases < MAX_RELEASES and ((free | self._fixed).sum() < q.size or joined.any()):
                 release, release_rows = self._wrong_multipliers(
                     point, levels, models, free, dq, eq_rows, released,
-                    np.flatnonzero(active) if active.any() else None, released_rows)
+                    np.flatnonzero(active) if active.any() else None, released_rows | start)
                 if release.any() or release_rows.any():
                     # a bound or row held that the levels would move off: the step is taken
                     # again without it (see ``_wrong_multipliers``)

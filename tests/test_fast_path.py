@@ -77,6 +77,35 @@ def test_default_hierarchy_does_not_spend_the_marker_levels_tolerance(generic):
     np.testing.assert_allclose(f_two, f_one, rtol=1e-10)
 
 
+def test_pelvis_feet_frames_against_joint_limits_end_at_ipopts_optimum(data_dir):
+    """An Arnold2013 subject's markers on the generic model, pelvis and feet first: where the
+    legs press against their limits (frames 35-42 of subject02's walk, limits active), IPOPT per
+    level started from each fast-path solution finds no lower level-1 objective (with bounds
+    held all at once and never released, the fast path stopped short on 6 of these frames)."""
+    from casmocap.tasks import FrameData, MarkerPositions
+
+    folder = data_dir / "nimble-arnold2013-synthetic"
+    model = load_osim(folder / "unscaled_generic.osim")
+    markers = read_markers(folder / "subject02" / "trials" / "walk2" / "markers.trc")
+    markers = markers.slice_time(None, float(markers.times[42]))
+    used = [m for m in model.marker_names if m in markers.names]
+    driver = TrialReconstructor(model, pelvis_feet_hierarchy(model, used))
+    result = driver.run(markers)
+    positions = markers.select(model.marker_names).positions
+    index = {m: k for k, m in enumerate(model.marker_names)}
+    judge = driver.solver._ipopt_solver()
+    limited = 0
+    for i in range(35, 43):
+        assert result.records[i].success and "fallback" not in result.records[i].flags
+        limited += "limit_active" in result.records[i].flags
+        frame = FrameData(MarkerPositions(index, positions[i]), {}, result.q[i - 1])
+        judge.reset_warm_start()
+        judged = judge.solve(frame, result.q[i])
+        f_fast, f_judged = driver.solver.objectives(result.q[i], frame)[0], driver.solver.objectives(judged.q, frame)[0]
+        assert f_fast <= f_judged * (1 + 1e-6), (i, f_fast, f_judged)
+    assert limited == 8
+
+
 def test_a_direction_the_higher_level_curves_along_stays_with_it():
     """Level 1 (one residual, two variables) sees only q0 + q1 to first order, but its residual
     curvature makes its objective curve along q0 - q1 too: that direction is level 1's (its

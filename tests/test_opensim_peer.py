@@ -282,13 +282,26 @@ def test_ik_tool_reproduces_its_stored_output(opensim_python, data_dir, tmp_path
     assert result.markers_used == tuple(fixture["osim-gait2354-walk"]["markers_used"])
     assert result.accuracy == 1e-5 and result.constraint_weight == 20.0
 
-    # the stored 4.6 run covered 0.4-1.6 s from the same start: its first frames are these
-    stored = read_opensim_table(
-        data_dir / "opensim46-reference/osim-gait2354-walk/subject01_walk1_ik_opensim46.mot"
-    )
+    # the stored 4.6 run covered 0.4-1.6 s from the same start: its first frames are these. The
+    # same build of OpenSim 4.6 repeats itself here bit for bit, but not the stored run, made on
+    # another machine of this kind: its IK stops at accuracy 1e-5 (the setup's), and the two runs
+    # differ by up to 0.08 deg (lumbar rotation, a flat direction of the markers) and 0.02 mm,
+    # at marker objectives within 1.3e-5 relative (measured). The check is then that our wrapper
+    # hands OpenSim the same problem: the same optimum within 10x the setup's accuracy, and the
+    # same posture within a fraction of a degree
+    stored_path = data_dir / "opensim46-reference/osim-gait2354-walk/subject01_walk1_ik_opensim46.mot"
+    stored = read_opensim_table(stored_path)
     written = read_opensim_table(result.motion_path)
     for name in written.names:
-        np.testing.assert_allclose(written.column(name), stored.column(name)[:13], atol=1e-6)
+        tolerance = 0.25 if result.coordinate_kinds.get(name) == "rotational" else 1e-4  # deg, m
+        np.testing.assert_allclose(written.column(name), stored.column(name)[:13], atol=tolerance)
+    model = folder / "OutputReference/subject01_simbody.osim"
+    trc, setup = folder / "subject01_walk1.trc", folder / "subject01_Setup_IK.xml"
+    ours = evaluate_opensim_marker_errors(model, trc, result.motion_path, setup=setup, time_range=(0.4, 0.6),
+                                          python=opensim_python).weighted_squared_error
+    theirs = evaluate_opensim_marker_errors(model, trc, stored_path, setup=setup, time_range=(0.4, 0.6),
+                                            python=opensim_python).weighted_squared_error
+    np.testing.assert_allclose(ours, theirs[: len(ours)], rtol=1e-4)
     for name, kind in result.coordinate_kinds.items():
         in_file = written.column(name)
         expected = np.radians(in_file) if kind == "rotational" else in_file

@@ -225,7 +225,7 @@ def _selected_level(
     return step, observed, used
 
 
-def second_order_terms(level: LinearisedLevel) -> NDArray | None:
+def _curvature_terms(level: LinearisedLevel) -> NDArray | None:
     """The level's second-order terms beyond ``J'J`` (its residual curvature plus the Lagrangian
     curvature of the constraints it moves on), or None where it has neither."""
     terms = [t for t in (level.curvature, level.coupling) if t is not None]
@@ -267,7 +267,7 @@ def _basis_level(
     if not _positive_definite_shifted(m, -threshold):
         return None
     g, seen = gp[observed], basis[:, observed]
-    extra = second_order_terms(level)
+    extra = _curvature_terms(level)
     if extra is not None:
         c = seen.T @ extra @ seen
         if _positive_definite_shifted(keep * m + c, threshold):
@@ -294,7 +294,7 @@ def _second_order_split(
     the other, linear convergence); on the Newton model it stays with the level, as the tolerance
     rule asks (a lower level moves the higher one's objective only within its tolerance).
     """
-    extra = second_order_terms(level)
+    extra = _curvature_terms(level)
     if extra is None or gn.shape[0] == 0:
         return None
     c = basis.T @ extra @ basis
@@ -389,7 +389,7 @@ def _level_step(
         observed = evals > rank_tol**2 * top
         rng = evecs[:, observed]
         z = -(rng / (evals[observed] + lam * top)) @ (rng.T @ (gp + g_extra))
-        return dq + basis @ z, selected, basis @ evecs[:, ~observed], second_order_terms(level)
+        return dq + basis @ z, selected, basis @ evecs[:, ~observed], _curvature_terms(level)
     evals, evecs = np.linalg.eigh(gn)
     top = float(evals[-1])
     if top <= 0.0:
@@ -459,6 +459,10 @@ def hierarchical_step(
         models: where given, filled with each level's second-order terms beyond ``J'J`` that
             its step minimised (None: a Gauss-Newton step, or a level that did not move), for
             the multipliers of the levels' models at the step.
+        newton_keep: a level with curvature terms takes its Newton step where its Newton model
+            stays above this fraction of Gauss-Newton's (``keep * J'J + S`` positive definite):
+            0.5, half as convex, by default; 1.0 asks only that the Newton model be positive
+            definite.
 
     Returns:
         dq: (n_q,) the step [rad, m].

@@ -450,10 +450,7 @@ class HierarchicalGaussNewton:
             # QP: the step from there on is at least as good for every level as stopping there);
             # holding every bound the step crosses at once, as a projection would, can hold one
             # that the levels pull back inside once another is held
-            alpha = np.full(q.size, np.inf)
-            if bound_hit:
-                alpha[below] = (self._lb[below] - q[below]) / dq[below]
-                alpha[above] = (self._ub[above] - q[above]) / dq[above]
+            alpha = self._bound_ratios(q, dq, below, above) if bound_hit else None
             ratios = None
             if self.settings.blocking_joins and point.ineq.size:
                 # a row still clear of its boundary joins on this linearisation, instead of
@@ -464,11 +461,8 @@ class HierarchicalGaussNewton:
                     blocking &= self._lowest_along(point, dq) < 0.0
                 if blocking.any():
                     ratios = np.where(blocking, point.ineq / np.maximum(-lin, 1e-300), np.inf)
-            if bound_hit and (ratios is None or float(np.min(alpha)) <= float(np.min(ratios))):
-                j = int(np.argmin(alpha))
-                dq0[j] = (self._lb[j] if below[j] else self._ub[j]) - q[j]
-                free = free.copy()
-                free[j] = False
+            if alpha is not None and (ratios is None or float(np.min(alpha)) <= float(np.min(ratios))):
+                free = self._hold_first(alpha, below, q, free, dq0)
                 continue
             if ratios is not None:
                 active[int(np.argmin(ratios))] = True
@@ -535,6 +529,25 @@ class HierarchicalGaussNewton:
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
 
+    def _bound_ratios(self, q: NDArray, dq: NDArray, below: NDArray[np.bool_], above: NDArray[np.bool_]) -> NDArray:
+        """Per variable, the fraction of the step ``dq`` from ``q`` at which it reaches the bound
+        it crosses (``below`` the lower, ``above`` the upper; inf for the others)."""
+        alpha = np.full(q.size, np.inf)
+        alpha[below] = (self._lb[below] - q[below]) / dq[below]
+        alpha[above] = (self._ub[above] - q[above]) / dq[above]
+        return alpha
+
+    def _hold_first(
+        self, alpha: NDArray, below: NDArray[np.bool_], q: NDArray, free: NDArray[np.bool_], dq0: NDArray
+    ) -> NDArray[np.bool_]:
+        """The variable the step reaches its bound first (smallest ``alpha``) held there: its
+        move onto the bound written into ``dq0``; returns the free variables without it."""
+        j = int(np.argmin(alpha))
+        dq0[j] = (self._lb[j] if below[j] else self._ub[j]) - q[j]
+        free = free.copy()
+        free[j] = False
+        return free
+
     def _guard(self, q: NDArray, released: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray, NDArray]:
         """The released variables and the steps their bounds allow, for
         :func:`hierarchical_step`'s ``guard``: a level below the one that released a variable may
@@ -557,13 +570,13 @@ class HierarchicalGaussNewton:
         """The variables held on a bound and the level-0 inequalities held on their boundary
         by the step ``dq`` that the levels would move off: their multipliers have the wrong sign.
 
-        The passes of the active-set loop hold what a step crosses, all at once; a variable held
-        on its bound because the step with it free went out, together with another one that
-        went out, may be pulled back inside once that other one is held (the multiplier of its
-        bound has the wrong sign): holding it then stops the frame at a point that is no minimum
-        (the chair squat's trunk held on a spinal limit, level 1 10 % above the optimum IPOPT
-        finds). Releasing it is the primal active-set method's step (Nocedal & Wright,
-        Numerical Optimization, 2nd ed., section 16.5): the step without it moves it inside.
+        The passes of the active-set loop hold what a step crosses where it starts all at once,
+        and the first bound or row it reaches from inside; a variable held together with another
+        may be pulled back inside once that other one is held (the multiplier of its bound has
+        the wrong sign): holding it would stop the frame at a point that is no minimum (the
+        chair squat's trunk held on a spinal limit, level 1 10 % above the optimum IPOPT finds).
+        Releasing it is the primal active-set method's step (Nocedal & Wright, Numerical
+        Optimization, 2nd ed., section 16.5): the step without it moves it inside.
 
         Per level, highest first, with the gradient ``G_k`` at the step of the model the level's
         step minimised (``models``, from :func:`hierarchical_step`): the multipliers
@@ -600,7 +613,7 @@ class HierarchicalGaussNewton:
             if scale <= 0.0:
                 higher.append(level.jacobian)
                 continue
-            stacked = [m for m in ([eq_rows] if eq_rows is not None else []) + higher]
+            stacked = ([eq_rows] if eq_rows is not None else []) + higher
             if stacked:
                 a = np.vstack(stacked)
                 coef = np.linalg.lstsq(a[:, free].T, g[free], rcond=None)[0]
@@ -653,13 +666,7 @@ class HierarchicalGaussNewton:
                 if at_bound.any():
                     free = free & ~at_bound
                     continue
-                alpha = np.full(q.size, np.inf)
-                alpha[below] = (lb[below] - q[below]) / dq[below]
-                alpha[above] = (ub[above] - q[above]) / dq[above]
-                j = int(np.argmin(alpha))
-                dq0[j] = (lb[j] if below[j] else ub[j]) - q[j]
-                free = free.copy()
-                free[j] = False
+                free = self._hold_first(self._bound_ratios(q, dq, below, above), below, q, free, dq0)
                 continue
             if held_any and releases < MAX_RELEASES:
                 if released is None:

@@ -253,6 +253,7 @@ class TrialReconstructor:
         # (visibility pattern, unobserved coordinate names, their mask over q)
         self._unobserved_cache: tuple[bytes, tuple[str, ...], NDArray[np.bool_] | None] | None = None
         self._fk_memo: tuple[bytes, NDArray] | None = None
+        self._fit_memo: tuple[tuple[bytes, bytes], tuple[NDArray[np.bool_], NDArray, list[str]]] | None = None
         lb, ub = model.q_bounds()
         self._free = lb < ub
 
@@ -609,6 +610,21 @@ class TrialReconstructor:
             self._fk_memo = (key, self.kin.markers(q))
         return self._fk_memo[1]
 
+    def _fit(self, q: NDArray, measured: NDArray) -> tuple[NDArray[np.bool_], NDArray, list[str]]:
+        """(visible, distance, outliers) of the used markers at posture q against ``measured``
+        (n_markers, 3) [m]: which are seen, each one's distance to its model marker [m] (NaN where
+        missing) and :meth:`_outliers`' list. The last pair's kept: a frame's swap test, its
+        outlier rejection and its record ask for the same one."""
+        key = (q.tobytes(), measured.tobytes())
+        if self._fit_memo is not None and self._fit_memo[0] == key:
+            return self._fit_memo[1]
+        d = self._model_markers(q)[self._used_idx] - measured[self._used_idx]
+        err = np.sqrt(np.einsum("ij,ij->i", d, d))
+        vis = ~np.isnan(err)
+        fit = (vis, err, self._outliers_of(vis, err))
+        self._fit_memo = (key, fit)
+        return fit
+
     def _undo_swap(
         self, result: IKResult, positions: NDArray, targets: Mapping[str, Any] | None, state: FrameState,
         deadline: float | None,
@@ -619,13 +635,12 @@ class TrialReconstructor:
         exchanged less than half the two kept), and the solve with the two exchanged fitting the
         used markers better (their summed squared distances under half). None where no such pair
         is found."""
-        at = self._model_markers(result.q)[self._used_idx]
-        meas = positions[self._used_idx]
-        visible = ~np.isnan(meas[:, 0])
-        own = np.where(visible, np.linalg.norm(meas - at, axis=1), 0.0)
-        bad = self._outliers(result.q, positions, own)
+        visible, err, bad = self._fit(result.q, positions)
         if not bad:
             return None
+        at = self._model_markers(result.q)[self._used_idx]
+        meas = positions[self._used_idx]
+        own = np.where(visible, err, 0.0)
         # partners: the other misfit markers (both labels of an exchanged pair are off their places)
         misfit = np.flatnonzero(own > 0.5 * OUTLIER_MM * 1e-3)
         kept_fit = float(own @ own)
@@ -650,34 +665,28 @@ class TrialReconstructor:
                 return again, swapped, frame, (self._used[a], self._used[b])
         return None
 
-    def _outliers(self, q: NDArray, measured: NDArray, errors: NDArray | None = None) -> list[str]:
+    def _outliers(self, q: NDArray, measured: NDArray) -> list[str]:
         """The used markers far off the model while the others fit (an outlier or a swap): a
-        residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median; the worst first.
-        ``errors``: the used markers' distances to the model's markers at ``q`` [m] where already
-        computed."""
-        meas = measured[self._used_idx]
-        vis = ~np.isnan(meas[:, 0])
-        if vis.sum() < 4:
+        residual above both OUTLIER_MM and OUTLIER_FACTOR times the frame's median; the worst first."""
+        return self._fit(q, measured)[2]
+
+    def _outliers_of(self, vis: NDArray[np.bool_], err: NDArray) -> list[str]:
+        """:meth:`_outliers` from the used markers' visibility and distances [m], the worst first."""
+        idx = np.flatnonzero(vis)
+        if idx.size < 4:
             return []
-        if errors is None:
-            at = self._model_markers(q)[self._used_idx]
-            e_mm = np.linalg.norm(at[vis] - meas[vis], axis=1) * 1e3
-        else:
-            e_mm = errors[vis] * 1e3
-        if not (e_mm > OUTLIER_MM).any():
+        e_mm = err[idx] * 1e3
+        if not float(e_mm.max()) > OUTLIER_MM:
             return []
         limit = max(OUTLIER_MM, OUTLIER_FACTOR * median(e_mm))
-        far = [(ek, self._used[k]) for k, ek in zip(np.flatnonzero(vis), e_mm) if ek > limit]
-        return [name for _, name in sorted(far, reverse=True)]
+        far = np.flatnonzero(e_mm > limit)
+        return [self._used[int(idx[k])] for k in far[np.argsort(-e_mm[far], kind="stable")]]
 
     def _record(
         self, i: int, t: float, result: IKResult, measured: NDArray, wall_ms: float,
         free: NDArray[np.bool_], notes: Sequence[str], frame: FrameData | None = None,
     ) -> FrameRecord:
-        model_markers = self._model_markers(result.q)[self._used_idx]
-        meas = measured[self._used_idx]
-        vis = ~np.isnan(meas[:, 0])
-        err = np.linalg.norm(model_markers - meas, axis=1)
+        vis, err, outliers = self._fit(result.q, measured)
         used_names = self._used
         missing = tuple(m for m, v in zip(used_names, vis) if not v) if not vis.all() else ()
         if vis.any():
@@ -698,7 +707,7 @@ class TrialReconstructor:
             self._unobserved_cache = (key, names, mask)
         unobserved = self._unobserved_cache[1]
         flags = list(result.flags) + list(notes)
-        flags += [f"outlier:{m}" for m in self._outliers(result.q, measured, err)]
+        flags += [f"outlier:{m}" for m in outliers]
         success = result.success
         loose = set(unobserved) - self._held
         if loose:

@@ -118,6 +118,60 @@ def test_segment_distances_of_linearised_obstacles_are_exact_where_clear():
     np.testing.assert_allclose(mesh.signed_distance(a), box.signed_distance(a), atol=1e-12)
 
 
+def test_the_coarse_broad_phase_says_far_only_where_every_exact_clearance_is_beyond_reach():
+    """``Contacts.far``/``penetrates`` first ask one box around all the proxies' cores; where it
+    answers, the answer must be the exact clearances' (every obstacle kind, near and far)."""
+    from casmocap.collision.constraints import SEARCH_M
+
+    model = human()
+    kin = Kinematics(model)
+    rot = trimesh.transformations.rotation_matrix(0.5, [0, 1, 1])[:3, :3]
+    answered = 0
+    centre = np.array([0.0, 0.9, 0.0])  # of the standing body
+
+    def away(distance):  # a point ``distance`` from the body's centre in a random direction
+        u = RNG.normal(size=3)
+        return centre + distance * u / np.linalg.norm(u)
+
+    for trial in range(60):
+        d = RNG.uniform(0.0, 1.8)  # from through the body to well beyond every reach
+        n = RNG.normal(size=3)
+        n /= np.linalg.norm(n)
+        rail = away(0.8 * d)
+        scene = Scene((
+            HalfSpace("plane", centre - d * n, n),
+            Sphere("ball", away(0.8 * d), 0.2),
+            Box("box", away(0.8 * d), np.array([0.3, 0.2, 0.4]), rot),
+            CapsuleObstacle("rail", rail, rail + np.array([0.3, 0.1, 0.0]), 0.05),
+            MeshObstacle("mesh", _box_mesh(away(0.8 * d), [0.3, 0.3, 0.3])),
+        ), margin=0.01 * (trial % 3))
+        contacts = Contacts(model, Environment(scene), kin)
+        q = model.default_q() + RNG.normal(0.0, 0.3, model.n_q) * (model.q_bounds()[1] > model.q_bounds()[0])
+        # every pair's exact clearance, from the obstacles' own distances (no broad phase)
+        a, b = contacts.proxy_ends(q)
+        exact = np.column_stack([
+            (o.segment_closest(a, b, 10.0)[0] if isinstance(o, MeshObstacle) else o.segment_distance(a, b))
+            - contacts.radii for o in scene.obstacles
+        ]).ravel()  # pair_names order: proxy-major
+        beyond = contacts.margin + SEARCH_M
+        reported = contacts.clearances(q)  # exact within reach, a lower bound >= ``beyond`` past it
+        near = exact < beyond
+        np.testing.assert_allclose(reported[near], exact[near], atol=1e-9)
+        assert np.all(reported[~near] >= beyond - 1e-9) and np.all(reported[~near] <= exact[~near] + 1e-9)
+        if contacts._beyond_reach(q):
+            answered += 1
+            assert exact.min() >= beyond
+        assert contacts.far(q) == bool(exact.min() >= beyond - 1e-9)
+        assert contacts.penetrates(q, tol=0.0) == bool(exact.min() < contacts.margin)
+        # the scene's inside test with its bounding-box filter equals each obstacle's own
+        pts = RNG.normal(0.0, 0.8, (300, 3)) + centre
+        alone = np.zeros(len(pts), dtype=bool)
+        for o in scene.obstacles:
+            alone |= o.inside(pts) if isinstance(o, MeshObstacle) else o.signed_distance(pts) < 0
+        np.testing.assert_array_equal(scene.contains(pts), alone)
+    assert 0 < answered < 60  # both answers were met
+
+
 # -- files ------------------------------------------------------------------------------------
 def test_scene_file_with_every_kind_and_placements(tmp_path):
     _box_mesh(np.zeros(3), [400, 30, 800]).export(tmp_path / "table.stl")

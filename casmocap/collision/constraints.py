@@ -158,6 +158,21 @@ class Contacts:
         # costs more than this small function (twice per frame near a scene)
         self._ends_buffered = BufferedFunction(self._ends_fn)
         self.radii = np.array([p.radius for p in self.proxies])
+        # the broad phase's reach of each proxy: core grown by radius, margin and SEARCH_M [m]
+        self._reach = self.radii + self.margin + SEARCH_M
+        # the obstacles' bounding boxes (immutable obstacles: computed once)
+        self._bounds_of = {id(o): np.asarray(o.bounds, dtype=float) for o in self.scene.obstacles
+                           if not isinstance(o, (HalfSpace, Sphere))}
+        self._ends_memo: tuple[bytes, NDArray] | None = None
+        # each obstacle as plain numbers for :meth:`_beyond_reach`: ("plane", point, normal),
+        # ("sphere", centre, radius) or ("box", low corner, high corner)
+        self._reach_max = float(self._reach.max())
+        self._coarse: list[tuple[str, list[float], list[float] | float]] = [
+            ("plane", o.point.tolist(), o.normal.tolist()) if isinstance(o, HalfSpace)
+            else ("sphere", o.center.tolist(), float(o.radius)) if isinstance(o, Sphere)
+            else ("box", self._bounds_of[id(o)][0].tolist(), self._bounds_of[id(o)][1].tolist())
+            for o in self.scene.obstacles
+        ]
         self.analytic = tuple(o for o in self.scene.obstacles if isinstance(o, (HalfSpace, Sphere)))
         self.linearised = tuple(o for o in self.scene.obstacles if not isinstance(o, (HalfSpace, Sphere)))
         self.pair_names = tuple(f"{p.name}@{o.name}" for p in self.proxies for o in self.scene.obstacles)
@@ -347,8 +362,49 @@ class Contacts:
     # -- numeric ----------------------------------------------------------------------------------
     def proxy_ends(self, q: NDArray) -> tuple[NDArray, NDArray]:
         """World positions of every proxy's ends a, b (n_proxies, 3) at posture q [m]."""
-        ends = self._ends_buffered(np.asarray(q, dtype=float))[0].T
-        return ends[0::2], ends[1::2]
+        ends = self._ends(q)
+        return ends[0::2].copy(), ends[1::2].copy()
+
+    def _ends(self, q: NDArray) -> NDArray:
+        """Every proxy's ends at q, a then b for each proxy (2 n_proxies, 3) [m]; the last
+        posture's kept (a frame asks several times per posture). Not to be written to."""
+        q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        if self._ends_memo is None or self._ends_memo[0] != key:
+            self._ends_memo = (key, self._ends_buffered(q)[0].T.copy())
+        return self._ends_memo[1]
+
+    def _beyond_reach(self, q: NDArray) -> bool:
+        """Whether every proxy-obstacle pair at q is beyond the broad phase's reach (every
+        clearance >= margin + :data:`SEARCH_M`), shown by one box around all the proxies' cores
+        grown by the largest reach: conservative (False says nothing), two array operations and a
+        few numbers per obstacle, where the pairs' own tests take a few array operations per
+        obstacle and pair kind. Self pairs are not covered: False where there are any."""
+        if self.self_pairs:
+            return False
+        lo, hi = self._cores_box(q)
+        return all(self._coarse_far(j, lo, hi) for j in range(len(self._coarse)))
+
+    def _cores_box(self, q: NDArray) -> tuple[list[float], list[float]]:
+        """The axis-aligned box (low, high corners) around every proxy's core at q [m]."""
+        ends = self._ends(q)
+        return ends.min(axis=0).tolist(), ends.max(axis=0).tolist()
+
+    def _coarse_far(self, j: int, lo: list[float], hi: list[float]) -> bool:
+        """Whether obstacle j is beyond the largest reach from every point of the box lo-hi
+        (around the proxies' cores): then every proxy's pair with it is beyond the broad phase."""
+        kind, x, y = self._coarse[j]
+        reach = self._reach_max
+        if kind == "plane":
+            # the lowest signed distance over the box: at the corner the unit normal y points away from
+            assert isinstance(y, list)
+            return sum(n * ((lo_k if n > 0 else hi_k) - p) for n, lo_k, hi_k, p in zip(y, lo, hi, x)) >= reach
+        if kind == "sphere":
+            assert isinstance(y, float)
+            gap2 = sum(max(lo_k - c, 0.0, c - hi_k) ** 2 for c, lo_k, hi_k in zip(x, lo, hi))
+            return bool(gap2**0.5 - y >= reach)
+        assert isinstance(y, list)
+        return not all(hi_k + reach >= b0 and lo_k - reach <= b1 for lo_k, hi_k, b0, b1 in zip(lo, hi, x, y))
 
     def _features(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
         """(near, closest features) of every proxy against a linearised obstacle (the features of
@@ -366,12 +422,12 @@ class Contacts:
         """The broad phase: the proxies whose core, grown by radius + margin + :data:`SEARCH_M`,
         meets the bounding box of linearised obstacle ``o`` (a proxy inside the obstacle, however
         large, is within its box: near)."""
-        reach = self.radii + self.margin + SEARCH_M
-        lo, hi = o.bounds  # type: ignore[union-attr]
+        reach = self._reach
+        lo, hi = self._bounds_of[id(o)]
         return np.all((np.maximum(a, b) + reach[:, None] >= lo) & (np.minimum(a, b) - reach[:, None] <= hi), axis=1)
 
     def _features_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
-        reach = self.radii + self.margin + SEARCH_M
+        reach = self._reach
         near = self._near(a, b, o)
         n = len(a)
         out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
@@ -527,10 +583,14 @@ class Contacts:
 
     def penetrates(self, q: NDArray, tol: float = SETTLE_TOL_M) -> bool:
         """Whether a pair (self pairs included) is closer than the margin less ``tol`` at q."""
+        if tol >= 0.0 and self._beyond_reach(q):
+            return False
         return self._min_clearance(q) < self.margin - tol
 
     def far(self, q: NDArray) -> bool:
         """Whether every pair at q is beyond the broad phase's reach (margin + :data:`SEARCH_M`)."""
+        if self._beyond_reach(q):
+            return True
         return self._min_clearance(q) >= self.margin + SEARCH_M - 1e-9  # (the bound of pairs out of reach)
 
     def clearances(self, q: NDArray) -> NDArray[np.float64]:
@@ -549,10 +609,12 @@ class Contacts:
         a, b = self.proxy_ends(q)
         n_o = len(self.scene.obstacles)
         out = np.empty(len(self.proxies) * n_o)
+        lo, hi = self._cores_box(q)
         for j, o in enumerate(self.scene.obstacles):
-            if isinstance(o, (HalfSpace, Sphere)):
+            if isinstance(o, (HalfSpace, Sphere)):  # exact wherever it is
                 values = o.segment_distance(a, b) - self.radii
-            elif not self._near(a, b, o).any():  # the broad phase alone: every proxy out of reach
+            elif self._coarse_far(j, lo, hi) or not self._near(a, b, o).any():
+                # the broad phase alone: every proxy out of reach
                 values = np.full(len(a), self.margin + SEARCH_M)
             else:
                 near, sd, _, _ = self._closest(a, b, o)
@@ -584,8 +646,8 @@ class Contacts:
                 errors += list(np.abs(seen_self - exact_self)[close])
             clear = np.concatenate([clear, exact_self])
             names = names + self.self_pair_names
-        contacts = tuple(n for n, c in zip(names, clear) if c <= self.margin + CONTACT_M)
-        infeasible = tuple(n for n, c in zip(names, clear) if c < self.margin - INFEASIBLE_M)
+        contacts = tuple(names[k] for k in np.flatnonzero(clear <= self.margin + CONTACT_M))
+        infeasible = tuple(names[k] for k in np.flatnonzero(clear < self.margin - INFEASIBLE_M))
         visible = np.all(np.isfinite(markers), axis=1)
         inside: tuple[str, ...] = ()
         if visible.any() and self.scene.obstacles:

@@ -116,9 +116,10 @@ class Sphere:
         """(n,) smallest signed distance over each segment a-b (n, 3) [m]: from the centre's
         projection on the segment, clamped to its ends (as :meth:`segment_clearance`)."""
         ab = b - a
-        length2 = np.einsum("ij,ij->i", ab, ab)
-        t = np.clip(np.einsum("ij,ij->i", self.center - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
-        return self.signed_distance(a + t[:, None] * ab)
+        to_centre = self.center - a
+        t = np.clip(np.einsum("ij,ij->i", to_centre, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
+        d = to_centre - t[:, None] * ab
+        return np.sqrt(np.einsum("ij,ij->i", d, d)) - self.radius
 
     def extent(self) -> float:
         return 2.0 * self.radius
@@ -562,9 +563,24 @@ class Scene:
         their bounding box are tested, by winding number)."""
         x = np.atleast_2d(np.asarray(points, dtype=float))
         out = np.zeros(len(x), dtype=bool)
-        for o in self.obstacles:
+        if not len(x):
+            return out
+        lo, hi = x.min(axis=0), x.max(axis=0)
+        for o, bounds in zip(self.obstacles, self._bounds):
+            if bounds is not None and (np.any(hi < bounds[0]) or np.any(lo > bounds[1])):
+                continue  # no point within the obstacle's bounding box
             out |= o.inside(x) if isinstance(o, MeshObstacle) else o.signed_distance(x) < 0
         return out
+
+    @cached_property
+    def _bounds(self) -> tuple[NDArray[np.float64] | None, ...]:
+        """Each obstacle's (2, 3) bounding box [m] (None: a half-space)."""
+        return tuple(
+            None if isinstance(o, HalfSpace)
+            else np.array([o.center - o.radius, o.center + o.radius]) if isinstance(o, Sphere)
+            else np.asarray(o.bounds, dtype=float)
+            for o in self.obstacles
+        )
 
     def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
         """(n,) smallest signed distance of (n, 3) points to any obstacle [m] (+inf: none)."""

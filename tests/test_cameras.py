@@ -117,6 +117,24 @@ def test_undistortion_inverts_projection(fisheye):
     np.testing.assert_allclose(cam.undistort(cam.project(x)), xc[:, :2] / xc[:, 2:], atol=1e-12)
 
 
+def test_row_reductions_equal_numpys():
+    """The row counts and tests the triangulation uses instead of NumPy's short-axis reductions."""
+    from casmocap.cameras.triangulation import _all, _any, _count, _finite
+
+    rng = np.random.default_rng(5)
+    for n, k in ((0, 4), (1, 2), (300, 8), (2000, 13)):
+        b = rng.random((n, k)) < rng.uniform(0.0, 1.0)
+        b[: n // 10] = True
+        np.testing.assert_array_equal(_count(b), b.sum(axis=1))
+        np.testing.assert_array_equal(_all(b), b.all(axis=1))
+        np.testing.assert_array_equal(_any(b), b.any(axis=1))
+        x = rng.normal(0.0, 2.0, (n, 3))
+        x[rng.random((n, 3)) < 0.05] = np.nan
+        x[rng.random((n, 3)) < 0.02] = np.inf
+        x[rng.random((n, 3)) < 0.02] = -np.inf
+        np.testing.assert_array_equal(_finite(x), np.isfinite(x).all(axis=1))
+
+
 @pytest.mark.parametrize("dist", [
     [-0.25, 0.08, 1e-3, -5e-4],
     [-0.25, 0.08, 1e-3, -5e-4, -0.02],

@@ -26,7 +26,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from casmocap.errors import FileFormatError
 
-#: undistortion iterations stop at this change [normalised image units] or after this many
+#: undistortion iterations stop where the point, distorted again, lies within this of its pixel
+#: [px] (OpenCV's ``TERM_CRITERIA_EPS`` in ``undistortPoints``: the reprojection error of the
+#: current estimate, computed at every iteration) or after this many. (Iterating a fixed count
+#: without that error first, then checking each point here, was measured: faster only where
+#: points converge in under half that count, slower on full frames and on near-pinhole lenses.)
 UNDISTORT_EPS = 1e-12
 UNDISTORT_ITER = 50
 
@@ -95,10 +99,19 @@ class Camera:
         k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = self._coefficients()
         a, b = xy[:, 0], xy[:, 1]
         r2 = a * a + b * b
-        radial = (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-        ab2 = 2.0 * a * b
-        xd = a * radial + p1 * ab2 + p2 * (r2 + 2.0 * a * a) + r2 * (s1 + r2 * s2)
-        yd = b * radial + p1 * (r2 + 2.0 * b * b) + p2 * ab2 + r2 * (s3 + r2 * s4)
+        # the terms of zero coefficients are left out (they add exact zeros; most cameras have
+        # radial and tangential terms only)
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        if k4 or k5 or k6:
+            radial = radial / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xd, yd = a * radial, b * radial
+        if p1 or p2:
+            ab2 = 2.0 * a * b
+            xd = xd + p1 * ab2 + p2 * (r2 + 2.0 * a * a)
+            yd = yd + p1 * (r2 + 2.0 * b * b) + p2 * ab2
+        if s1 or s2 or s3 or s4:
+            xd = xd + r2 * (s1 + r2 * s2)
+            yd = yd + r2 * (s3 + r2 * s4)
         return np.stack([xd, yd], axis=1)
 
     def project(self, points: ArrayLike) -> NDArray[np.float64]:
@@ -129,7 +142,7 @@ class Camera:
         """(n, 2) pixels -> (n, 2) normalised image coordinates ``(x/z, y/z)`` of their rays."""
         px = np.asarray(pixels, dtype=float).reshape(-1, 2)
         out = np.full_like(px, np.nan)
-        ok = np.isfinite(px).all(axis=1)
+        ok = np.isfinite(px[:, 0]) & np.isfinite(px[:, 1])
         if ok.any():
             src = (px if ok.all() else px[ok]).reshape(-1, 1, 2)
             criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, UNDISTORT_ITER, UNDISTORT_EPS)
@@ -137,9 +150,10 @@ class Camera:
                 und = cv2.fisheye.undistortPoints(src, self.matrix, self.distortion[:4], criteria=criteria)
             else:
                 und = cv2.undistortPoints(src, self.matrix, self.distortion, criteria=criteria)
+            flat: NDArray[np.float64] = np.asarray(und, dtype=np.float64).reshape(-1, 2)
             if ok.all():
-                return np.asarray(und, dtype=float).reshape(-1, 2)
-            out[ok] = np.asarray(und).reshape(-1, 2)
+                return flat
+            out[ok] = flat
         return out
 
 

@@ -155,21 +155,29 @@ def _dlt(poses: NDArray, xy: NDArray, w: NDArray) -> NDArray:
 
     Each ray gives two rows ``a = u P_3 - P_1``, ``v P_3 - P_2`` with ``a . [X; 1] = 0``; for finite
     points (every point in front of the cameras) the homogeneous solution is the inhomogeneous
-    least-squares one, ``sum a' a X = -sum a' a_4`` over the rows: 3x3 normal equations, formed
-    and solved in closed form (Cramer's rule) for all points at once, elementwise.
+    least-squares one, ``sum a' a X = -sum a' a_4`` over the rows: 3x3 normal equations solved in
+    closed form (Cramer's rule) for all points at once, elementwise. Their entries
+    ``sum_c w^2 (u p2_i - p0_i)(u p2_j - p0_j) + (v ...)`` expanded in powers of u and v are
+    four products of per-point weights (n, c) with per-camera coefficients (c, 9): one matrix
+    product each, where forming the rows and their pairwise sums took about twice the work
+    (callgrind, 20 000 points on 8 cameras: 65 -> 30 M instructions; the same points to 1e-15 m).
     """
-    # (c, n) layout: numpy's inner loops then run over the points, not over 4 coefficients
-    u = np.nan_to_num(xy[..., 0]).T
-    v = np.nan_to_num(xy[..., 1]).T
-    wt = w.T
-    p = poses[:, :, :, None]  # (c, 3, 4, 1)
-    ru = [(u * p[:, 2, k] - p[:, 0, k]) * wt for k in range(4)]  # each (c, n), weighted
-    rv = [(v * p[:, 2, k] - p[:, 1, k]) * wt for k in range(4)]
+    u = np.nan_to_num(xy[..., 0])  # (n, c); missing views have weight 0
+    v = np.nan_to_num(xy[..., 1])
+    p0, p1, p2 = poses[:, 0, :], poses[:, 1, :], poses[:, 2, :]  # (c, 4)
+    i, j = _DLT_ROWS, _DLT_COLS
+    w2 = w * w
+    m = ((w2 * (u * u + v * v)) @ (p2[:, i] * p2[:, j])
+         - (w2 * u) @ (p2[:, i] * p0[:, j] + p0[:, i] * p2[:, j])
+         - (w2 * v) @ (p2[:, i] * p1[:, j] + p1[:, i] * p2[:, j])
+         + w2 @ (p0[:, i] * p0[:, j] + p1[:, i] * p1[:, j]))  # (n, 9): A's six entries, then b's three
+    return _solve3(m[:, 0], m[:, 1], m[:, 2], m[:, 3], m[:, 4], m[:, 5], -m[:, 6], -m[:, 7], -m[:, 8])
 
-    def m(i: int, j: int) -> NDArray:
-        return np.einsum("cn,cn->n", ru[i], ru[j]) + np.einsum("cn,cn->n", rv[i], rv[j])
 
-    return _solve3(m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2), -m(0, 3), -m(1, 3), -m(2, 3))
+#: the entries (row, column) of the DLT's normal equations: the symmetric 3x3 matrix's six, then
+#: the right-hand side's three (against the homogeneous coordinate)
+_DLT_ROWS = np.array([0, 0, 0, 1, 1, 2, 0, 1, 2])
+_DLT_COLS = np.array([0, 1, 2, 1, 2, 2, 3, 3, 3])
 
 
 def _solve3(a00: NDArray, a01: NDArray, a02: NDArray, a11: NDArray, a12: NDArray, a22: NDArray,
@@ -241,7 +249,7 @@ def _residuals(poses: NDArray, xy: NDArray, x: NDArray) -> tuple[NDArray, NDArra
 def _errors_px(poses: NDArray, xy: NDArray, focal: NDArray, x: NDArray) -> tuple[NDArray, NDArray]:
     """Approximate pixel errors (n, c) from normalised residuals, and depths (n, c)."""
     res, z = _residuals(poses, xy, x)
-    return np.linalg.norm(res, axis=-1) * focal[None, :], z
+    return np.sqrt(res[..., 0] ** 2 + res[..., 1] ** 2) * focal[None, :], z
 
 
 def triangulate(
@@ -369,11 +377,35 @@ def judged_by_trajectory(test: NDArray[np.bool_], reference: NDArray[np.bool_], 
     return test & (has_before | has_after)
 
 
+def _count(b: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """True entries per row of an (n, k) boolean array, exact (as floats). NumPy reduces along a
+    short last axis through a buffered iterator: ``b.sum(axis=1)`` on (20 000, 8) took 480 us
+    where this product takes 90 (measured)."""
+    return b @ np.ones(b.shape[1])
+
+
+def _all(b: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``b.all(axis=1)`` of an (n, k) boolean array, by :func:`_count`."""
+    return _count(b) == b.shape[1]
+
+
+def _any(b: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``b.any(axis=1)`` of an (n, k) boolean array, by :func:`_count`."""
+    return _count(b) > 0
+
+
+def _finite(x: NDArray) -> NDArray[np.bool_]:
+    """Rows of an (n, 3) array with every entry finite (a sum of finite coordinates in metres
+    cannot overflow): 30 us on 20 000 points where ``isfinite(x).all(axis=1)`` takes 340."""
+    with np.errstate(invalid="ignore"):  # (inf - inf: not finite either)
+        return np.isfinite(x[:, 0] + x[:, 1] + x[:, 2])
+
+
 def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> tuple[NDArray, ...]:
     """:func:`triangulate` on one block of points."""
     n_c = len(rig)
     n = px.shape[0]
-    seen = np.isfinite(px).all(axis=-1) & np.isfinite(conf) & (conf >= st.min_confidence) & (conf > 0)
+    seen = np.isfinite(px[..., 0] + px[..., 1]) & np.isfinite(conf) & (conf >= st.min_confidence) & (conf > 0)
     xy = np.full((n, n_c, 2), np.nan)
     for c, cam in enumerate(rig.cameras):
         rows = seen[:, c]
@@ -381,12 +413,12 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
             xy[:, c] = cam.undistort(px[:, c])
         elif rows.any():
             xy[rows, c] = cam.undistort(px[rows, c])
-    seen &= np.isfinite(xy).all(axis=-1)
+    seen &= np.isfinite(xy[..., 0] + xy[..., 1])
     poses = np.array([cam.pose for cam in rig.cameras])  # (c, 3, 4)
     focal = np.array([0.5 * (cam.matrix[0, 0] + cam.matrix[1, 1]) for cam in rig.cameras])
     weight = np.where(seen, np.nan_to_num(conf) * focal[None, :], 0.0)
     thr = st.max_reprojection_px
-    count = seen.sum(axis=1)
+    count = _count(seen)
     enough = count >= st.min_cameras
     used = seen & enough[:, None]
     x = np.full((n, 3), np.nan)
@@ -398,9 +430,9 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
         err0, z0 = _errors_px(poses, xy, focal, first)
         if st.criterion == "rms":
             rms0 = np.sqrt(np.where(seen, err0, 0.0) ** 2 @ np.ones(n_c) / np.maximum(count, 1))
-            clean = enough & np.isfinite(first).all(axis=1) & (rms0 < thr) & np.all(~seen | (z0 > 0), axis=1)
+            clean = enough & _finite(first) & (rms0 < thr) & _all(~seen | (z0 > 0))
         else:
-            clean = enough & np.isfinite(first).all(axis=1) & np.all(~seen | ((err0 < thr) & (z0 > 0)), axis=1)
+            clean = enough & _finite(first) & _all(~seen | ((err0 < thr) & (z0 > 0)))
         search = enough & ~clean
         x[clean] = first[clean]  # solved and checked: every camera agrees
         pending = search
@@ -417,23 +449,23 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
             # local optimisation (Chum, Matas & Kittler, LO-RANSAC, 2003): re-solve from the
             # cameras that agree and let those that now agree join (a two-camera proposal
             # carries its own error, which can put a true inlier past the threshold)
-            grown = agree.sum(axis=1) >= 2
+            grown = _count(agree) >= 2
             if grown.any():
                 again = _dlt(poses, xy[rows[grown]], np.where(agree[grown], weight[rows[grown]], 0.0))
                 err2, z2 = _errors_px(poses, xy[rows[grown]], focal, again)
                 agree2 = seen[rows[grown]] & (err2 < thr) & (z2 > 0)
-                keep = agree2.sum(axis=1) >= agree[grown].sum(axis=1)
+                keep = _count(agree2) >= _count(agree[grown])
                 idx = np.flatnonzero(grown)[keep]
                 cand[idx], err[idx], agree[idx] = again[keep], err2[keep], agree2[keep]
-            n_agree = agree.sum(axis=1)
+            n_agree = _count(agree)
             total = np.where(agree, err, 0.0).sum(axis=1)
             better = (n_agree > best_n[rows]) | ((n_agree == best_n[rows]) & (total < best_err[rows]))
-            better &= np.isfinite(cand).all(axis=1)
+            better &= _finite(cand)
             take = rows[better]
             best_n[take] = n_agree[better]
             best_err[take] = total[better]
             used[take] = agree[better]
-    solvable = np.flatnonzero(pending & (used.sum(axis=1) >= st.min_cameras))
+    solvable = np.flatnonzero(pending & (_count(used) >= st.min_cameras))
     if solvable.size:
         x[solvable] = _dlt(poses, xy[solvable], np.where(used[solvable], weight[solvable], 0.0))
     # drop the worst camera while one is beyond the threshold (and enough remain)
@@ -443,52 +475,54 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
         for _ in range(n_c):
             if check.size == 0:
                 break
-            err = np.full((n, n_c), -np.inf)
-            z = np.ones((n, n_c))
-            err[check], z[check] = _errors_px(poses, xy[check], focal, x[check])
-            err = np.where(used, err, -np.inf)
-            bad_depth = used & (z <= 0)
-            worst = np.argmax(np.where(bad_depth, np.inf, err), axis=1)
-            worst_err = np.take_along_axis(np.where(bad_depth, np.inf, err), worst[:, None], axis=1)[:, 0]
+            # the points still checked only (rows of ``check``)
+            used_c = used[check]
+            err, z = _errors_px(poses, xy[check], focal, x[check])
+            err = np.where(used_c, err, -np.inf)
+            bad_depth = used_c & (z <= 0)
+            ranked = np.where(bad_depth, np.inf, err)
+            worst = np.argmax(ranked, axis=1)
             if st.criterion == "rms":
-                finite = np.where(used & np.isfinite(err), err, 0.0)
-                point_err = np.sqrt((finite**2).sum(axis=1) / np.maximum(used.sum(axis=1), 1))
-                point_err = np.where(bad_depth.any(axis=1), np.inf, point_err)
+                finite = np.where(used_c & np.isfinite(err), err, 0.0)
+                point_err = np.sqrt((finite**2).sum(axis=1) / np.maximum(_count(used_c), 1))
+                point_err = np.where(_any(bad_depth), np.inf, point_err)
             else:
-                point_err = worst_err
-            rows = check[np.isfinite(x[check]).all(axis=1) & (point_err[check] >= thr)]
+                point_err = ranked[np.arange(check.size), worst]
+            beyond = _finite(x[check]) & (point_err >= thr)
+            rows = check[beyond]
             if rows.size == 0:
                 break
             check = rows
-            behind_seen[rows] |= bad_depth[rows].any(axis=1)
-            used[rows, worst[rows]] = False
-            again = rows[used[rows].sum(axis=1) >= st.min_cameras]
+            behind_seen[rows] |= _any(bad_depth[beyond])
+            used[rows, worst[beyond]] = False
+            again = rows[_count(used[rows]) >= st.min_cameras]
             x[rows] = np.nan
             if again.size:
                 x[again] = _dlt(poses, xy[again], np.where(used[again], weight[again], 0.0))
     if st.refine:
-        ok = np.isfinite(x).all(axis=1)
+        ok = _finite(x)
         if ok.any():
             x[ok] = _refine(poses, xy[ok], np.where(used[ok], weight[ok], 0.0), x[ok], st.iterations)
     reason = np.full(n, "", dtype=object)
     reason[~enough] = TOO_FEW
-    reason[enough & ~np.isfinite(x).all(axis=1)] = NO_AGREEMENT
-    reason[enough & ~np.isfinite(x).all(axis=1) & behind_seen] = BEHIND
-    minority = np.isfinite(x).all(axis=1) & (used.sum(axis=1) < st.min_agreement * seen.sum(axis=1) - 1e-9)
+    solved = _finite(x)
+    reason[enough & ~solved] = NO_AGREEMENT
+    reason[enough & ~solved & behind_seen] = BEHIND
+    minority = solved & (_count(used) < st.min_agreement * _count(seen) - 1e-9)
     x[minority] = np.nan
     reason[minority] = MINORITY
     if st.max_pair_dissent is not None:
-        n_used = used.sum(axis=1)
-        contested = np.isfinite(x).all(axis=1) & (n_used == 2) & (seen.sum(axis=1) - n_used > st.max_pair_dissent)
+        n_used = _count(used)
+        contested = _finite(x) & (n_used == 2) & (_count(seen) - n_used > st.max_pair_dissent)
         x[contested] = np.nan
         reason[contested] = CONTESTED
     # checks on the solved points: in front of every camera used, rays not parallel
     _, z = _residuals(poses, xy, np.nan_to_num(x))
-    behind = np.isfinite(x).all(axis=1) & np.any(used & (z <= 0), axis=1)
+    behind = _finite(x) & _any(used & (z <= 0))
     x[behind] = np.nan
     reason[behind] = BEHIND
     centres = np.array([cam.centre for cam in rig.cameras])
-    ok = np.isfinite(x).all(axis=1)
+    ok = _finite(x)
     if ok.any():
         rays = x[ok][:, None, :] - centres[None, :, :]  # (n_ok, c, 3)
         rays /= np.sqrt(np.einsum("nci,nci->nc", rays, rays))[..., None]
@@ -503,7 +537,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
         reason[idx] = PARALLEL
     # reprojection error with each camera's full model (distortion included)
     err_px = np.full((n, n_c), np.nan)
-    ok = np.isfinite(x).all(axis=1)
+    ok = _finite(x)
     for c, cam in enumerate(rig.cameras):
         rows = ok & used[:, c]
         if rows.all():
@@ -513,7 +547,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
             d = cam.project(x[rows]) - px[rows, c]
             err_px[rows, c] = np.sqrt(np.einsum("ni,ni->n", d, d))
     sq = np.where(used & ok[:, None], err_px**2, 0.0)
-    n_used = (used & ok[:, None]).sum(axis=1)
-    rms = np.sqrt(sq.sum(axis=1) / np.maximum(n_used, 1))
+    n_used = _count(used & ok[:, None])
+    rms = np.sqrt(sq @ np.ones(n_c) / np.maximum(n_used, 1))
     used &= ok[:, None]
     return x, np.where(ok, rms, np.nan), used, seen, reason

@@ -202,12 +202,17 @@ def _solve3(a00: NDArray, a01: NDArray, a02: NDArray, a11: NDArray, a12: NDArray
 
 def _refine(poses: NDArray, xy: NDArray, w: NDArray, x: NDArray, iterations: int, tol: float = 1e-10) -> NDArray:
     """Gauss-Newton on sum_c w_c^2 |proj_c(x) - xy_c|^2 for all points at once ((c, n) layout,
-    3x3 normal equations by Cramer's rule); stops when no point moves by more than ``tol`` [m]."""
+    3x3 normal equations by Cramer's rule); a point stops where its step is under ``tol`` [m] in
+    every coordinate, the iterations where none moves by more. (The points still moving are
+    taken apart once they are under half: Gauss-Newton converges linearly here, at a rate set by
+    each point's residuals, and the last iterations of a block had moved a few points only.)"""
     r = poses[:, :, :3]
     t = poses[:, :, 3]
     u_obs = np.nan_to_num(xy[..., 0]).T  # (c, n)
     v_obs = np.nan_to_num(xy[..., 1]).T
     wt = w.T
+    out = np.array(x, dtype=float)
+    idx = None  # the rows of ``out`` still iterated (None: all)
     for _ in range(iterations):
         xc = np.matmul(r, np.ascontiguousarray(x.T)) + t[:, :, None]  # (c, 3, n); contiguous: a GEMM per camera
         z = xc[:, 2]
@@ -226,9 +231,18 @@ def _refine(poses: NDArray, xy: NDArray, w: NDArray, x: NDArray, iterations: int
                         s(ju[0], ru, jv[0], rv), s(ju[1], ru, jv[1], rv), s(ju[2], ru, jv[2], rv))
         step = np.nan_to_num(step)
         x = x + step
-        if np.max(np.abs(step), initial=0.0) < tol:
+        if idx is None:
+            out = x
+        else:
+            out[idx] = x
+        moving = (np.abs(step[:, 0]) >= tol) | (np.abs(step[:, 1]) >= tol) | (np.abs(step[:, 2]) >= tol)
+        n_moving = int(np.count_nonzero(moving))
+        if n_moving == 0:
             break
-    return x
+        if 2 * n_moving < moving.size:
+            idx = np.flatnonzero(moving) if idx is None else idx[moving]
+            x, u_obs, v_obs, wt = x[moving], u_obs[:, moving], v_obs[:, moving], wt[:, moving]
+    return out
 
 
 def _to_cameras(poses: NDArray, x: NDArray) -> NDArray:

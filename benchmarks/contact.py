@@ -3,7 +3,7 @@ the scene, idle and beside a CPU-bound process, in one run.
 
 Usage::
 
-    python benchmarks/contact.py [--frames N] [--busy 1] [--skip-opensim] [--json results/contact.json]
+    python benchmarks/contact.py [--frames N] [--busy 1] [--skip-opensim] [--far-only] [--json results/contact.json]
 
 For each scenario of ``problems/contact.py`` (obstacles placed from the motion so that markers or
 proxies go a few centimetres into them):
@@ -20,8 +20,8 @@ proxies go a few centimetres into them):
 - level 1 against IPOPT per level started from the fast path's solution of each frame, the
   contacts settled as the reconstructor settles them (where IPOPT finds it lower, the fast path
   stopped short of the optimum; a frame IPOPT cannot settle is not compared);
-- (without ``-p``) the same for a scene whose obstacles are all far away, with the postures and
-  iterations compared with no scene.
+- (without ``-p``; alone with ``--far-only``) the same for a scene whose obstacles are all far
+  away, with the postures and iterations compared with no scene.
 """
 
 from __future__ import annotations
@@ -142,11 +142,12 @@ def main() -> int:
     parser.add_argument("--skip-opensim", action="store_true")
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("-p", "--problem", action="append", help="scenario name or glob")
+    parser.add_argument("--far-only", action="store_true", help="only the scene whose obstacles are all far away")
     args = parser.parse_args()
     entrants = select(load_entrants(ROOT / "solvers"), ENTRANTS)
     opensim = [] if args.skip_opensim else select(load_entrants(ROOT / "solvers"), ["opensim-ik"])
     results: dict = {}
-    for spec in select(contact.PROBLEMS, args.problem, "problem"):
+    for spec in [] if args.far_only else select(contact.PROBLEMS, args.problem, "problem"):
         try:
             problem = spec.load(args.frames)
         except ProblemUnavailable as exc:

@@ -494,11 +494,22 @@ class Contacts:
 
     def _seen(self, a: NDArray, b: NDArray, params: NDArray) -> NDArray:
         """Per linearised pair, the clearance its rows give at ends a, b [m] (the smallest row)."""
-        ends = np.empty((3, 2 * len(self.proxies)))
-        ends[:, 0::2], ends[:, 1::2] = a.T, b.T
-        rows = np.asarray(self._rows_function(ends, params)).ravel()
+        if not self._lin_pairs:
+            return np.zeros(0)
+        ends = np.empty((2 * len(self.proxies), 3))  # column-major (3, 2 n_proxies): a, b of each in turn
+        ends[0::2], ends[1::2] = a, b
+        rows = self._rows_buffered(ends.ravel(), params)[0].ravel()
+        return np.minimum.reduceat(rows, self._pair_starts)
+
+    @cached_property
+    def _rows_buffered(self) -> BufferedFunction:
+        return BufferedFunction(self._rows_function)
+
+    @cached_property
+    def _pair_starts(self) -> NDArray[np.intp]:
+        """The first row of each linearised pair in :meth:`_rows_function`'s output."""
         sizes = [2 if self.proxies[i].is_sphere else 3 for i, _ in self._lin_pairs]
-        return np.minimum.reduceat(rows, np.cumsum([0, *sizes[:-1]])) if sizes else np.zeros(0)
+        return np.cumsum([0, *sizes[:-1]]).astype(np.intp)
 
     def closest_features(self, q: NDArray, band: float) -> list[tuple[int, float, float, NDArray]]:
         """The pairs whose clearance at posture q is below ``margin + band`` [m], each as

@@ -404,9 +404,30 @@ class MeshObstacle(_Linearised):
     mesh: trimesh.Trimesh
     source: str = ""
 
+    # The mesh is validated at load and not changed after: its arrays are taken once (each access
+    # of a trimesh attribute checks the mesh's data against its cache: 50-60 us a time, several
+    # times per frame near a mesh)
     @property
     def bounds(self) -> NDArray[np.float64]:
-        return np.asarray(self.mesh.bounds, dtype=float)
+        return self._bounds
+
+    @cached_property
+    def _bounds(self) -> NDArray[np.float64]:
+        out = np.array(self.mesh.bounds, dtype=float)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def _faces(self) -> NDArray[np.int64]:
+        return np.asarray(self.mesh.faces, dtype=np.int64)
+
+    @cached_property
+    def _vertices(self) -> NDArray[np.float64]:
+        return np.asarray(self.mesh.vertices, dtype=float)
+
+    @cached_property
+    def _face_normals(self) -> NDArray[np.float64]:
+        return np.asarray(self.mesh.face_normals, dtype=float)
 
     @cached_property
     def _triangles(self) -> NDArray:
@@ -421,7 +442,8 @@ class MeshObstacle(_Linearised):
         """Points inside the mesh (winding number > 1/2)."""
         x = np.atleast_2d(np.asarray(points, dtype=float))
         lo, hi = self.bounds
-        within = np.all((x >= lo) & (x <= hi), axis=1)
+        within = ((x[:, 0] >= lo[0]) & (x[:, 0] <= hi[0]) & (x[:, 1] >= lo[1]) & (x[:, 1] <= hi[1])
+                  & (x[:, 2] >= lo[2]) & (x[:, 2] <= hi[2]))
         out = np.zeros(len(x), dtype=bool)
         if within.any():
             out[within] = winding_number(x[within], self._triangles) > 0.5
@@ -479,16 +501,13 @@ class MeshObstacle(_Linearised):
         deep: list[int] = []
         # candidate triangles of every segment (boxes within ``search``), then one batch of exact
         # segment-triangle closest points for all of them
-        seg_idx, tri_idx = [], []
         lo = np.minimum(a, b) - search[:, None]
         hi = np.maximum(a, b) + search[:, None]
-        for i in range(n):
-            cand = np.flatnonzero(np.all((hi_t >= lo[i]) & (lo_t <= hi[i]), axis=1))
-            if cand.size:
-                seg_idx.append(np.full(cand.size, i))
-                tri_idx.append(cand)
-        if seg_idx:
-            si, ti = np.concatenate(seg_idx), np.concatenate(tri_idx)
+        overlap = (hi_t[None, :, 0] >= lo[:, None, 0]) & (lo_t[None, :, 0] <= hi[:, None, 0])
+        for axis in (1, 2):
+            overlap &= (hi_t[None, :, axis] >= lo[:, None, axis]) & (lo_t[None, :, axis] <= hi[:, None, axis])
+        si, ti = np.nonzero(overlap)  # (n, n_triangles): by segment, then triangle
+        if si.size:
             dist, ps, ys = closest_segment_triangle(a[si], b[si], tri[ti])
             order = np.lexsort((dist, si))  # by segment, nearest first
             first = order[np.r_[True, si[order][1:] != si[order][:-1]]]
@@ -519,14 +538,14 @@ class MeshObstacle(_Linearised):
                 sd[i], p[i] = signed[k], pts[k]
                 v = closest[k] - pts[k] if signed[k] < 0 else pts[k] - closest[k]
                 length = float(np.linalg.norm(v))
-                normal[i] = v / length if length > 1e-12 else self.mesh.face_normals[face[k]]
+                normal[i] = v / length if length > 1e-12 else self._face_normals[face[k]]
         out = _plane_features(sd, p, normal)
         sharp = np.flatnonzero((closest_tri >= 0) & (sd > PLANE_BELOW_M))
         if sharp.size:
-            faces = np.asarray(self.mesh.faces)[closest_tri[sharp]]
+            faces = self._faces[closest_tri[sharp]]
             bary = trimesh.triangles.points_to_barycentric(tri[closest_tri[sharp]], closest_y[sharp])
             on = bary > _BARY_EPS  # the triangle's vertices the point depends on
-            verts = np.asarray(self.mesh.vertices, dtype=float)
+            verts = self._vertices
             for k, m in enumerate(sharp):
                 used = faces[k][on[k]]
                 if used.size == 2 and tuple(sorted(used.tolist())) in self._sharp_edges:

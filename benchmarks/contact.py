@@ -3,7 +3,7 @@ the scene, idle and beside a CPU-bound process, in one run.
 
 Usage::
 
-    python benchmarks/contact.py [--frames N] [--busy 1] [--skip-opensim] [--far-only] [--json results/contact.json]
+    python benchmarks/contact.py [--frames N] [--busy 1] [--skip-opensim] [--far-only | --timing-only] [--json results/contact.json]
 
 For each scenario of ``problems/contact.py`` (obstacles placed from the motion so that markers or
 proxies go a few centimetres into them):
@@ -22,6 +22,8 @@ proxies go a few centimetres into them):
   stopped short of the optimum; a frame IPOPT cannot settle is not compared);
 - (without ``-p``; alone with ``--far-only``) the same for a scene whose obstacles are all far
   away, with the postures and iterations compared with no scene.
+
+``--timing-only``: the times with and without each scene (and the far scene) alone.
 """
 
 from __future__ import annotations
@@ -135,6 +137,12 @@ def far_scene(loads: list[int], repeats: int = 3) -> dict:
     return out
 
 
+def _print_timing(timings: dict) -> None:
+    for label, t in timings.items():
+        print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
+              f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x", flush=True)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, help="first frames of each scenario (default: all)")
@@ -143,6 +151,8 @@ def main() -> int:
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("-p", "--problem", action="append", help="scenario name or glob")
     parser.add_argument("--far-only", action="store_true", help="only the scene whose obstacles are all far away")
+    parser.add_argument("--timing-only", action="store_true",
+                        help="only the cost of each scene (with / without it, idle and busy) and the far scene")
     args = parser.parse_args()
     entrants = select(load_entrants(ROOT / "solvers"), ENTRANTS)
     opensim = [] if args.skip_opensim else select(load_entrants(ROOT / "solvers"), ["opensim-ik"])
@@ -154,6 +164,10 @@ def main() -> int:
             print(f"{spec.name}: unavailable ({exc})")
             continue
         print(f"## {problem.name} ({problem.n_frames} frames): {problem.description}", flush=True)
+        if args.timing_only:
+            results[problem.name] = {"frames": problem.n_frames, "timing": timing(problem, [0, args.busy])}
+            _print_timing(results[problem.name]["timing"])
+            continue
         comparison = compare([spec], entrants, max_frames=args.frames)
         rows = {r["solver"]: r for r in comparison.rows()}
         if opensim and problem.files is not None:
@@ -200,9 +214,7 @@ def main() -> int:
               f"{res['independent_max_penetration_mm']:.2e} mm; record vs check max (frames within 4 cm) "
               f"{res['record_vs_independent_max_diff_mm'] or 0:.2e} mm; solver-vs-exact clearance "
               f"{res['clearance_error_max_mm']:.2e} mm; flags {res['frames_flagged']}")
-        for label, t in res["timing"].items():
-            print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
-                  f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x")
+        _print_timing(res["timing"])
         a = res["against_ipopt"]
         print(f"IPOPT per level from the fast path's solutions (contacts settled as the reconstructor does) finds level 1 "
               f"lower by > 1e-6 on {a['frames_ipopt_lower']} of {problem.n_frames} frames (worst {a['worst_relative']:.2e}, "
@@ -214,10 +226,7 @@ def main() -> int:
         print("## a far scene (4 obstacles 30-80 m away), built-in human walk, 100 frames")
         print(f"postures against no scene: {far['max_coordinate_difference_deg']:.1e} deg at most; "
               f"same iterations on every frame: {far['same_iterations']}")
-        for label in ("idle", f"busy{args.busy}"):
-            t = far[label]
-            print(f"fast path {label}: {t['scene_ms_per_frame']:.2f} ms/frame with the scene, "
-                  f"{t['none_ms_per_frame']:.2f} without: {t['ratio']:.2f}x")
+        _print_timing({label: far[label] for label in ("idle", f"busy{args.busy}")})
         print(flush=True)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

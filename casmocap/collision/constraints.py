@@ -164,6 +164,7 @@ class Contacts:
         self._bounds_of = {id(o): np.asarray(o.bounds, dtype=float) for o in self.scene.obstacles
                            if not isinstance(o, (HalfSpace, Sphere))}
         self._ends_memo: tuple[bytes, NDArray] | None = None
+        self._beyond_memo: tuple[bytes, bool] | None = None
         # each obstacle as plain numbers for :meth:`_beyond_reach`: ("plane", point, normal),
         # ("sphere", centre, radius) or ("box", low corner, high corner)
         self._reach_max = float(self._reach.max())
@@ -382,8 +383,13 @@ class Contacts:
         obstacle and pair kind. Self pairs are not covered: False where there are any."""
         if self.self_pairs:
             return False
+        key = np.asarray(q, dtype=float).tobytes()
+        if self._beyond_memo is not None and self._beyond_memo[0] == key:  # a frame asks twice at its start
+            return self._beyond_memo[1]
         lo, hi = self._cores_box(q)
-        return all(self._coarse_far(j, lo, hi) for j in range(len(self._coarse)))
+        beyond = all(self._coarse_far(j, lo, hi) for j in range(len(self._coarse)))
+        self._beyond_memo = (key, beyond)
+        return beyond
 
     def _cores_box(self, q: NDArray) -> tuple[list[float], list[float]]:
         """The axis-aligned box (low, high corners) around every proxy's core at q [m]."""

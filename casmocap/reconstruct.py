@@ -660,7 +660,7 @@ class TrialReconstructor:
             again = self._solve(frame, result.q, deadline)
             if not again.success:
                 continue
-            e = np.linalg.norm(swapped[self._used_idx][visible] - self._model_markers(again.q)[self._used_idx][visible], axis=1)
+            e = self._fit(again.q, swapped)[1][visible]  # (the record asks the same where it is kept)
             if float(e @ e) < 0.5 * kept_fit:
                 return again, swapped, frame, (self._used[a], self._used[b])
         return None

@@ -133,6 +133,7 @@ def test_row_reductions_equal_numpys():
         x[rng.random((n, 3)) < 0.02] = np.inf
         x[rng.random((n, 3)) < 0.02] = -np.inf
         np.testing.assert_array_equal(_finite(x), np.isfinite(x).all(axis=1))
+        np.testing.assert_array_equal(_finite(x[:, :2]), np.isfinite(x[:, :2]).all(axis=1))
 
 
 @pytest.mark.parametrize("dist", [

@@ -409,17 +409,21 @@ def _any(b: NDArray[np.bool_]) -> NDArray[np.bool_]:
 
 
 def _finite(x: NDArray) -> NDArray[np.bool_]:
-    """Rows of an (n, 3) array with every entry finite (a sum of finite coordinates in metres
-    cannot overflow): 30 us on 20 000 points where ``isfinite(x).all(axis=1)`` takes 340."""
+    """Whether every entry along the (short) last axis is finite, e.g. the rows of (n, 3) points
+    or the (n, c, 2) detections: the sum of the entries is (a sum of finite coordinates in metres
+    or pixels cannot overflow); 30 us on 20 000 points where ``isfinite(x).all(axis=1)`` takes 340."""
+    total = x[..., 0]
     with np.errstate(invalid="ignore"):  # (inf - inf: not finite either)
-        return np.isfinite(x[:, 0] + x[:, 1] + x[:, 2])
+        for k in range(1, x.shape[-1]):
+            total = total + x[..., k]
+    return np.isfinite(total)
 
 
 def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> tuple[NDArray, ...]:
     """:func:`triangulate` on one block of points."""
     n_c = len(rig)
     n = px.shape[0]
-    seen = np.isfinite(px[..., 0] + px[..., 1]) & np.isfinite(conf) & (conf >= st.min_confidence) & (conf > 0)
+    seen = _finite(px) & np.isfinite(conf) & (conf >= st.min_confidence) & (conf > 0)
     xy = np.full((n, n_c, 2), np.nan)
     for c, cam in enumerate(rig.cameras):
         rows = seen[:, c]
@@ -427,7 +431,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
             xy[:, c] = cam.undistort(px[:, c])
         elif rows.any():
             xy[rows, c] = cam.undistort(px[rows, c])
-    seen &= np.isfinite(xy[..., 0] + xy[..., 1])
+    seen &= _finite(xy)
     poses = np.array([cam.pose for cam in rig.cameras])  # (c, 3, 4)
     focal = np.array([0.5 * (cam.matrix[0, 0] + cam.matrix[1, 1]) for cam in rig.cameras])
     weight = np.where(seen, np.nan_to_num(conf) * focal[None, :], 0.0)

@@ -288,7 +288,8 @@ def _cmd_triangulate(args: argparse.Namespace) -> int:
         settings = TriangulationSettings(
             min_cameras=args.min_cameras, max_reprojection_px=args.max_reprojection, min_confidence=args.min_confidence,
             robust=args.robust, criterion=args.criterion, max_pair_dissent=args.max_pair_dissent,
-            trajectory_gate_m=None if args.trajectory_gate == 0 else args.trajectory_gate * 1e-3)
+            trajectory_gate_m=None if args.trajectory_gate == 0 else args.trajectory_gate * 1e-3,
+            max_leverage=args.max_leverage)
     except ValueError as exc:
         raise CasmocapError(str(exc)) from exc
     if not args.rate > 0:
@@ -770,6 +771,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refuse a point resting on two cameras that lies farther than this from its marker's path "
                         "(interpolated from the points three or more cameras agree on; widened by the marker's jitter "
                         "and speed) [mm] (default 20; 0: no check)")
+    p.add_argument("--max-leverage", type=float, default=0.95, metavar="L",
+                   help="check by the trajectory too a point on 3 or more cameras one of which has a leverage above "
+                        "this (the others barely check it: two cameras facing each other and a third) (default 0.95; "
+                        "1: two-camera points only)")
     p.add_argument("--robust", choices=["ransac", "exclusion", "none"], default="ransac")
     p.add_argument("--criterion", choices=["each", "rms"], default="each",
                    help="each camera within --max-reprojection (default), or the point's RMS (Pose2Sim's rule)")

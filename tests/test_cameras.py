@@ -367,6 +367,79 @@ def test_pose2sim_balancing_trial_beside_pose2sim(data_dir, tmp_path):
     assert np.median(result.result.error_px[:, cols][ok]) < np.median(theirs_rms[ok])
 
 
+def test_camera_leverages_equal_the_hat_matrix_of_the_reprojection():
+    """Per point, the largest camera leverage equals the largest eigenvalue of that camera's 2x2
+    block of the hat matrix W J (J' W^2 J)^-1 J' W, J by central differences of the projection
+    (distortion off: the undistorted rays), weights per detection; 1 on two-camera points."""
+    from casmocap.cameras.triangulation import _max_leverage
+
+    rng = np.random.default_rng(5)
+    rig = ring_rig(5, distortion=(0.0, 0.0, 0.0, 0.0), rng=rng)
+    x = _points(rng, 40)
+    used = rng.random((40, 5)) < 0.7
+    used[:10] = False
+    used[:10, :2] = True  # two cameras
+    used[used.sum(axis=1) < 2, :3] = True
+    w = rng.uniform(0.5, 2.0, (40, 5)) * 1400.0
+    poses = np.array([c.pose for c in rig.cameras])
+    got = _max_leverage(poses, w, x, used)
+    h = 1e-6
+    for i in range(40):
+        rows = []
+        for c in np.flatnonzero(used[i]):
+            def proj(p, c=c):
+                q = poses[c, :, :3] @ p + poses[c, :, 3]
+                return q[:2] / q[2]
+            jac = np.stack([(proj(x[i] + h * e) - proj(x[i] - h * e)) / (2 * h) for e in np.eye(3)], axis=1)
+            rows.append(w[i, c] * jac)
+        j = np.vstack(rows)
+        hat = j @ np.linalg.solve(j.T @ j, j.T)
+        blocks = [np.linalg.eigvalsh(hat[2 * k: 2 * k + 2, 2 * k: 2 * k + 2]).max() for k in range(len(rows))]
+        assert got[i] == pytest.approx(max(blocks), abs=1e-6)
+        assert np.trace(hat) == pytest.approx(3.0, abs=1e-6)
+    assert got[:10] == pytest.approx(1.0, abs=1e-9)
+    assert (got[10:] < 1.0 + 1e-9).all()
+
+
+def test_a_point_whose_third_camera_alone_places_it_is_checked_by_its_trajectory():
+    """Two cameras facing each other and a third: along the axis of the two, only the third
+    places the point (its leverage is near 1), so an outlier of the third along that axis passes
+    every reprojection test. Such points are checked against their marker's trajectory as
+    two-camera points are (refused off it, with the reason; the true points all kept); with
+    ``max_leverage=1`` (two-camera points only) the wrong points are accepted 15 cm off."""
+    from casmocap.cameras.model import Camera, Rig
+    from casmocap.cameras.synthetic import look_at
+    from casmocap.cameras.triangulation import OFF_TRAJECTORY
+
+    rng = np.random.default_rng(3)
+    k = np.array([[1400.0, 0, 960], [0, 1400.0, 540], [0, 0, 1]])
+    centres = [(-4.0, 1.2, 0.0), (0.0, 1.5, 4.0), (4.0, 0.8, 0.3), (0.0, 1.0, -4.0)]
+    up = np.array([0.0, 1.0, 0.0])
+    rig = Rig(tuple(Camera(str(i + 1), (1920, 1080), k, np.zeros(4), *look_at(np.array(c), np.array([0.0, 1.0, 0.0]), up))
+                    for i, c in enumerate(centres)))
+    n_f, n_m = 100, 12
+    t = np.arange(n_f)[:, None, None] / 100.0
+    start = np.column_stack([rng.uniform(-0.4, 0.4, n_m), rng.uniform(0.9, 1.1, n_m), rng.uniform(-0.05, 0.05, n_m)])
+    x = start[None] + 0.1 * np.sin(2 * np.pi * rng.uniform(0.5, 1.5, (1, n_m, 1)) * t + rng.uniform(0, 6, (1, n_m, 3)))
+    px = np.stack([c.project(x.reshape(-1, 3)) for c in rig.cameras], axis=1).reshape(n_f, n_m, 4, 2)
+    px += rng.normal(0, 0.5, px.shape)
+    px[..., 3, :] = np.nan  # seen by cameras 1-3: 1 and 3 face each other
+    bad = np.zeros((n_f, n_m), dtype=bool)
+    bad[rng.choice(n_f, 20, replace=False), rng.choice(n_m, 20)] = True
+    px[bad, 1] = rig.cameras[1].project(x[bad] + np.array([0.15, 0.0, 0.0]))  # along the axis of 1 and 3
+    old = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=4.0, max_leverage=1.0))
+    err_old = np.linalg.norm(old.points - x, axis=-1)
+    assert np.sum(err_old[bad] > 0.1) >= 10 and (old.used[bad][err_old[bad] > 0.1].sum(axis=-1) == 3).all()
+    new = triangulate(rig, px, settings=TriangulationSettings(max_reprojection_px=4.0))
+    err = np.linalg.norm(new.points - x, axis=-1)
+    assert np.nanmax(err) < 0.02
+    wrong = bad & (err_old > 0.1)
+    assert not np.isfinite(new.points[wrong]).any() and set(new.reason[wrong]) == {OFF_TRAJECTORY}
+    assert np.isfinite(new.points[~bad]).all()
+    with pytest.raises(ValueError, match="max_leverage"):
+        TriangulationSettings(max_leverage=0.0)
+
+
 def test_two_cameras_contested_by_the_others_can_be_refused():
     """8 cameras, 20 % gross outliers, 1 px noise: with max_pair_dissent=0 no point rests on two
     outliers that happen to agree (no gross error), at most a few percent more are refused, and a

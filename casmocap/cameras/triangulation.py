@@ -37,7 +37,8 @@ TOO_FEW = "fewer cameras than min_cameras see it"
 NO_AGREEMENT = "no min_cameras cameras agree within max_reprojection_px"
 MINORITY = "fewer than min_agreement of the cameras that see it agree"
 CONTESTED = "two cameras agree on it and more than max_pair_dissent others that see it do not"
-OFF_TRAJECTORY = "it rests on two cameras and lies off its marker's trajectory"
+OFF_TRAJECTORY = ("a camera's detection of it is checked by no other (two cameras, or leverage above max_leverage) "
+                  "and it lies off its marker's trajectory")
 BEHIND = "behind a camera"
 PARALLEL = "rays nearly parallel"
 #: points per block times cameras (bounds the memory of a call; larger blocks are faster)
@@ -72,7 +73,8 @@ class TriangulationSettings:
             18-20 % of the points (contested pairs are common with 4 views of keypoints), hence
             None by default (BENCHMARKS.md section 9).
         trajectory_gate_m: where the detections are a trial (``pixels`` of shape (frames,
-            markers, cameras, 2)), a point that rests on two cameras is refused where it lies
+            markers, cameras, 2)), a point that rests on two cameras (or on a camera whose
+            leverage exceeds ``max_leverage``) is refused where it lies
             farther than this [m] from its marker's trajectory, taken from the marker's points
             that three or more cameras agree on within ``trajectory_window`` frames: their linear
             interpolation where there are some on both sides (the gate widened linearly with the
@@ -86,6 +88,21 @@ class TriangulationSettings:
             4-camera rig at 20 % outliers, refusing every contested pair loses a quarter of the
             points); a jump off the marker's path does (BENCHMARKS.md section 9).
         trajectory_window: frames searched on each side for the interpolation.
+        max_leverage: a point on three or more cameras one of whose detections the others barely
+            check is judged by its trajectory too (``trajectory_gate_m``), as a two-camera point
+            is: where a camera's leverage (the largest eigenvalue of its 2x2 block of the hat
+            matrix ``W J (J' W^2 J)^-1 J' W`` of the weighted reprojection at the point) exceeds
+            this, its residual shows at most ``1 - leverage`` of its error along one direction,
+            and an outlier there passes any reprojection threshold (two cameras facing each other
+            and a third: the third alone places the point along their common axis). Two-camera
+            points have leverage 1. Such points stay references of their marker's trajectory for
+            the others (taking them all out left more gross errors: fewer two-camera points are
+            then judged), except where they lie off it themselves. Measured on the 4-camera ring at 20 %
+            outliers (BENCHMARKS.md section 9): one gross error accepted with two-camera points
+            checked only, none at 0.95 (the same coverage); at 5 %, one at 0.95 and none at 0.9,
+            which also refuses 1.1 % of the Pose2Sim demo's keypoints against 0.5 % at 0.95 (the
+            ones refused are 41 mm median from Pose2Sim's points, the kept 3.4 mm). 0.95 is the
+            linear sensors' threshold too. 1: two-camera points only.
         robust: ``ransac`` (pairs propose, the largest agreeing set wins), ``exclusion`` (drop
             the worst camera until all agree), or ``none`` (every camera that sees it).
         criterion: what must be within ``max_reprojection_px``: ``each`` camera's error (the
@@ -104,6 +121,7 @@ class TriangulationSettings:
     max_pair_dissent: int | None = None
     trajectory_gate_m: float | None = 0.02
     trajectory_window: int = 5
+    max_leverage: float = 0.95
     robust: str = "ransac"
     criterion: str = "each"
     refine: bool = True
@@ -120,6 +138,8 @@ class TriangulationSettings:
             raise ValueError(f"max_pair_dissent must be >= 0 or None, got {self.max_pair_dissent}")
         if self.trajectory_gate_m is not None and not self.trajectory_gate_m > 0:
             raise ValueError(f"trajectory_gate_m must be > 0 or None, got {self.trajectory_gate_m}")
+        if not 0.0 < self.max_leverage <= 1.0:
+            raise ValueError(f"max_leverage must be in (0, 1], got {self.max_leverage}")
         if self.trajectory_window < 1:
             raise ValueError(f"trajectory_window must be at least 1, got {self.trajectory_window}")
         if self.robust not in ("ransac", "exclusion", "none"):
@@ -295,11 +315,12 @@ def triangulate(
     n = px.shape[0]
     conf = np.ones((n, n_c)) if confidence is None else np.asarray(confidence, dtype=float).reshape(n, n_c)
     block = max(256, BLOCK_VALUES // n_c)
-    parts = [_block(rig, px[a: a + block], conf[a: a + block], st) for a in range(0, n, block)] or [
-        _block(rig, px, conf, st)]
-    x, rms, used, seen, reason = (np.concatenate([p[i] for p in parts]) for i in range(5))
-    if st.trajectory_gate_m is not None and len(lead) == 2 and lead[0] >= 3:
-        off = _off_trajectory(x.reshape(*lead, 3), used.reshape(*lead, n_c), st).ravel()
+    trial = st.trajectory_gate_m is not None and len(lead) == 2 and lead[0] >= 3
+    parts = [_block(rig, px[a: a + block], conf[a: a + block], st, trial) for a in range(0, n, block)] or [
+        _block(rig, px, conf, st, trial)]
+    x, rms, used, seen, reason, leverage = (np.concatenate([p[i] for p in parts]) for i in range(6))
+    if trial:
+        off = _off_trajectory(x.reshape(*lead, 3), used.reshape(*lead, n_c), leverage.reshape(lead), st).ravel()
         x[off] = np.nan
         rms[off] = np.nan
         used[off] = False
@@ -310,13 +331,51 @@ def triangulate(
     )
 
 
-def _off_trajectory(x: NDArray, used: NDArray, st: TriangulationSettings) -> NDArray[np.bool_]:
-    """The two-camera points of a trial (x: (frames, markers, 3)) that lie off their marker's
-    trajectory (see ``TriangulationSettings.trajectory_gate_m``): (frames, markers) mask."""
+def _off_trajectory(x: NDArray, used: NDArray, leverage: NDArray, st: TriangulationSettings) -> NDArray[np.bool_]:
+    """The points of a trial (x: (frames, markers, 3)) on two cameras, or with a camera's
+    leverage above ``max_leverage``, that lie off their marker's trajectory (see
+    ``TriangulationSettings.trajectory_gate_m``): (frames, markers) mask."""
     ok = np.isfinite(x).all(axis=-1)
     n_used = used.sum(axis=-1)
-    return off_trajectory(x, ok & (n_used == 2), ok & (n_used >= 3), float(st.trajectory_gate_m or 0.0),
-                          st.trajectory_window)
+    reference = ok & (n_used >= 3)
+    weak = reference & (leverage > st.max_leverage)
+    gate, window = float(st.trajectory_gate_m or 0.0), st.trajectory_window
+    if weak.any():
+        # a weak point off the others' trajectory is no reference for its neighbours (one would
+        # take a true point beside it off as well)
+        reference = reference & ~off_trajectory(x, weak, reference, gate, window)
+    return off_trajectory(x, ok & ((n_used == 2) | weak), reference, gate, window)
+
+
+def _max_leverage(poses: NDArray, w: NDArray, x: NDArray, used: NDArray[np.bool_]) -> NDArray:
+    """(n,) per point the largest leverage of a camera used: the largest eigenvalue of that
+    camera's 2x2 block of the hat matrix ``W J (J' W^2 J)^-1 J' W`` of the reprojection at x
+    (J: the normalised projection's Jacobian, W the weights; Hoaglin & Welsch, The hat matrix in
+    regression and ANOVA, 1978). 1 where a camera's detection fixes the point along a direction
+    that no other detection sees (every camera of a two-camera point); the leverages' traces sum
+    to 3."""
+    r = poses[:, :, :3]
+    xc = np.matmul(r, np.ascontiguousarray(x.T)) + poses[:, :, 3][:, :, None]  # (c, 3, n)
+    z = np.where(np.abs(xc[:, 2]) > 1e-12, xc[:, 2], 1e-12)
+    u, v = xc[:, 0] / z, xc[:, 1] / z
+    wz = np.where(used.T, w.T, 0.0) / z
+    ju = [(r[:, 0, j, None] - u * r[:, 2, j, None]) * wz for j in range(3)]  # each (c, n)
+    jv = [(r[:, 1, j, None] - v * r[:, 2, j, None]) * wz for j in range(3)]
+
+    def s(i: int, j: int) -> NDArray:
+        return np.einsum("cn,cn->n", ju[i], ju[j]) + np.einsum("cn,cn->n", jv[i], jv[j])
+
+    a = (s(0, 0), s(0, 1), s(0, 2), s(1, 1), s(1, 2), s(2, 2))
+    out = np.zeros(x.shape[0])
+    for c in range(poses.shape[0]):
+        gu, gv = [g[c] for g in ju], [g[c] for g in jv]
+        zu, zv = _solve3(*a, *gu), _solve3(*a, *gv)
+        huu = gu[0] * zu[:, 0] + gu[1] * zu[:, 1] + gu[2] * zu[:, 2]
+        hvv = gv[0] * zv[:, 0] + gv[1] * zv[:, 1] + gv[2] * zv[:, 2]
+        huv = gu[0] * zv[:, 0] + gu[1] * zv[:, 1] + gu[2] * zv[:, 2]
+        top = 0.5 * (huu + hvv) + np.sqrt(0.25 * (huu - hvv) ** 2 + huv**2)
+        out = np.maximum(out, np.where(used[:, c], np.nan_to_num(top, nan=1.0), 0.0))
+    return out
 
 
 def off_trajectory(
@@ -419,8 +478,11 @@ def _finite(x: NDArray) -> NDArray[np.bool_]:
     return np.isfinite(total)
 
 
-def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> tuple[NDArray, ...]:
-    """:func:`triangulate` on one block of points."""
+def _block(
+    rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings, leverage: bool = False
+) -> tuple[NDArray, ...]:
+    """:func:`triangulate` on one block of points; with ``leverage``, each point's largest
+    camera leverage too (:func:`_max_leverage`; zeros otherwise)."""
     n_c = len(rig)
     n = px.shape[0]
     seen = _finite(px) & np.isfinite(conf) & (conf >= st.min_confidence) & (conf > 0)
@@ -568,4 +630,7 @@ def _block(rig: Rig, px: NDArray, conf: NDArray, st: TriangulationSettings) -> t
     n_used = _count(used & ok[:, None])
     rms = np.sqrt(sq @ np.ones(n_c) / np.maximum(n_used, 1))
     used &= ok[:, None]
-    return x, np.where(ok, rms, np.nan), used, seen, reason
+    lev = np.zeros(n)
+    if leverage and ok.any():
+        lev[ok] = _max_leverage(poses, weight[ok], x[ok], used[ok])
+    return x, np.where(ok, rms, np.nan), used, seen, reason, lev

@@ -107,18 +107,21 @@ def synthetic_section(quick: bool) -> None:
         return px.reshape(n_frames, -1, *px.shape[1:])
 
     print(f"\n### Synthetic rigs ({len(x)} points: the built-in human's walking markers; 20 % of the detections "
-          "missing; threshold 1 + 5 sigma px)\n")
+          "missing unless said; threshold 1 + 5 sigma px)\n")
     print("| cameras | noise [px] | outliers | min cameras | reconstructed | median [mm] | p95 [mm] | gross (> 5 cm) "
           "| oracle DLT median [mm] | points with 2 inlier views or more | all-detection DLT median [mm] |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    configs = [(n, 1.0, r, 2) for n in (4, 8, 12) for r in (0.0, 0.05, 0.1, 0.2, 0.3)]
-    configs += [(n, 1.0, r, 3) for n in (4, 8, 12) for r in (0.2, 0.3)]
-    configs += [(8, s, 0.2, 2) for s in (0.5, 2.0)]
+    configs = [(n, 1.0, r, 2, 0.2) for n in (4, 8, 12) for r in (0.0, 0.05, 0.1, 0.2, 0.3)]
+    configs += [(n, 1.0, r, 3, 0.2) for n in (4, 8, 12) for r in (0.2, 0.3)]
+    configs += [(8, s, 0.2, 2, 0.2) for s in (0.5, 2.0)]
+    # the 4-camera ring without occlusions: two inlier views or more for 97 % of the points at 20 %
+    # outliers (87 % with 20 % of the detections missing)
+    configs += [(4, 1.0, 0.2, 2, 0.0)]
     contested: dict[tuple[int, float], tuple[Rig, np.ndarray]] = {}
-    for n_cams, sigma, rate, min_cameras in configs:
+    for n_cams, sigma, rate, min_cameras, missing_rate in configs:
         rig = ring_rig(n_cams, rng=rng)
         px = np.stack([c.project(x) for c in rig.cameras], axis=1) + rng.normal(0, sigma, (len(x), n_cams, 2))
-        missing = rng.random((len(x), n_cams)) < 0.2
+        missing = rng.random((len(x), n_cams)) < missing_rate
         outlier = (rng.random((len(x), n_cams)) < rate) & ~missing
         px[outlier] += rng.uniform(-200, 200, (int(outlier.sum()), 2))
         px[missing] = np.nan
@@ -130,10 +133,11 @@ def synthetic_section(quick: bool) -> None:
         plain = triangulate(rig, px, settings=TriangulationSettings(robust="none", refine=False))
         e_o = np.linalg.norm(oracle.points - x, axis=1)
         e_p = np.linalg.norm(plain.points - x, axis=1)
-        print(f"| {n_cams} | {sigma:g} | {rate:.0%} | {min_cameras} | {np.isfinite(err).mean():.1%} | {np.nanmedian(err) * 1e3:.2f} "
+        occluded = "" if missing_rate == 0.2 else f", {missing_rate:.0%} missing"
+        print(f"| {n_cams}{occluded} | {sigma:g} | {rate:.0%} | {min_cameras} | {np.isfinite(err).mean():.1%} | {np.nanmedian(err) * 1e3:.2f} "
               f"| {np.nanpercentile(err, 95) * 1e3:.2f} | {int(np.sum(err > GROSS_M))} | {np.nanmedian(e_o) * 1e3:.2f} "
               f"| {np.mean(((~outlier & ~missing).sum(axis=1)) >= 2):.1%} | {np.nanmedian(e_p) * 1e3:.1f} |")
-        if min_cameras == 2 and rate in (0.2, 0.3) and sigma == 1.0:
+        if min_cameras == 2 and rate in (0.2, 0.3) and sigma == 1.0 and missing_rate == 0.2:
             contested[(n_cams, rate)] = (rig, px)
     print("\nTwo-camera points against the other cameras that see them (`max_pair_dissent`) and against their "
           "marker's trajectory (`trajectory_gate_m`), min cameras 2, the same rigs and detections as the rows above:\n")

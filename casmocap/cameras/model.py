@@ -31,7 +31,10 @@ from casmocap.errors import FileFormatError
 #: current estimate, computed at every iteration) or after this many. (Iterating a fixed count
 #: without that error first, then checking each point here, was measured: faster only where
 #: points converge in under half that count, slower on full frames and on near-pinhole lenses.)
-UNDISTORT_EPS = 1e-12
+#: 1e-8 px is 3e-11 m at 4 m with a 1400 px focal length, far under any detection's noise; at
+#: 1e-12 px, OpenCV's iterations took 3.8 ms per camera for 20 000 points against 2.8 ms (measured
+#: on the synthetic ring's cameras, k1 = -0.1).
+UNDISTORT_EPS = 1e-8
 UNDISTORT_ITER = 50
 
 

@@ -626,11 +626,13 @@ class Contacts:
         a, b = self.proxy_ends(q)
         n_o = len(self.scene.obstacles)
         out = np.empty(len(self.proxies) * n_o)
-        lo, hi = self._cores_box(q)
+        # (every obstacle beyond the broad phase's reach where the frame's check at q said so)
+        beyond = self._beyond_memo is not None and self._beyond_memo[0] == q.tobytes() and self._beyond_memo[1]
+        lo, hi = self._cores_box(q) if not beyond else ([], [])
         for j, o in enumerate(self.scene.obstacles):
             if isinstance(o, (HalfSpace, Sphere)):  # exact wherever it is
                 values = o.segment_distance(a, b) - self.radii
-            elif self._coarse_far(j, lo, hi) or not self._near(a, b, o).any():
+            elif beyond or self._coarse_far(j, lo, hi) or not self._near(a, b, o).any():
                 # the broad phase alone: every proxy out of reach
                 values = np.full(len(a), self.margin + SEARCH_M)
             else:
@@ -663,14 +665,16 @@ class Contacts:
                 errors += list(np.abs(seen_self - exact_self)[close])
             clear = np.concatenate([clear, exact_self])
             names = names + self.self_pair_names
-        contacts = tuple(names[k] for k in np.flatnonzero(clear <= self.margin + CONTACT_M))
-        infeasible = tuple(names[k] for k in np.flatnonzero(clear < self.margin - INFEASIBLE_M))
+        lowest = float(clear.min()) if clear.size else np.inf
+        contacts = tuple(names[k] for k in np.flatnonzero(clear <= self.margin + CONTACT_M)) if (
+            lowest <= self.margin + CONTACT_M) else ()
+        infeasible = tuple(names[k] for k in np.flatnonzero(clear < self.margin - INFEASIBLE_M)) if (
+            lowest < self.margin - INFEASIBLE_M) else ()
         visible = np.all(np.isfinite(markers), axis=1)
         inside: tuple[str, ...] = ()
         if visible.any() and self.scene.obstacles:
             inside = tuple(np.asarray(marker_names)[visible][self.scene.contains(markers[visible])])
-        return ContactReport(float(clear.min()) * 1e3 if clear.size else float("inf"), contacts, inside,
-                             float(max(errors)) * 1e3, infeasible)
+        return ContactReport(lowest * 1e3, contacts, inside, float(max(errors)) * 1e3, infeasible)
 
 
 #: an edge within this angle of the core's direction is held by the plane rows instead: the

@@ -584,12 +584,18 @@ class Scene:
         out = np.zeros(len(x), dtype=bool)
         if not len(x):
             return out
-        lo, hi = x.min(axis=0), x.max(axis=0)
-        for o, bounds in zip(self.obstacles, self._bounds):
-            if bounds is not None and (np.any(hi < bounds[0]) or np.any(lo > bounds[1])):
+        lo, hi = x.min(axis=0).tolist(), x.max(axis=0).tolist()
+        for o, bounds in zip(self.obstacles, self._bound_lists):
+            if bounds is not None and not all(h >= b0 and l_ <= b1 for l_, h, b0, b1 in zip(lo, hi, *bounds)):
                 continue  # no point within the obstacle's bounding box
             out |= o.inside(x) if isinstance(o, MeshObstacle) else o.signed_distance(x) < 0
         return out
+
+    @cached_property
+    def _bound_lists(self) -> tuple[tuple[list[float], list[float]] | None, ...]:
+        """:attr:`_bounds` as lists of floats (a few comparisons of numbers cost less than the
+        array operations of the same test)."""
+        return tuple(None if b is None else (b[0].tolist(), b[1].tolist()) for b in self._bounds)
 
     @cached_property
     def _bounds(self) -> tuple[NDArray[np.float64] | None, ...]:

@@ -240,8 +240,7 @@ def _refine(poses: NDArray, xy: NDArray, w: NDArray, x: NDArray, iterations: int
         wz = wt / z  # the weights folded into the residuals and Jacobians: sums of plain products below
         u, v = xc[:, 0] / z, xc[:, 1] / z
         ru, rv = (u - u_obs) * wt, (v - v_obs) * wt
-        ju = [(r[:, 0, j, None] - u * r[:, 2, j, None]) * wz for j in range(3)]  # each (c, n)
-        jv = [(r[:, 1, j, None] - v * r[:, 2, j, None]) * wz for j in range(3)]
+        ju, jv = _projection_rows(r, u, v, wz)
 
         def s(a: NDArray, b: NDArray, c: NDArray, d: NDArray) -> NDArray:
             return np.einsum("cn,cn->n", a, b) + np.einsum("cn,cn->n", c, d)
@@ -263,6 +262,16 @@ def _refine(poses: NDArray, xy: NDArray, w: NDArray, x: NDArray, iterations: int
             idx = np.flatnonzero(moving) if idx is None else idx[moving]
             x, u_obs, v_obs, wt = x[moving], u_obs[:, moving], v_obs[:, moving], wt[:, moving]
     return out
+
+
+def _projection_rows(r: NDArray, u: NDArray, v: NDArray, wz: NDArray) -> tuple[list[NDArray], list[NDArray]]:
+    """The weighted Jacobian of the normalised projection (u, v) = (x_c / z_c, y_c / z_c) with
+    respect to the world point, per camera and point: the three columns of its u row and of its v
+    row, each (c, n). ``r``: the cameras' rotations (c, 3, 3); ``wz``: (c, n) the weights over
+    the depths."""
+    ju = [(r[:, 0, j, None] - u * r[:, 2, j, None]) * wz for j in range(3)]
+    jv = [(r[:, 1, j, None] - v * r[:, 2, j, None]) * wz for j in range(3)]
+    return ju, jv
 
 
 def _to_cameras(poses: NDArray, x: NDArray) -> NDArray:
@@ -358,9 +367,7 @@ def _max_leverage(poses: NDArray, w: NDArray, x: NDArray, used: NDArray[np.bool_
     xc = np.matmul(r, np.ascontiguousarray(x.T)) + poses[:, :, 3][:, :, None]  # (c, 3, n)
     z = np.where(np.abs(xc[:, 2]) > 1e-12, xc[:, 2], 1e-12)
     u, v = xc[:, 0] / z, xc[:, 1] / z
-    wz = np.where(used.T, w.T, 0.0) / z
-    ju = [(r[:, 0, j, None] - u * r[:, 2, j, None]) * wz for j in range(3)]  # each (c, n)
-    jv = [(r[:, 1, j, None] - v * r[:, 2, j, None]) * wz for j in range(3)]
+    ju, jv = _projection_rows(r, u, v, np.where(used.T, w.T, 0.0) / z)
 
     def s(i: int, j: int) -> NDArray:
         return np.einsum("cn,cn->n", ju[i], ju[j]) + np.einsum("cn,cn->n", jv[i], jv[j])

@@ -348,11 +348,14 @@ def test_rows_a_step_reaches_join_its_working_set_on_the_same_linearisation(sunk
     """The feet's contact rows, still clear of the floor at a frame's start, are reached by its
     first steps one after the other. Each one reached joins the step's working set and the step
     is computed again on the same linearisation, instead of the step stopping on it and the
-    row being held from the next iteration on: the same postures in fewer iterations."""
+    row being held from the next iteration on: the same postures in fewer iterations. (Without
+    the warm working set, which starts a frame's first step with the rows the frame before
+    ended on and so reaches fewer of them one after the other.)"""
     model, lowered, _ = sunk
     env = Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))
-    joined = TrialReconstructor(model, environment=env).run(lowered)
-    stopped = TrialReconstructor(model, environment=env, gauss_newton=GaussNewtonSettings(blocking_joins=False)).run(lowered)
+    joined = TrialReconstructor(model, environment=env, gauss_newton=GaussNewtonSettings(warm_working_set=False)).run(lowered)
+    stopped = TrialReconstructor(model, environment=env, gauss_newton=GaussNewtonSettings(
+        blocking_joins=False, warm_working_set=False)).run(lowered)
     for result in (joined, stopped):
         assert all(r.success and "fallback" not in r.flags for r in result.records)
     np.testing.assert_allclose(np.degrees(joined.q), np.degrees(stopped.q), atol=1e-5)
@@ -443,6 +446,75 @@ def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(s
     assert all(r.success and "fallback" not in r.flags for result in results for r in result.records)
     np.testing.assert_allclose(np.degrees(results[0].q), np.degrees(results[1].q), atol=1e-6)
     assert counts[0] < counts[1], counts
+
+
+def _counted_steps(monkeypatch) -> list[int]:  # type: ignore[no-untyped-def]
+    """A counter of the fast path's hierarchical step computations (monkeypatched in)."""
+    from casmocap.ik import gauss_newton
+
+    calls = [0]
+    step = gauss_newton.hierarchical_step
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return step(*args, **kwargs)
+
+    monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
+    return calls
+
+
+def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk, monkeypatch):
+    """The first step of a frame starts from a predicted posture, off the floor by up to a
+    frame's motion: the rows that held the feet at the end of the frame before start its working
+    set where they are within ``FIRST_BOUNDARY_M`` of the floor (the step brings them onto it).
+    Against the same rows only where they are on the boundary already: the same postures with
+    fewer step computations."""
+    from casmocap.ik import gauss_newton
+
+    model, lowered, _ = sunk
+    env = Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))
+    calls = _counted_steps(monkeypatch)
+    results, counts = [], []
+    for boundary in (gauss_newton.FIRST_BOUNDARY_M, gauss_newton.WARM_BOUNDARY_M):
+        monkeypatch.setattr(gauss_newton, "FIRST_BOUNDARY_M", boundary)
+        calls[0] = 0
+        results.append(TrialReconstructor(model, environment=env).run(lowered))
+        counts.append(calls[0])
+    assert all(r.success and "fallback" not in r.flags for result in results for r in result.records)
+    np.testing.assert_allclose(np.degrees(results[0].q), np.degrees(results[1].q), atol=1e-6)
+    assert counts[0] < counts[1], counts
+
+
+def test_variables_held_on_their_bounds_start_the_next_steps_working_set(monkeypatch):
+    """The reach under a table: the arm against its joint limits while the forearm is held on
+    the table top. The variables the last step held on their bounds, still there, start the next
+    step held, instead of a first pass with them free finding that its step takes them out
+    (a pass more on most steps): the same postures with fewer step computations, every frame on
+    the fast path, clear of the table."""
+    from casmocap.ik.gauss_newton import HierarchicalGaussNewton
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-reach-table").load(40)
+    calls = _counted_steps(monkeypatch)
+    results, counts = [], []
+    rows_step = HierarchicalGaussNewton._rows_step
+    for warm in (True, False):
+        if not warm:
+            def cold_bounds(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+                self._bounds_held = np.zeros(0, dtype=bool)
+                return rows_step(self, *args, **kwargs)
+
+            monkeypatch.setattr(HierarchicalGaussNewton, "_rows_step", cold_bounds)
+        reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+        calls[0] = 0
+        results.append(reconstructor.run(problem.trajectories))
+        counts.append(calls[0])
+    limited = [r for r in results[0].records if "limit_active" in r.flags and "contact" in r.flags]
+    assert len(limited) >= 10
+    assert all(r.success and "fallback" not in r.flags for result in results for r in result.records)
+    np.testing.assert_allclose(np.degrees(results[0].q), np.degrees(results[1].q), atol=1e-6)
+    assert min(reconstructor.contacts.clearances(q).min() for q in results[0].q) >= -1e-8
+    assert counts[0] < 0.9 * counts[1], counts
 
 
 @pytest.mark.parametrize("kind", ["box", "mesh"])

@@ -66,13 +66,24 @@ from casmocap.threads import single_threaded
 #: set on the same linearisation (or, with ``blocking_joins`` off, the step stops there).
 BOUNDARY_M = 1e-6
 #: a row the last step held with a multiplier above this fraction of the largest starts the
-#: next step's working set; one of them whose multiplier falls below minus this fraction sends
-#: the step back to an empty working set (from 1e-9 to 1e-3 the contact scenarios' iterations
-#: and times did not change)
+#: next step's working set; those of them whose multipliers fall below minus this fraction are
+#: dropped from it and the step is taken again (:data:`WARM_TRIES`), then from an empty working
+#: set (from 1e-9 to 1e-3 the contact scenarios' iterations and times did not change)
 WARM_MU = 1e-6
 #: such a row starts the working set where it is within this of its boundary [m or rad] (a row
 #: held on a curved contact is lifted off by the curvature along the step: a few micrometres)
 WARM_BOUNDARY_M = 1e-4
+#: at the first step of a solve (a new frame, or the same frame with its contact rows taken
+#: again) the rows that the last step of the solve before held start the working set where they
+#: are within this of their boundary [m or rad]: the new frame's start is a prediction, off the
+#: contact by up to the motion of a frame, and a row in the working set is brought to its
+#: boundary by the step. Without it the first step of every frame in contact found its rows one
+#: pass at a time (the floor-mesh walk: 4.4 step computations on 117 of its 357 steps, against
+#: 2.0 on the others); from 3 mm to 3 cm the passes of the contact scenarios did not change
+FIRST_BOUNDARY_M = 1e-2
+#: warm working sets tried per step, each without the rows of the one before that its multipliers
+#: would move off, before an empty one
+WARM_TRIES = 2
 #: an inequality held on its boundary within this of it [m or rad] is held where it is, not
 #: driven to exactly zero (see ``_step``)
 HOLD_M = 1e-9
@@ -151,10 +162,11 @@ class GaussNewtonSettings:
         curvature_refresh: the curvature is evaluated afresh when the posture moved by more
             than this since its last evaluation [rad or m].
         active_set_passes: passes of the active-set loop per iteration.
-        warm_working_set: the level-0 inequalities the last step of the frame held with a
-            positive multiplier (see ``WARM_MU``) and still within ``WARM_BOUNDARY_M`` of their
-            boundary start the step's working set (off: every step starts from an empty one and
-            holds the rows its passes cross).
+        warm_working_set: the level-0 inequalities the last step held with a positive
+            multiplier (see ``WARM_MU``) and still within ``WARM_BOUNDARY_M`` of their boundary
+            (``FIRST_BOUNDARY_M`` at the first step of a solve), and the variables it held on
+            their bounds that are still there, start the step's working set (off: every step
+            starts from an empty one and holds the rows and bounds its passes cross).
         blocking_joins: a level-0 inequality still clear of its boundary that a step reaches
             joins the working set and the step is computed again on the same linearisation
             (off: the step stops where it reaches it, and the row is held from the next
@@ -219,8 +231,15 @@ class HierarchicalGaussNewton:
         self._has_rows = int(meta.get("n_rows", 0)) > 0
         self._row_hessian_values: dict[int, list[tuple[bytes, NDArray]]] = {}
         #: the level-0 inequalities' multipliers at the last step (the top level's), for the
-        #: next step's working set
+        #: next step's working set (kept across solves: see ``FIRST_BOUNDARY_M``)
         self._row_mu: NDArray | None = None
+        #: the variables the last step with level-0 rows held on their bounds, for the next
+        #: step's working set
+        self._bounds_held = np.zeros(0, dtype=bool)
+        #: the rows of the last warm working set that the top level's multipliers would move off
+        self._wrong_start: NDArray[np.bool_] = np.zeros(0, dtype=bool)
+        #: whether the next step is the first of its solve
+        self._first_step = True
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._task_parameters = TaskParameters(model, hierarchy)
         self._lb, self._ub = solver_bounds(model, hierarchy)
@@ -305,6 +324,8 @@ class HierarchicalGaussNewton:
 
     def reset_warm_start(self) -> None:
         self._last_curvature = None
+        self._row_mu = None
+        self._bounds_held = np.zeros(0, dtype=bool)
         self._curvature_on = False
         self._coupling_on = False
         if self._ipopt is not None:
@@ -366,20 +387,25 @@ class HierarchicalGaussNewton:
     def _step(self, point: Point, lam: float, levels: list[LinearisedLevel] | None = None) -> NDArray:
         """The hierarchical step with the level-0 active set (bounds, equalities, inequalities)."""
         levels = point.levels if levels is None else levels
+        first, self._first_step = self._first_step, False
         if not (point.eq.size or point.ineq.size):
             return self._bounded_step(point, lam, levels)
         mu = self._row_mu
         if self.settings.warm_working_set and mu is not None and mu.size == point.ineq.size and mu.any():
             # the rows the last step held with a clearly positive multiplier (the top level
             # pushes into them) and that are still on their boundary start in the working set,
-            # instead of a first pass without them finding that its step crosses them; a row
-            # whose multiplier then turns negative is not one to hold (the top level would move
-            # off it), and the step is taken again from an empty working set
-            start = (mu > WARM_MU * float(np.max(np.abs(mu)))) & (point.ineq <= WARM_BOUNDARY_M)
-            if start.any():
+            # instead of a first pass without them finding that its step crosses them; rows
+            # whose multipliers then turn negative are not ones to hold (the top level would
+            # move off them): the step is taken again without them, then from an empty set
+            boundary = FIRST_BOUNDARY_M if first else WARM_BOUNDARY_M
+            start = (mu > WARM_MU * float(np.max(np.abs(mu)))) & (point.ineq <= boundary)
+            for _ in range(WARM_TRIES):
+                if not start.any():
+                    break
                 dq_warm = self._rows_step(point, lam, levels, start)
                 if dq_warm is not None:
                     return dq_warm
+                start = start & ~self._wrong_start
         dq_rows = self._rows_step(point, lam, levels, np.zeros(point.ineq.size, dtype=bool))
         assert dq_rows is not None
         return dq_rows
@@ -391,6 +417,12 @@ class HierarchicalGaussNewton:
         of ``start`` is held with a negative multiplier."""
         q = point.q
         free = ~self._fixed
+        if self.settings.warm_working_set and self._bounds_held.size == q.size:
+            # the variables the last step held on their bounds, still there, start held (a first
+            # pass with them free would find that its step takes them out: one more pass on most
+            # steps of a reach against the arm's limits); one that the levels would move off is
+            # released by its multiplier's sign, as a variable held by a pass is
+            free = free & ~(self._bounds_held & ((q <= self._lb) | (q >= self._ub)))
         dq0 = np.zeros_like(q)
         active = start.copy()
         dq = dq0
@@ -504,8 +536,11 @@ class HierarchicalGaussNewton:
             weights[: point.eq.size] = mu[: point.eq.size]
             weights[point.eq.size + np.flatnonzero(used)] = mu[point.eq.size:]
             row_mu = weights[point.eq.size:]
-            if start.any() and np.any(row_mu[start] < -WARM_MU * float(np.max(np.abs(row_mu)))):
-                return None
+            if start.any():
+                wrong = start & (row_mu < -WARM_MU * float(np.max(np.abs(row_mu))))
+                if wrong.any():
+                    self._wrong_start = wrong
+                    return None
             self._row_mu = row_mu.copy()
             c_curv = self._weighted_row_hessians(q, point.p, weights)
             lagrangian = replace(top, coupling=-c_curv)
@@ -519,6 +554,7 @@ class HierarchicalGaussNewton:
                 dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard, newton_keep=self._newton_keep)
         held = point.ineq[used]
         self._held = (used, np.where((held >= 0.0) & (held <= HOLD_M), held, 0.0))
+        self._bounds_held = ~free & ~self._fixed
         if point.ineq.size:
             # ratio test: stop where the first constraint still clear of its boundary is reached
             lin = point.ineq_jac @ dq
@@ -820,7 +856,7 @@ class HierarchicalGaussNewton:
 
     def _solve(self, frame: FrameData, q_initial: NDArray[np.float64], budget_ms: float | None) -> IKResult:
         t0 = time.perf_counter()
-        self._row_mu = None
+        self._first_step = True
         self._newton_keep = 0.5
         deadline = np.inf if budget_ms is None else t0 + budget_ms * 1e-3
         st = self.settings

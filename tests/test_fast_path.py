@@ -360,3 +360,43 @@ def test_bounds_the_levels_pull_back_inside_are_released():
         assert np.all(gradient[at_lo] >= -1e-6 * scale) and np.all(gradient[at_hi] <= 1e-6 * scale)
         held += int(at_lo.sum() + at_hi.sum())
     assert held >= 40
+
+
+def test_variables_held_on_their_bounds_start_the_next_step_held(data_dir, monkeypatch):
+    """Arnold2013 subject02 on the generic model keeps joints on their limits on every frame:
+    the variables the last step held on their bounds, still there, start the next step held,
+    instead of a first pass with them free finding that its step takes them out (a second pass
+    on nearly every step). The same postures and objectives with fewer step computations."""
+    from casmocap.ik import gauss_newton
+
+    folder = data_dir / "nimble-arnold2013-synthetic"
+    model = load_osim(folder / "unscaled_generic.osim")
+    markers = read_markers(folder / "subject02" / "trials" / "walk2" / "markers.trc")
+    markers = markers.slice_time(None, float(markers.times[N_FRAMES - 1]))
+    h = single_level(model, [m for m in model.marker_names if m in markers.names])
+    calls = [0]
+    step = gauss_newton.hierarchical_step
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return step(*args, **kwargs)
+
+    monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
+    bounded = HierarchicalGaussNewton._bounded_step
+    results, counts = [], []
+    for warm in (True, False):
+        if not warm:
+            def cold_bounds(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+                self._bounds_held = np.zeros(0, dtype=bool)
+                return bounded(self, *args, **kwargs)
+
+            monkeypatch.setattr(HierarchicalGaussNewton, "_bounded_step", cold_bounds)
+        calls[0] = 0
+        results.append(TrialReconstructor(model, h).run(markers))
+        counts.append(calls[0])
+    assert all("limit_active" in r.flags for r in results[0].records)
+    assert all(r.success and "fallback" not in r.flags for result in results for r in result.records)
+    np.testing.assert_allclose(np.degrees(results[0].q), np.degrees(results[1].q), atol=1e-6)
+    np.testing.assert_allclose([r.objectives for r in results[0].records], [r.objectives for r in results[1].records],
+                               rtol=1e-9)
+    assert counts[0] < 0.8 * counts[1], counts

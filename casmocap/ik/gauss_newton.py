@@ -233,8 +233,7 @@ class HierarchicalGaussNewton:
         #: the level-0 inequalities' multipliers at the last step (the top level's), for the
         #: next step's working set (kept across solves: see ``FIRST_BOUNDARY_M``)
         self._row_mu: NDArray | None = None
-        #: the variables the last step with level-0 rows held on their bounds, for the next
-        #: step's working set
+        #: the variables the last step held on their bounds, for the next step's working set
         self._bounds_held = np.zeros(0, dtype=bool)
         #: the rows of the last warm working set that the top level's multipliers would move off
         self._wrong_start: NDArray[np.bool_] = np.zeros(0, dtype=bool)
@@ -679,11 +678,19 @@ class HierarchicalGaussNewton:
         bounds, without the rows' bookkeeping (the common case of marker IK, per iteration)."""
         q, lb, ub = point.q, self._lb, self._ub
         free = ~self._fixed
+        held_any = False  # whether this step holds a variable on a bound
+        if self.settings.warm_working_set and self._bounds_held.size == q.size:
+            # the variables the last step held on their bounds, still there, start held (as in
+            # ``_rows_step``: a subject whose posture keeps joints on their limits took a second
+            # pass on nearly every step)
+            start = self._bounds_held & ((q <= lb) | (q >= ub))
+            if start.any():
+                free = free & ~start
+                held_any = True
         dq0 = np.zeros_like(q)
         dq = dq0
         passes, releases = self.settings.active_set_passes, 0
         released: NDArray[np.bool_] | None = None  # (allocated on the first release)
-        held_any = False  # whether this step holds a variable on a bound
         guard = None
         models: list[NDArray | None] = []
         while passes > 0:
@@ -723,6 +730,7 @@ class HierarchicalGaussNewton:
             if coupled is not None:
                 dq = hierarchical_step(coupled, free, dq0, lam, self.settings.rank_tol, guard=guard, newton_keep=self._newton_keep)
         self._held = (np.zeros(0, dtype=bool), point.ineq)
+        self._bounds_held = ~free & ~self._fixed
         return dq
 
     def _restore_rows(self, point: Point, rows: NDArray[np.bool_], targets: NDArray, limit: float) -> Point | None:

@@ -83,6 +83,11 @@ class Inequality:
     n_params: int = 0
     relinearise: Relinearise | None = None
     conservative: Callable[[NDArray[np.float64]], bool] | None = None
+    #: ``jacobian(kin, q[, p])``: the Jacobian of ``function`` with respect to q (n_rows, n_q),
+    #: where an expression cheaper to evaluate than CasADi's differentiation of ``function`` is
+    #: known (the chain rule through points of the bodies: see
+    #: :mod:`casmocap.collision.constraints`); None: CasADi differentiates ``function``
+    jacobian: Callable[..., ca.SX] | None = None
 
     def __post_init__(self) -> None:
         if self.n_params < 0 or (self.n_params > 0) != (self.relinearise is not None):
@@ -94,6 +99,12 @@ class Inequality:
         """``function - lower`` as a column (p: this inequality's parameter symbols)."""
         value = self.function(kin, q, p) if self.n_params else self.function(kin, q)
         return ca.vec(value) - self.lower
+
+    def build_jacobian(self, kin: Kinematics, q: ca.SX, p: ca.SX, rows: ca.SX) -> ca.SX:
+        """The Jacobian of :meth:`build`'s ``rows`` with respect to q (n_rows, n_q)."""
+        if self.jacobian is None:
+            return ca.jacobian(rows, q)
+        return self.jacobian(kin, q, p) if self.n_params else self.jacobian(kin, q)
 
 
 @dataclass(frozen=True)
@@ -190,6 +201,7 @@ class SymbolicLevels:
         level_param_end: per level, the end of its tasks' parameters in ``p``.
         p_constraints: the parameterised level-0 inequalities' parameters, in hierarchy order.
         inequalities: every level-0 inequality ``c(q, p_constraints) - lower`` (>= 0), stacked.
+        inequality_parts: per inequality, (it, its parameter symbols, its rows).
     """
 
     q: ca.SX
@@ -198,6 +210,13 @@ class SymbolicLevels:
     level_param_end: tuple[int, ...]
     p_constraints: ca.SX
     inequalities: ca.SX
+    inequality_parts: tuple[tuple[Inequality, ca.SX, ca.SX], ...] = ()
+
+    def inequality_jacobian(self, kin: Kinematics) -> ca.SX:
+        """The Jacobian of :attr:`inequalities` with respect to q (n_rows, n_q), each
+        inequality's by its own expression where it gives one (:attr:`Inequality.jacobian`)."""
+        parts = [c.build_jacobian(kin, self.q, pc, rows) for c, pc, rows in self.inequality_parts]
+        return ca.vertcat(*parts) if parts else ca.jacobian(self.inequalities, self.q)
 
 
 def symbolic_levels(kin: Kinematics, hierarchy: Hierarchy) -> SymbolicLevels:
@@ -226,7 +245,8 @@ def symbolic_levels(kin: Kinematics, hierarchy: Hierarchy) -> SymbolicLevels:
         rows.append(c.build(kin, q, pc))
     p_c = ca.vertcat(*c_syms) if c_syms else ca.SX(0, 1)
     c_all = ca.vertcat(*rows) if rows else ca.SX(0, 1)
-    return SymbolicLevels(q, p, tuple(terms), tuple(ends), p_c, c_all)
+    parts = tuple(zip(hierarchy.constraints.inequalities, c_syms, rows))
+    return SymbolicLevels(q, p, tuple(terms), tuple(ends), p_c, c_all, parts)
 
 
 def task_parameters(model: Model, hierarchy: Hierarchy, frame: FrameData) -> np.ndarray:

@@ -823,3 +823,43 @@ def test_frames_in_parallel_with_an_environment_equal_the_sequential_solve():
     assert np.degrees(np.abs(parallel.q - sequential.q)).max() <= 1e-6
     assert [r.flags for r in parallel.records] == [r.flags for r in sequential.records]
     assert any("contact" in r.flags for r in parallel.records)
+
+
+def test_the_contact_rows_jacobians_by_the_chain_rule_equal_casadis_and_finite_differences():
+    """The non-penetration rows give their Jacobians by the chain rule through the proxies'
+    ends (cheaper to evaluate than CasADi's differentiation of the rows as functions of q): at a
+    random posture near every kind of obstacle, with the rows taken there, the same matrix as
+    CasADi's ``jacobian`` of the rows to round-off, and as central differences of the rows (self
+    collision included)."""
+    model = human()
+    kin = Kinematics(model)
+    rng = np.random.default_rng(3)
+    q0 = model.default_q() + rng.normal(0.0, 0.1, model.n_q) * (model.q_bounds()[1] > model.q_bounds()[0])
+    probe = Contacts(model, Environment(Scene(())), kin)
+    a, b = probe.proxy_ends(q0)
+    low, hand, knee = a.min(axis=0), b[np.argmax(b[:, 1])], a[len(a) // 2]
+    scene = Scene((
+        HalfSpace("floor", low - np.array([0.0, 0.02, 0.0]), np.array([0.0, 1.0, 0.0])),
+        Sphere("ball", hand + np.array([0.0, 0.12, 0.0]), 0.05),
+        Box("crate", knee + np.array([0.15, 0.0, 0.0]), np.array([0.2, 0.3, 0.2]), np.eye(3)),
+        MeshObstacle("slab", _box_mesh(hand + np.array([0.0, 0.0, 0.2]), [0.3, 0.05, 0.2])),
+    ))
+    contacts = Contacts(model, Environment(scene, self_collision=True), kin)
+    q = ca.SX.sym("q", model.n_q)
+    checked = 0
+    for c in contacts.inequalities():
+        assert c.jacobian is not None
+        p = ca.SX.sym("p", c.n_params)
+        rows = c.build(kin, q, p)
+        f = ca.Function("f", [q, p], [rows, ca.jacobian(rows, q), c.build_jacobian(kin, q, p, rows)])
+        p0 = c.relinearise(q0, None)[0] if c.relinearise is not None else np.zeros(0)
+        value, ad, chain = (np.asarray(x) for x in f(q0, p0))
+        live = value[:, 0] < 1.0  # rows of pairs the broad phase found near (others are parked)
+        assert live.any(), c.name
+        np.testing.assert_allclose(chain, ad, rtol=1e-12, atol=1e-12)
+        h = 1e-6
+        fd = np.column_stack([(np.asarray(f(q0 + h * e, p0)[0]) - np.asarray(f(q0 - h * e, p0)[0]))[:, 0] / (2 * h)
+                              for e in np.eye(model.n_q)])
+        np.testing.assert_allclose(chain[live], fd[live], atol=1e-6)
+        checked += int(live.sum())
+    assert checked >= 6

@@ -27,7 +27,7 @@ by a kilometre), so a far-away scene costs no distance queries and leaves every 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -230,17 +230,17 @@ class Contacts:
         """The level-0 rows (``>= margin``): the analytic ones, then the linearised ones."""
         out = []
         if self.analytic:
-            out.append(Inequality("non_penetration", self._analytic_rows, self.margin))
+            out.append(Inequality("non_penetration", self._analytic_rows, self.margin, jacobian=self._analytic_jacobian))
         if self.linearised:
             out.append(Inequality(
                 "non_penetration_linearised", self._linearised_rows, self.margin,
                 n_params=PAIR_PARAMS * len(self._lin_pairs), relinearise=self.relinearise,
-                conservative=self.held_by_planes,
+                conservative=self.held_by_planes, jacobian=self._linearised_jacobian,
             ))
         if self.self_pairs:
             out.append(Inequality(
                 "self_collision", self._self_rows, self.margin,
-                n_params=6 * len(self.self_pairs), relinearise=self.relinearise_self,
+                n_params=6 * len(self.self_pairs), relinearise=self.relinearise_self, jacobian=self._self_jacobian,
             ))
         return tuple(out)
 
@@ -248,11 +248,16 @@ class Contacts:
         """Per pair: the distance along the closest points' direction ``n`` between the points at
         parameters s, t of the two cores, less both radii (exact where it was taken); parameters
         per pair ``[s, t, n (3), park]`` (``park``: 0, or a kilometre for a pair far apart)."""
-        points = self._proxy_points(kin, q)
+        return self._self_rows_of_ends(self._proxy_ends(kin, q), params)
+
+    def _self_jacobian(self, kin: Kinematics, q: ca.SX, params: ca.SX) -> ca.SX:
+        return self._through_ends(kin, q, lambda ends: self._self_rows_of_ends(ends, params))
+
+    def _self_rows_of_ends(self, ends: ca.SX, params: ca.SX) -> ca.SX:
         rows = []
         for k, (i, j) in enumerate(self.self_pairs):
             s_, t_, n, park = params[6 * k], params[6 * k + 1], params[6 * k + 2: 6 * k + 5], params[6 * k + 5]
-            (a1, b1), (a2, b2) = points[i], points[j]
+            (a1, b1), (a2, b2) = (ends[:, 2 * i], ends[:, 2 * i + 1]), (ends[:, 2 * j], ends[:, 2 * j + 1])
             p1, p2 = a1 + s_ * (b1 - a1), a2 + t_ * (b2 - a2)
             rows.append(ca.dot(n, p1 - p2) - self.radii[i] - self.radii[j] + park)
         return ca.vertcat(*rows)
@@ -294,13 +299,35 @@ class Contacts:
             out[k] = n @ (p1 - p2) - self.radii[i] - self.radii[j] + park
         return out
 
-    def _proxy_points(self, kin: Kinematics, q: ca.SX) -> list[tuple[ca.SX, ca.SX]]:
-        ends = kin.points_function([(p.body, x) for p in self.proxies for x in (p.a, p.b)])(q)
-        return [(ends[:, 2 * i], ends[:, 2 * i + 1]) for i in range(len(self.proxies))]
+    def _proxy_ends(self, kin: Kinematics, q: ca.SX) -> ca.SX:
+        """Every proxy's ends (3, 2 n_proxies) as expressions of q: a, b of each in turn."""
+        return kin.points_function([(p.body, x) for p in self.proxies for x in (p.a, p.b)])(q)
+
+    def _through_ends(self, kin: Kinematics, q: ca.SX, rows_of_ends: Callable[[ca.SX], ca.SX]) -> ca.SX:
+        """The Jacobian with respect to q of rows that depend on q through the proxies' ends
+        only, by the chain rule: ``(d rows / d ends)(ends(q)) @ d ends / d q``. Each row depends on
+        the six coordinates of one proxy's ends, so the first factor takes six directional
+        derivatives of the rows, where CasADi's differentiation of the rows as functions of q
+        propagates one per colour of q (about as many as a body's chain has coordinates)
+        through the ends and the rows together: the built-in human's 63 rows of one box,
+        with its markers, 54 -> 39 thousand instructions per evaluation of the fast path's
+        Function (278 -> 230 us), the same values to round-off."""
+        ends = self._proxy_ends(kin, q)
+        e = ca.SX.sym("ends", 3, 2 * len(self.proxies))
+        d_rows = ca.substitute([ca.jacobian(ca.vec(rows_of_ends(e)), ca.vec(e))], [e], [ends])[0]
+        return ca.mtimes(d_rows, ca.jacobian(ca.vec(ends), q))
 
     def _analytic_rows(self, kin: Kinematics, q: ca.SX) -> ca.SX:
+        return self._analytic_rows_of_ends(self._proxy_ends(kin, q))
+
+    def _analytic_jacobian(self, kin: Kinematics, q: ca.SX) -> ca.SX:
+        return self._through_ends(kin, q, self._analytic_rows_of_ends)
+
+    def _analytic_rows_of_ends(self, ends: ca.SX) -> ca.SX:
+        """The analytic obstacles' rows (see the module) from the proxies' ends (3, 2 n_proxies)."""
         rows = []
-        for p, (a, b) in zip(self.proxies, self._proxy_points(kin, q)):
+        for i, p in enumerate(self.proxies):
+            a, b = ends[:, 2 * i], ends[:, 2 * i + 1]
             for o in self.analytic:
                 value = o.segment_clearance(a, b, p.radius)
                 rows.append(value[0] if p.is_sphere and value.numel() > 1 else value)
@@ -326,8 +353,10 @@ class Contacts:
         Offsets of a kilometre park rows that are not in use; ``planes`` is not in the rows (see
         :meth:`relinearise`).
         """
-        ends = kin.points_function([(p.body, x) for p in self.proxies for x in (p.a, p.b)])(q)
-        return self._rows_function(ends, params)
+        return self._rows_function(self._proxy_ends(kin, q), params)
+
+    def _linearised_jacobian(self, kin: Kinematics, q: ca.SX, params: ca.SX) -> ca.SX:
+        return self._through_ends(kin, q, lambda ends: self._rows_function(ends, params))
 
     @cached_property
     def _rows_function(self) -> ca.Function:

@@ -287,7 +287,7 @@ class HierarchicalGaussNewton:
         c_all = sym.inequalities
         # p: the tasks' parameters, then the parameterised inequalities'
         p = ca.vertcat(sym.p, sym.p_constraints)
-        outputs += [ca.densify(h), ca.densify(ca.jacobian(h, q)), ca.densify(c_all), ca.densify(ca.jacobian(c_all, q))]
+        outputs += [ca.densify(h), ca.densify(ca.jacobian(h, q)), ca.densify(c_all), ca.densify(sym.inequality_jacobian(self.kin))]
         # level-0 rows built from points of the bodies (the contact rows: the proxies' ends)
         # repeat the body frames that the markers' residuals compute: CasADi's common
         # subexpression elimination merges them (measured with the built-in human's 63 contact

@@ -23,6 +23,24 @@ def _dot(u: NDArray, v: NDArray) -> NDArray:
     return np.einsum("ij,ij->i", u, v)
 
 
+def _cross(u: NDArray, v: NDArray) -> NDArray:
+    """Row-wise cross products of (n, 3) arrays: the products and differences NumPy's ``cross``
+    forms, into a C-ordered array as its own (a third of its time at these sizes: it checks and
+    broadcasts its arguments)."""
+    out = np.empty(u.shape)
+    u0, u1, u2 = u.T
+    v0, v1, v2 = v.T
+    out[:, 0] = u1 * v2 - u2 * v1
+    out[:, 1] = u2 * v0 - u0 * v2
+    out[:, 2] = u0 * v1 - u1 * v0
+    return out
+
+
+def _unit(x: NDArray) -> NDArray:
+    """``x`` clipped to [0, 1] (``np.clip``'s values, without its per-call overhead)."""
+    return np.minimum(np.maximum(x, 0.0), 1.0)
+
+
 def closest_segment_segment(
     p1: NDArray, q1: NDArray, p2: NDArray, q2: NDArray
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -38,14 +56,16 @@ def closest_segment_segment(
     a_ok, e_ok = a > _EPS, e > _EPS
     denom = a * e - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > _EPS * np.maximum(a * e, 1.0), np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
-        t = np.where(e_ok, (b * s + f) / np.where(e_ok, e, 1.0), 0.0)
+        s = np.where(denom > _EPS * np.maximum(a * e, 1.0), _unit((b * f - c * e) / denom), 0.0)
+        safe_e = np.where(e_ok, e, 1.0)
+        t = np.where(e_ok, (b * s + f) / safe_e, 0.0)
         safe_a = np.where(a_ok, a, 1.0)
-        s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s))
-        t = np.clip(t, 0.0, 1.0)
+        s_c = _unit(-c / safe_a)
+        s = np.where(t < 0.0, s_c, np.where(t > 1.0, _unit((b - c) / safe_a), s))
+        t = _unit(t)
         # degenerate segments (points)
-        s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / safe_a, 0.0, 1.0), s))
-        t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / np.where(e_ok, e, 1.0), 0.0, 1.0), t))
+        s = np.where(~a_ok, 0.0, np.where(~e_ok, s_c, s))
+        t = np.where(~e_ok, 0.0, np.where(~a_ok, _unit(f / safe_e), t))
     return s, t, p1 + s[:, None] * d1, p2 + t[:, None] * d2
 
 
@@ -53,17 +73,17 @@ def segment_triangle_intersection(a: NDArray, b: NDArray, tri: NDArray) -> tuple
     """Moller-Trumbore: does segment ``a-b`` cross triangle ``tri``? (hit (n,), point (n, 3))."""
     v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     d = b - a
-    h = np.cross(d, e2)
+    h = _cross(d, e2)
     det = _dot(e1, h)
     ok = np.abs(det) > 1e-15
     inv = 1.0 / np.where(ok, det, 1.0)
     s = a - v0
     u = inv * _dot(s, h)
-    qv = np.cross(s, e1)
+    qv = _cross(s, e1)
     v = inv * _dot(d, qv)
     t = inv * _dot(e2, qv)
     hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= 1)
-    return hit, a + np.clip(t, 0.0, 1.0)[:, None] * d
+    return hit, a + _unit(t)[:, None] * d
 
 
 def closest_segment_triangle(a: NDArray, b: NDArray, tri: NDArray) -> tuple[NDArray, NDArray, NDArray]:

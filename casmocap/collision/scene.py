@@ -276,7 +276,8 @@ class Box(_Convex):
         ds = slope[:, k] - slope[:, m]
         with np.errstate(divide="ignore", invalid="ignore"):
             tc = np.where(np.abs(ds) > 1e-300, (icpt[:, m] - icpt[:, k]) / ds, 0.0)
-        tc = np.concatenate([np.zeros((n, 1)), np.ones((n, 1)), np.clip(np.nan_to_num(tc), 0.0, 1.0)], axis=1)
+        # (NaN to 0 and clipped to [0, 1]: fmax drops a NaN; NumPy's nan_to_num costs 30 us a call)
+        tc = np.concatenate([np.zeros((n, 1)), np.ones((n, 1)), np.minimum(np.fmax(tc, 0.0), 1.0)], axis=1)
         inner = np.max(icpt[:, None, :] + tc[:, :, None] * slope[:, None, :], axis=2)  # (n, 17)
         best = np.argmin(inner, axis=1)
         rows = np.arange(n)

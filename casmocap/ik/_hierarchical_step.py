@@ -128,7 +128,7 @@ def min_norm_solve(a: NDArray, b: NDArray, rank_tol: float) -> tuple[NDArray, ND
     """Least-norm least-squares solution of ``a z = b`` and an orthonormal basis of null(a)."""
     u, s, vt = np.linalg.svd(a, full_matrices=True)
     top = float(s[0]) if s.size else 0.0
-    rank = int(np.sum(s > rank_tol * top)) if top > 0 else 0
+    rank = int(np.count_nonzero(s > rank_tol * top)) if top > 0 else 0
     z = vt[:rank].T @ ((u[:, :rank].T @ b) / s[:rank])
     return z, vt[rank:].T
 

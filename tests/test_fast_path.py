@@ -400,3 +400,46 @@ def test_variables_held_on_their_bounds_start_the_next_step_held(data_dir, monke
     np.testing.assert_allclose([r.objectives for r in results[0].records], [r.objectives for r in results[1].records],
                                rtol=1e-9)
     assert counts[0] < 0.8 * counts[1], counts
+
+
+def test_a_steps_resolves_on_the_same_rows_reuse_its_projections_and_give_the_same_step():
+    """The step with held rows is solved again on the same rows (with the constraints'
+    curvature): each level's projection on the rows' null space and its Cholesky test are kept
+    from the first solve (``RowSpace.memo``). The re-solve must equal, bit for bit, the same
+    solve on a row space computed afresh, for a level that takes its Newton step and one that
+    falls back, with and without a second level."""
+    from dataclasses import replace
+
+    from casmocap.ik._hierarchical_step import row_space
+
+    rng = np.random.default_rng(7)
+    n = 12
+    for trial in range(20):
+        levels = []
+        for m in (12, 6):
+            jac = rng.normal(size=(m, n))
+            if not levels:
+                jac[:, 9:] = 0.0  # level 1 leaves three variables to level 2
+            s = rng.normal(size=(n, n)) * (0.05 if trial % 2 else 2.0)  # mild or strong curvature
+            if not levels:
+                s[9:, :] = s[:, 9:] = 0.0
+            levels.append(LinearisedLevel(rng.normal(size=m), jac, curvature=s + s.T))
+        free = np.ones(n, dtype=bool)
+        free[rng.integers(9)] = False
+        dq0 = np.zeros(n)
+        rows = rng.normal(size=(2, n))
+        rows[:, 6:] = 0.0  # the rows involve the first six: the others stay coordinate axes
+        rhs = rng.normal(size=2) * 0.01
+        space = row_space(free, dq0, 1e-9, rows, rhs)
+        first = hierarchical_step(levels, free, dq0, 1e-3, 1e-9, rows=space)
+        assert space.memo  # the first solve left its projections
+        c = rng.normal(size=(n, n)) * 0.1
+        coupled = [replace(levels[0], coupling=c + c.T), *levels[1:]]
+        c[9:, :] = c[:, 9:] = 0.0
+        coupled = [replace(levels[0], coupling=c + c.T), *levels[1:]]
+        for k in (1, 2):
+            again = hierarchical_step(coupled[:k], free, dq0, 1e-3, 1e-9, rows=space)
+            fresh = hierarchical_step(coupled[:k], free, dq0, 1e-3, 1e-9, rows=row_space(free, dq0, 1e-9, rows, rhs))
+            np.testing.assert_array_equal(again, fresh)
+        np.testing.assert_array_equal(first, hierarchical_step(levels, free, dq0, 1e-3, 1e-9,
+                                                               rows=row_space(free, dq0, 1e-9, rows, rhs)))

@@ -37,7 +37,7 @@ code) are C++ libraries without Python packages, and the problems here are small
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -241,9 +241,25 @@ def _top_bound(m: NDArray) -> float:
     return float(np.sqrt(np.sum(m * m)))
 
 
+def _basis_split(
+    gn: NDArray, basis: NDArray, rank_tol: float
+) -> tuple[NDArray[np.bool_], NDArray, float, bool, NDArray] | None:
+    """What :func:`_basis_level` decides from the level's projected ``J'J`` alone: (the columns
+    it sees, ``gn`` on them, the rank threshold, whether ``gn`` is positive definite on them
+    beyond it, those columns of ``basis``); None where the level sees none."""
+    norms = gn.diagonal()
+    scale = float(norms.sum())
+    if scale <= 0.0:
+        return None
+    threshold = rank_tol**2 * scale
+    observed = norms > threshold
+    m = gn if observed.all() else _principal(gn, observed)
+    return observed, m, threshold, _positive_definite_shifted(m, -threshold), basis[:, observed]
+
+
 def _basis_level(
     level: LinearisedLevel, gn: NDArray, gp: NDArray, basis: NDArray, dq: NDArray, lam: float, rank_tol: float,
-    keep: float = 0.5,
+    keep: float = 0.5, split: tuple[NDArray[np.bool_], NDArray, float, bool, NDArray] | None = None,
 ) -> tuple[NDArray, NDArray[np.bool_], NDArray | None] | None:
     """:func:`_selected_level` on the columns of an orthonormal ``basis`` (the free directions
     left by active level-0 rows): where the level's projected ``J'J`` (``gn``) is positive
@@ -257,16 +273,13 @@ def _basis_level(
     went beyond the model's reach so much more than the eigendecomposition's that the frames of
     the Gait2392 walk against a box took 8 iterations instead of 6). Returns (step on the seen
     columns, which columns it sees, the second-order terms used or None), or None."""
-    norms = gn.diagonal()
-    scale = float(norms.sum())
-    if scale <= 0.0:
-        return np.zeros(0), np.zeros(norms.size, dtype=bool), None
-    threshold = rank_tol**2 * scale
-    observed = norms > threshold
-    m = gn if observed.all() else _principal(gn, observed)
-    if not _positive_definite_shifted(m, -threshold):
+    split = _basis_split(gn, basis, rank_tol) if split is None else split
+    if split is None:
+        return np.zeros(0), np.zeros(gn.shape[0], dtype=bool), None
+    observed, m, threshold, definite, seen = split
+    if not definite:
         return None
-    g, seen = gp[observed], basis[:, observed]
+    g = gp[observed]
     extra = _curvature_terms(level)
     if extra is not None:
         c = seen.T @ extra @ seen
@@ -317,6 +330,11 @@ class RowSpace:
     dq: NDArray[np.float64]
     selected: NDArray[np.intp]
     basis: NDArray[np.float64] | None
+    #: per (level's ``J'J``, basis) met in a step on these rows, what depends on them alone (the
+    #: projected ``J'J``, its split, the basis left to the levels below), for the step's re-solves
+    #: on the same rows (with the constraints' curvature, with the levels' coupling): each
+    #: level's projection and Cholesky test are made once per step instead of once per solve
+    memo: dict = field(default_factory=dict, compare=False, repr=False)
 
 
 def row_space(
@@ -354,6 +372,7 @@ def _level_step(
     rank_tol: float,
     inplace: bool = False,
     keep: float = 0.5,
+    memo: dict | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64] | None, NDArray | None] | None:
     """One level's part of :func:`hierarchical_step`: from the step so far ``dq`` and where the
     level may move (the variables ``selected`` or the orthonormal ``basis``), the step with the
@@ -375,11 +394,22 @@ def _level_step(
     if basis.shape[1] == 0:
         return None
     gp = basis.T @ level.model_gradient(dq)
-    gn = basis.T @ level.jtj @ basis
-    fast_basis = _basis_level(level, gn, gp, basis, dq, lam, rank_tol, keep)
+    jtj = level.jtj
+    key = (id(jtj), id(basis))
+    entry = memo.get(key) if memo is not None else None
+    if entry is None or entry[0] is not jtj or entry[1] is not basis:
+        gn = basis.T @ jtj @ basis
+        # (the arrays themselves are kept in the entry: their ids cannot be reused meanwhile)
+        entry = [jtj, basis, gn, _basis_split(gn, basis, rank_tol), None]
+        if memo is not None:
+            memo[key] = entry
+    gn = entry[2]
+    fast_basis = _basis_level(level, gn, gp, basis, dq, lam, rank_tol, keep, entry[3])
     if fast_basis is not None:
         z, observed, used = fast_basis
-        return dq + basis[:, observed] @ z, selected, basis[:, ~observed], used
+        if entry[4] is None:
+            entry[4] = basis[:, ~observed]
+        return dq + basis[:, observed] @ z, selected, entry[4], used
     newton = _second_order_split(level, gn, basis, dq, rank_tol, keep)
     if newton is not None:
         # range and null space of the level's Newton model: directions along which its
@@ -478,7 +508,8 @@ def hierarchical_step(
     for k, level in enumerate(levels):
         if level.residual.size == 0:
             continue
-        out = _level_step(level, dq, selected, basis, lam, rank_tol, inplace=guard is None, keep=newton_keep)
+        out = _level_step(level, dq, selected, basis, lam, rank_tol, inplace=guard is None, keep=newton_keep,
+                          memo=rows.memo)
         if out is None:
             break
         if guard is not None and held is not None:

@@ -43,3 +43,21 @@ def _private_function_cache(tmp_path_factory: pytest.TempPathFactory):
         os.environ.pop("CASMOCAP_CACHE", None)
     else:
         os.environ["CASMOCAP_CACHE"] = previous
+
+
+@pytest.fixture
+def step_counter(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """A counter of the fast path's hierarchical step computations (``counter[0]``), for tests
+    that a change saves step computations: ``casmocap.ik.gauss_newton.hierarchical_step``
+    monkeypatched to count its calls."""
+    from casmocap.ik import gauss_newton
+
+    calls = [0]
+    step = gauss_newton.hierarchical_step
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return step(*args, **kwargs)
+
+    monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
+    return calls

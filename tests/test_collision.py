@@ -421,22 +421,13 @@ def test_a_frame_held_by_a_separating_plane_at_an_edge_is_solved_again_without_i
     assert change.min() < -0.01, change.min()
 
 
-def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(sunk, monkeypatch):
+def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(sunk, step_counter):
     """The feet held on the floor by one step start the next step's working set (their
     multipliers say the markers push them into it): the same postures with fewer hierarchical
     steps than where each step first tries without them."""
-    from casmocap.ik import gauss_newton
-
     model, lowered, _ = sunk
     env = Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))
-    calls = [0]
-    step = gauss_newton.hierarchical_step
-
-    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
-        calls[0] += 1
-        return step(*args, **kwargs)
-
-    monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
+    calls = step_counter
     results, counts = [], []
     for warm in (True, False):
         reconstructor = TrialReconstructor(model, environment=env, gauss_newton=GaussNewtonSettings(warm_working_set=warm))
@@ -448,22 +439,7 @@ def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(s
     assert counts[0] < counts[1], counts
 
 
-def _counted_steps(monkeypatch) -> list[int]:  # type: ignore[no-untyped-def]
-    """A counter of the fast path's hierarchical step computations (monkeypatched in)."""
-    from casmocap.ik import gauss_newton
-
-    calls = [0]
-    step = gauss_newton.hierarchical_step
-
-    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
-        calls[0] += 1
-        return step(*args, **kwargs)
-
-    monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
-    return calls
-
-
-def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk, monkeypatch):
+def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk, monkeypatch, step_counter):
     """The first step of a frame starts from a predicted posture, off the floor by up to a
     frame's motion: the rows that held the feet at the end of the frame before start its working
     set where they are within ``FIRST_BOUNDARY_M`` of the floor (the step brings them onto it).
@@ -473,7 +449,7 @@ def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk
 
     model, lowered, _ = sunk
     env = Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))
-    calls = _counted_steps(monkeypatch)
+    calls = step_counter
     results, counts = [], []
     for boundary in (gauss_newton.FIRST_BOUNDARY_M, gauss_newton.WARM_BOUNDARY_M):
         monkeypatch.setattr(gauss_newton, "FIRST_BOUNDARY_M", boundary)
@@ -485,7 +461,7 @@ def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk
     assert counts[0] < counts[1], counts
 
 
-def test_variables_held_on_their_bounds_start_the_next_steps_working_set(monkeypatch):
+def test_variables_held_on_their_bounds_start_the_next_steps_working_set(monkeypatch, step_counter):
     """The reach under a table: the arm against its joint limits while the forearm is held on
     the table top. The variables the last step held on their bounds, still there, start the next
     step held, instead of a first pass with them free finding that its step takes them out
@@ -495,7 +471,7 @@ def test_variables_held_on_their_bounds_start_the_next_steps_working_set(monkeyp
     from problems import contact
 
     problem = next(p for p in contact.PROBLEMS if p.name == "contact-reach-table").load(40)
-    calls = _counted_steps(monkeypatch)
+    calls = step_counter
     results, counts = [], []
     rows_step = HierarchicalGaussNewton._rows_step
     for warm in (True, False):

@@ -362,26 +362,17 @@ def test_bounds_the_levels_pull_back_inside_are_released():
     assert held >= 40
 
 
-def test_variables_held_on_their_bounds_start_the_next_step_held(data_dir, monkeypatch):
+def test_variables_held_on_their_bounds_start_the_next_step_held(data_dir, monkeypatch, step_counter):
     """Arnold2013 subject02 on the generic model keeps joints on their limits on every frame:
     the variables the last step held on their bounds, still there, start the next step held,
     instead of a first pass with them free finding that its step takes them out (a second pass
     on nearly every step). The same postures and objectives with fewer step computations."""
-    from casmocap.ik import gauss_newton
-
     folder = data_dir / "nimble-arnold2013-synthetic"
     model = load_osim(folder / "unscaled_generic.osim")
     markers = read_markers(folder / "subject02" / "trials" / "walk2" / "markers.trc")
     markers = markers.slice_time(None, float(markers.times[N_FRAMES - 1]))
     h = single_level(model, [m for m in model.marker_names if m in markers.names])
-    calls = [0]
-    step = gauss_newton.hierarchical_step
-
-    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
-        calls[0] += 1
-        return step(*args, **kwargs)
-
-    monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
+    calls = step_counter
     bounded = HierarchicalGaussNewton._bounded_step
     results, counts = [], []
     for warm in (True, False):

@@ -416,12 +416,7 @@ class HierarchicalGaussNewton:
         of ``start`` is held with a negative multiplier."""
         q = point.q
         free = ~self._fixed
-        if self.settings.warm_working_set and self._bounds_held.size == q.size:
-            # the variables the last step held on their bounds, still there, start held (a first
-            # pass with them free would find that its step takes them out: one more pass on most
-            # steps of a reach against the arm's limits); one that the levels would move off is
-            # released by its multiplier's sign, as a variable held by a pass is
-            free = free & ~(self._bounds_held & ((q <= self._lb) | (q >= self._ub)))
+        free = free & ~self._warm_bounds(q)
         dq0 = np.zeros_like(q)
         active = start.copy()
         dq = dq0
@@ -564,6 +559,16 @@ class HierarchicalGaussNewton:
                 dq = dq * float(np.min(point.ineq[blocking] / -lin[blocking]))
         return dq
 
+    def _warm_bounds(self, q: NDArray) -> NDArray[np.bool_]:
+        """The variables the last step held on their bounds that are still there: they start the
+        step held (a first pass with them free would find that its step takes them out: one more
+        pass on nearly every step of a posture that keeps joints on their limits); one that the
+        levels would move off is released by its multiplier's sign, as a variable held by a pass
+        is. None held where the warm working set is off."""
+        if not (self.settings.warm_working_set and self._bounds_held.size == q.size):
+            return np.zeros(q.size, dtype=bool)
+        return self._bounds_held & ((q <= self._lb) | (q >= self._ub))
+
     def _bound_ratios(self, q: NDArray, dq: NDArray, below: NDArray[np.bool_], above: NDArray[np.bool_]) -> NDArray:
         """Per variable, the fraction of the step ``dq`` from ``q`` at which it reaches the bound
         it crosses (``below`` the lower, ``above`` the upper; inf for the others)."""
@@ -678,15 +683,10 @@ class HierarchicalGaussNewton:
         bounds, without the rows' bookkeeping (the common case of marker IK, per iteration)."""
         q, lb, ub = point.q, self._lb, self._ub
         free = ~self._fixed
-        held_any = False  # whether this step holds a variable on a bound
-        if self.settings.warm_working_set and self._bounds_held.size == q.size:
-            # the variables the last step held on their bounds, still there, start held (as in
-            # ``_rows_step``: a subject whose posture keeps joints on their limits took a second
-            # pass on nearly every step)
-            start = self._bounds_held & ((q <= lb) | (q >= ub))
-            if start.any():
-                free = free & ~start
-                held_any = True
+        start = self._warm_bounds(q)
+        held_any = bool(start.any())  # whether this step holds a variable on a bound
+        if held_any:
+            free = free & ~start
         dq0 = np.zeros_like(q)
         dq = dq0
         passes, releases = self.settings.active_set_passes, 0

@@ -31,6 +31,7 @@ from casmocap.collision import (
     with_environment,
     write_proxies,
 )
+from casmocap.collision.constraints import PAIR_PARAMS
 from casmocap.errors import FileFormatError, MeshError, ModelError, UnitsError
 from casmocap.hierarchy import default_marker_hierarchy
 from casmocap.ik.gauss_newton import GaussNewtonSettings
@@ -400,24 +401,29 @@ def test_a_frame_held_by_a_separating_plane_at_an_edge_is_solved_again_without_i
     """The Gait2392 walk against a box: where the shank's capsule went into the face beside the
     edge it was held off, the frame settles on the separating plane there, which excludes the
     free space round the edge. Solved again from there with the exact rows, re-taken until they
-    settle, the shank slides round the edge: level 1 lower on some frames (by over 1 % on at
-    least one), higher on none, every frame clear of the box and settled."""
+    settle, the shank slides round the edge: on the frames solved again, level 1 lower on some
+    (by over 1 % on at least one), higher on none, every frame clear of the box and settled."""
     from casmocap import reconstruct
     from problems import contact
 
     problem = next(p for p in contact.PROBLEMS if p.name == "contact-gait2392-box").load(22)
-    runs = []
-    for retry in (True, False):
-        if not retry:
-            monkeypatch.setattr(reconstruct.TrialReconstructor, "_without_separating_planes",
-                                lambda self, result, frame, params, deadline: (result, frame, 0))
-        driver = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
-        result = driver.run(problem.trajectories)
-        assert all(r.success and "contact_unsettled" not in r.flags for r in result.records)
-        assert min(driver.contacts.clearances(q).min() for q in result.q) >= -1e-8
-        runs.append(np.array([r.objectives[0] for r in result.records]))
-    change = (runs[0] - runs[1]) / runs[1]
-    assert change.max() <= 1e-9, change.max()
+    retried: list[tuple[float, float]] = []
+    original = reconstruct.TrialReconstructor._without_separating_planes
+
+    def watched(self, result, frame, params, deadline):  # type: ignore[no-untyped-def]
+        out = original(self, result, frame, params, deadline)
+        if out[2]:  # solved again
+            retried.append((result.objectives[0], out[0].objectives[0]))
+        return out
+
+    monkeypatch.setattr(reconstruct.TrialReconstructor, "_without_separating_planes", watched)
+    driver = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+    result = driver.run(problem.trajectories)
+    assert all(r.success and "contact_unsettled" not in r.flags for r in result.records)
+    assert min(driver.contacts.clearances(q).min() for q in result.q) >= -1e-8
+    assert retried
+    change = np.array([(after - before) / before for before, after in retried])
+    assert change.max() <= 0.0, change.max()
     assert change.min() < -0.01, change.min()
 
 
@@ -769,7 +775,7 @@ def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
     np.testing.assert_allclose(seen[near], exact[near], atol=1e-12)
     qs, ps = ca.SX.sym("q", model.n_q), ca.SX.sym("p", params.size)
     rows = np.asarray(ca.Function("rows", [qs, ps], [lin.build(kin, qs, ps)])(q0, params)).ravel()
-    per_pair = np.split(rows, np.cumsum([2 if p.is_sphere else 3 for p in contacts.proxies])[:-1])
+    per_pair = np.split(rows, contacts._pair_starts[1:])
     np.testing.assert_allclose([g.min() for g in per_pair], seen, atol=1e-12)
     rng = np.random.default_rng(3)
     tried = 0
@@ -784,6 +790,126 @@ def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
         assert abs(moved - exact[k]) > 1e-4  # the arm did move relative to the edge
         assert contacts._seen(*ends, params)[k] == pytest.approx(moved, abs=1e-12)
     assert tried >= 4
+
+
+def test_a_core_alongside_a_box_face_is_held_off_both_its_edges():
+    """A capsule's core alongside a face of a box and spanning it (a shank beside a box): it is
+    closest to one of the face's two edges or to the other as it tilts by a hair. The pair's rows
+    hold it off both (the box's second feature: the nearest other edge), so that the rows taken
+    at one tilt still give the exact clearance at the opposite tilt; with the first feature's
+    row alone, the clearance they give there is that of the wrong edge (and the core goes into
+    the box at the other)."""
+    from casmocap.collision.scene import LINE
+
+    model = human()
+    q0 = model.default_q()
+    kin = Kinematics(model)
+    probe = Contacts(model, Environment(Scene((Sphere("far", np.array([0.0, 50.0, 0.0]), 1.0),))), kin)
+    a0, b0 = probe.proxy_ends(q0)
+    length = np.linalg.norm(b0 - a0, axis=1)
+    k = int(np.argmax(np.where(probe.radii > 0, length, 0.0)))  # the longest capsule
+    axis = (b0[k] - a0[k]) / length[k]
+    side = np.cross(axis, [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    mid = (a0[k] + b0[k]) / 2
+    # a box whose face (normal -side) lies 2 cm beyond the capsule's surface, spanning a third of
+    # the core's length along it
+    size = np.array([length[k] / 3, 0.1, 0.1])
+    rotation = np.column_stack([axis, side, np.cross(axis, side)])
+    box = Box("block", mid + side * (probe.radii[k] + 0.02 + size[1] / 2), size, rotation)
+    contacts = Contacts(model, Environment(Scene((box,))), kin)
+    (lin,) = [c for c in contacts.inequalities() if c.n_params]
+
+    def tilted(angle):  # the core turned about its middle, toward the face at its end b
+        a, b = contacts.proxy_ends(q0)
+        turn = np.cos(angle) * axis + np.sin(angle) * side
+        half = length[k] / 2
+        a[k], b[k] = mid - half * turn, mid + half * turn
+        return a, b
+
+    first, other = tilted(0.004), tilted(-0.004)
+    _, f = contacts._features(*first, box)
+    assert f.kind[k] == LINE
+    second = box.second_features(*first, f, 0.01)
+    assert second.kind[k] == LINE and np.isfinite(second.sd[k])
+    assert np.linalg.norm(second.y[k] - f.y[k]) > 0.05  # the face's other edge, 10 cm away
+    # rows taken at the first tilt, the posture's ends replaced by the tilted cores'
+    contacts._ends_memo = (np.asarray(q0, dtype=float).tobytes(), np.stack([*first], axis=1).reshape(-1, 3))
+    params, _ = lin.relinearise(q0, None)
+    for ends in (first, other):
+        exact = box.segment_distance(ends[0][k:k + 1], ends[1][k:k + 1])[0] - contacts.radii[k]
+        assert exact == pytest.approx(_brute_clearance(box, ends[0][k], ends[1][k], contacts.radii[k]), abs=1e-6)
+        assert contacts._seen(*ends, params)[k] == pytest.approx(exact, abs=1e-12)
+    alone = params.reshape(-1, PAIR_PARAMS).copy()
+    alone[:, 29] = -1e3  # the second feature's row parked
+    exact_other = box.segment_distance(other[0][k:k + 1], other[1][k:k + 1])[0] - contacts.radii[k]
+    assert contacts._seen(*other, alone.ravel())[k] > exact_other + 1e-4
+
+
+def test_a_core_inside_a_box_is_held_by_the_face_its_ends_are_farthest_out_of():
+    """A segment through a box near a corner, deepest where two faces tie: the separating plane of
+    its rows is the face whose plane both ends are farthest out of (the least move that frees
+    both), not the face nearest the deepest point; the signed distance stays the exact one."""
+    rot = trimesh.transformations.rotation_matrix(0.3, [1, 2, 0])[:3, :3]
+    box = Box("box", np.array([0.1, -0.2, 0.3]), np.array([0.12, 0.12, 0.12]), rot)
+    h = box.size / 2
+    local = np.array([
+        [[-0.07, 0.22, -0.06], [0.015, -0.19, -0.052]],  # a shank through the -z face's side
+        [[0.005, -0.01, 0.3], [0.01, 0.02, -0.03]],  # down through the +z face, ending inside
+        [[-0.2, 0.05, 0.0], [0.2, 0.03, 0.01]],  # through along x, nearest the +y face
+    ])
+    a, b = local[:, 0] @ rot.T + box.center, local[:, 1] @ rot.T + box.center
+    f = box.segment_features(a, b)
+    for i in range(len(a)):
+        assert f.sd[i] < 0
+        # (sampled at 20001 points: within a sample's spacing, the signed distance's slope <= 1)
+        spacing = float(np.linalg.norm(b[i] - a[i])) / 20000
+        assert f.sd[i] == pytest.approx(_brute_clearance(box, a[i], b[i], 0.0), abs=spacing)
+        # by brute force: each face's plane, the worse of the two ends' signed distances from it
+        worst = [min(s * local[i, 0, j] - h[j], s * local[i, 1, j] - h[j]) for s in (1.0, -1.0) for j in range(3)]
+        best = int(np.argmax(worst))
+        n_local = np.zeros(3)
+        n_local[best % 3] = 1.0 if best < 3 else -1.0
+        np.testing.assert_allclose(f.normal[i], rot @ n_local, atol=1e-12)
+        # the plane is the face's own: y on it
+        assert (rot.T @ (f.y[i] - box.center)) @ n_local == pytest.approx(h[best % 3], abs=1e-12)
+    assert f.normal[0] @ (rot @ np.array([0.0, 0.0, -1.0])) == pytest.approx(1.0)
+
+
+def test_a_shank_alongside_a_box_settles_in_one_solve(data_dir, monkeypatch):
+    """The Gait2392 walk, frames where the right shank passes alongside the box's face spanning
+    it: held off both of the face's edges, each frame settles on its first solve (re-taking the
+    features at its solution confirms them), without a separating plane, clear of the box."""
+    from casmocap import reconstruct
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-gait2392-box").load(18)
+    solves: dict[int, int] = {}
+    planes: dict[int, bool] = {}
+    frame_of = {"i": -1}
+    original_step, original_solve = reconstruct.TrialReconstructor.step, reconstruct.TrialReconstructor._solve
+
+    def step(self, state, i, *args, **kwargs):  # type: ignore[no-untyped-def]
+        frame_of["i"] = i
+        return original_step(self, state, i, *args, **kwargs)
+
+    def solve(self, frame, q, deadline, solver=None):  # type: ignore[no-untyped-def]
+        i = frame_of["i"]
+        solves[i] = solves.get(i, 0) + 1
+        params = frame.constraint_parameters.get("non_penetration_linearised")
+        planes[i] = params is not None and Contacts.held_by_planes(params)
+        return original_solve(self, frame, q, deadline, solver)
+
+    monkeypatch.setattr(reconstruct.TrialReconstructor, "step", step)
+    monkeypatch.setattr(reconstruct.TrialReconstructor, "_solve", solve)
+    driver = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+    result = driver.run(problem.trajectories)
+    alongside = [i for i in range(8, 18) if result.records[i].contact.contacts]
+    assert len(alongside) >= 8
+    for i in alongside:
+        assert solves[i] == 1 and not planes[i], (i, solves[i], planes[i])
+        assert driver.contacts.clearances(result.q[i]).min() >= -1e-8
+        assert "contact_unsettled" not in result.records[i].flags
 
 
 def test_frames_in_parallel_with_an_environment_equal_the_sequential_solve():

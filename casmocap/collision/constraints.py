@@ -15,7 +15,12 @@ Two kinds of rows enter level 0 (every level of the hierarchy keeps them):
   (:data:`SETTLE_TOL_M`). At their own posture the rows equal the exact clearance; the face's
   plane never over-estimates it for a convex obstacle; an edge's or vertex's distance stays exact
   while the closest points stay on those features (a plane of fixed normal there would hold the
-  core back from the edge's rounded side and settle over many re-takes). Where the core went
+  core back from the edge's rounded side and settle over many re-takes). A capsule held off a
+  box's edge or vertex also gets a row for the box's nearest other edge or vertex within
+  :data:`SECOND_BAND_M` (a core alongside a face and spanning it is closest to one of the face's
+  edges or to the other as it tilts: held off one only, each solve tilts it into the other, and
+  the frame settled on the separating plane, then on a second solve round the edge). A core
+  inside a box is held by the plane of the face both its ends are farthest out of. Where the core went
   into the obstacle beside the feature it was held off (into a face next to the edge), the pair
   is held by the separating plane for the rest of the frame's re-takes, unless a face is then its
   closest feature.
@@ -42,6 +47,7 @@ from casmocap.collision.proxies import Proxy, proxies_for
 from casmocap.collision.scene import (
     LINE,
     PLANE,
+    Box,
     Features,
     HalfSpace,
     MeshObstacle,
@@ -68,7 +74,10 @@ CONTACT_M = 1e-4
 INFEASIBLE_M = 1e-5
 _PARK = 1e3
 #: parameters of one linearised pair (see :meth:`Contacts._linearised_rows`)
-PAIR_PARAMS = 19
+PAIR_PARAMS = 30
+#: a box's second feature (an edge or vertex) gets a row where the core is within this of it
+#: beyond its distance from the first feature [m]
+SECOND_BAND_M = 1e-2
 
 
 @dataclass(frozen=True)
@@ -179,6 +188,8 @@ class Contacts:
         self.pair_names = tuple(f"{p.name}@{o.name}" for p in self.proxies for o in self.scene.obstacles)
         # (proxy, obstacle) of each linearised pair, and the rows of each
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
+        # whether each has a second feature row (a capsule against a box: see ``_linearised_rows``)
+        self._second = [isinstance(self.linearised[j], Box) and not self.proxies[i].is_sphere for i, j in self._lin_pairs]
         self._ends_jac_fn: ca.Function | None = None  # built when a Jacobian method first asks
         self._last_clearances: tuple[bytes, NDArray] | None = None
         self._closest_memo: list[tuple[tuple[int, bytes, bytes], tuple[NDArray, Features]]] = []
@@ -338,7 +349,7 @@ class Contacts:
         expression exact for that pair of features: a face's plane at each end of the core (one
         row each; a sphere has one end), and one row for an edge or a vertex. Parameters per pair
         (:data:`PAIR_PARAMS`): ``[y (3), n (3), plane_offset, s, z (3), u (3), w (3),
-        feature_offset, planes]``. With ``e`` an end of the core, the plane rows are
+        feature_offset, planes, s2, z2 (3), u2 (3), w2 (3), feature_offset2]``. With ``e`` an end of the core, the plane rows are
         ``n . (e - y) - radius - plane_offset``. With ``d = b - a`` the core's direction,
         ``x = a + s d`` one of its points and ``v = x - z``, the feature row is
         ``sum_k w_k f_k - radius - feature_offset`` over:
@@ -350,7 +361,10 @@ class Contacts:
         - ``|(z - a) x d| / |d|``: the core's line from the point z (the inside of the core at a
           vertex).
 
-        Offsets of a kilometre park rows that are not in use; ``planes`` is not in the rows (see
+        A capsule's pair with a box has a second feature row of the same form (``s2`` ...
+        ``feature_offset2``): the box's nearest other edge or vertex where the first feature is an
+        edge or a vertex (see :meth:`casmocap.collision.scene.Box.second_features`). Offsets of a
+        kilometre park rows that are not in use; ``planes`` is not in the rows (see
         :meth:`relinearise`).
         """
         return self._rows_function(self._proxy_ends(kin, q), params)
@@ -367,15 +381,9 @@ class Contacts:
         params = ca.SX.sym("p", PAIR_PARAMS * len(self._lin_pairs))
         rows = []
         eps = 1e-24
-        for k, (i, _) in enumerate(self._lin_pairs):
-            a, b = ends[:, 2 * i], ends[:, 2 * i + 1]
-            r = self.proxies[i].radius
-            base = PAIR_PARAMS * k
-            y, n, plane_offset = params[base: base + 3], params[base + 3: base + 6], params[base + 6]
-            s_, z, u = params[base + 7], params[base + 8: base + 11], params[base + 11: base + 14]
-            w, feature_offset = params[base + 14: base + 17], params[base + 17]
-            for e in (a,) if self.proxies[i].is_sphere else (a, b):
-                rows.append(ca.dot(n, e - y) - r - plane_offset)
+
+        def feature_row(a: ca.SX, b: ca.SX, r: float, block: ca.SX) -> ca.SX:
+            s_, z, u, w, feature_offset = block[0], block[1:4], block[4:7], block[7:10], block[10]
             d = b - a
             v = a + s_ * d - z
             uv = ca.dot(u, v)
@@ -386,7 +394,18 @@ class Contacts:
                 ca.sqrt(ca.dot(az, du) ** 2 + eps) / ca.sqrt(ca.dot(du, du) + eps),
                 ca.sqrt(ca.sumsqr(ca.cross(az, d)) + eps) / ca.sqrt(ca.dot(d, d) + eps),
             ]
-            rows.append(w[0] * terms[0] + w[1] * terms[1] + w[2] * terms[2] - r - feature_offset)
+            return w[0] * terms[0] + w[1] * terms[1] + w[2] * terms[2] - r - feature_offset
+
+        for k, (i, _) in enumerate(self._lin_pairs):
+            a, b = ends[:, 2 * i], ends[:, 2 * i + 1]
+            r = self.proxies[i].radius
+            base = PAIR_PARAMS * k
+            y, n, plane_offset = params[base: base + 3], params[base + 3: base + 6], params[base + 6]
+            for e in (a,) if self.proxies[i].is_sphere else (a, b):
+                rows.append(ca.dot(n, e - y) - r - plane_offset)
+            rows.append(feature_row(a, b, r, params[base + 7: base + 18]))
+            if self._second[k]:
+                rows.append(feature_row(a, b, r, params[base + 19: base + 30]))
         return ca.Function("linearised_rows", [ends, params], [ca.vertcat(*rows)])
 
     # -- numeric ----------------------------------------------------------------------------------
@@ -500,7 +519,7 @@ class Contacts:
         contact sliding round an edge would settle slowly, if at all)."""
         a, b = self.proxy_ends(q)
         table = np.zeros((len(self._lin_pairs), PAIR_PARAMS))
-        table[:, 6], table[:, 17] = -_PARK, -_PARK  # parked: every row a kilometre off
+        table[:, 6], table[:, 17], table[:, 29] = -_PARK, -_PARK, -_PARK  # parked: every row a kilometre off
         exact = np.full(len(self._lin_pairs), np.inf)
         ab = b - a
         length2 = np.einsum("ij,ij->i", ab, ab)
@@ -508,6 +527,7 @@ class Contacts:
         for j, o in enumerate(self.linearised):
             near, f = self._features(a, b, o)
             t = np.clip(np.einsum("ij,ij->i", f.p - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
+            second = o.second_features(a, b, f, SECOND_BAND_M) if isinstance(o, Box) else None
             for i in np.flatnonzero(near & np.isfinite(f.sd)):
                 k = int(i) * len(self.linearised) + j
                 exact[k] = f.sd[i] - self.radii[i]
@@ -515,10 +535,16 @@ class Contacts:
                 # went into the obstacle beside it (into a face next to the edge it was held off),
                 # the pair is held by the conservative plane for the rest of the frame's re-takes
                 # (a face is held by its own plane anyway)
+                held_off = old is not None and (old[k, 17] > -_PARK or old[k, 29] > -_PARK)
                 planes = old is not None and f.kind[i] != PLANE and (
-                    bool(old[k, 18]) or (old[k, 17] > -_PARK and exact[k] < self.margin - SETTLE_TOL_M)
+                    bool(old[k, 18]) or (held_off and exact[k] < self.margin - SETTLE_TOL_M)
                 )
                 table[k] = _pair_params(f, int(i), float(t[i]), ab[i], bool(self.proxies[i].is_sphere), planes)
+                if second is not None and self._second[k] and not planes and np.isfinite(second.sd[i]):
+                    t2 = float(np.clip((second.p[i] - a[i]) @ ab[i] / max(float(length2[i]), 1e-300), 0.0, 1.0))
+                    block = _feature_block(second, int(i), t2, ab[i], False)
+                    if block is not None:
+                        table[k, 19:30] = block
         params = table.ravel()
         if p_old is None:
             return params, False
@@ -543,7 +569,7 @@ class Contacts:
     @cached_property
     def _pair_starts(self) -> NDArray[np.intp]:
         """The first row of each linearised pair in :meth:`_rows_function`'s output."""
-        sizes = [2 if self.proxies[i].is_sphere else 3 for i, _ in self._lin_pairs]
+        sizes = [(2 if self.proxies[i].is_sphere else 3) + int(second) for (i, _), second in zip(self._lin_pairs, self._second)]
         return np.cumsum([0, *sizes[:-1]]).astype(np.intp)
 
     def closest_features(self, q: NDArray, band: float) -> list[tuple[int, float, float, NDArray]]:
@@ -713,31 +739,44 @@ _PARALLEL_RAD = 0.1
 _END_T = 1e-9
 
 
-def _pair_params(f: Features, i: int, t: float, d: NDArray, sphere: bool, planes: bool = False) -> NDArray:
-    """The parameters (:data:`PAIR_PARAMS`,) of proxy i's pair from its closest features (the
-    separating plane whatever the feature where ``planes``)."""
-    out = np.zeros(PAIR_PARAMS)
-    out[6], out[17], out[18] = -_PARK, -_PARK, float(planes)
+def _feature_block(f: Features, i: int, t: float, d: NDArray, sphere: bool) -> NDArray | None:
+    """The feature row's parameters ``[s, z (3), u (3), w (3), feature_offset]`` (see
+    :meth:`Contacts._linearised_rows`) of proxy i's feature in ``f``, its core's closest point at
+    parameter t, d its direction; None where the plane rows hold it instead (a face, or an edge
+    nearly parallel to the core)."""
     at_end = sphere or t <= _END_T or t >= 1.0 - _END_T
-    kind = PLANE if planes else int(f.kind[i])
+    kind = int(f.kind[i])
     if kind == LINE and not at_end:
         sin = float(np.linalg.norm(np.cross(d, f.u[i]))) / max(float(np.linalg.norm(d)), 1e-300)
         if sin < np.sin(_PARALLEL_RAD):
-            kind = PLANE  # nearly parallel to the edge: the plane of the contact holds both ends
+            return None  # nearly parallel to the edge: the plane of the contact holds both ends
     if kind == PLANE:
-        out[0:3], out[3:6], out[6] = f.y[i], f.normal[i], 0.0
-        return out
-    out[7] = (0.0 if (sphere or t <= 0.5) else 1.0) if at_end else 0.0
-    out[8:11] = f.y[i]
-    out[17] = f.offset[i]
+        return None
+    out = np.zeros(11)
+    out[0] = (0.0 if (sphere or t <= 0.5) else 1.0) if at_end else 0.0
+    out[1:4] = f.y[i]
+    out[10] = f.offset[i]
     if at_end:  # from the core's end: to the edge's line (u its direction) or the vertex (u = 0)
-        out[11:14] = f.u[i] if kind == LINE else 0.0
-        out[14] = 1.0
+        out[4:7] = f.u[i] if kind == LINE else 0.0
+        out[7] = 1.0
     elif kind == LINE:
-        out[11:14] = f.u[i]
-        out[15] = 1.0
+        out[4:7] = f.u[i]
+        out[8] = 1.0
     else:
-        out[16] = 1.0
+        out[9] = 1.0
+    return out
+
+
+def _pair_params(f: Features, i: int, t: float, d: NDArray, sphere: bool, planes: bool = False) -> NDArray:
+    """The parameters (:data:`PAIR_PARAMS`,) of proxy i's pair from its closest features (the
+    separating plane whatever the feature where ``planes``); the second feature row parked."""
+    out = np.zeros(PAIR_PARAMS)
+    out[6], out[17], out[18], out[29] = -_PARK, -_PARK, float(planes), -_PARK
+    block = None if planes else _feature_block(f, i, t, d, sphere)
+    if block is None:
+        out[0:3], out[3:6], out[6] = f.y[i], f.normal[i], 0.0
+    else:
+        out[7:18] = block
     return out
 
 

@@ -130,6 +130,11 @@ PLANE, LINE, POINT = 0, 1, 2
 #: a segment whose core is this close to an obstacle (or inside it) is held by the separating
 #: plane, whatever its closest feature: the direction to an edge or vertex is ill-defined there [m]
 PLANE_BELOW_M = 1e-3
+#: a second feature of a box (see :meth:`Box.second_features`) has its closest point at least this
+#: far from the first's: nearer, it is the same contact (an edge meeting the first at its vertex) [m]
+SECOND_APART_M = 1e-2
+#: an edge's closest point within this fraction of its length of an end is at the vertex
+_EDGE_T = 1e-9
 
 
 class Features(NamedTuple):
@@ -303,9 +308,30 @@ class Box(_Convex):
         """Where a segment's closest point lies outside the box across one of its faces' planes,
         the feature is that face; across two, the edge between them; across three, the vertex."""
         sd, p, normal = self.segment_closest(a, b)
-        out = _plane_features(sd, p, normal)
         x = self._local(p)
         h = self.size / 2
+        inside = sd < 0.0
+        if inside.any():
+            # a core inside the box is held by the face whose plane both its ends are farthest out
+            # of (the separating axis of least penetration among the faces' normals): the face
+            # nearest its deepest point can be one that its ends are far behind (a shank through
+            # a box corner, deepest at a tie of two faces: the plane of the other would move the
+            # knee 30 cm), and ties flip with round-off
+            la, lb = self._local(a[inside]), self._local(b[inside])
+            out_of = np.minimum(np.concatenate([la - h, -la - h], axis=1), np.concatenate([lb - h, -lb - h], axis=1))
+            face = np.argmax(out_of, axis=1)
+            axis, sign = face % 3, np.where(face < 3, 1.0, -1.0)
+            rows = np.arange(len(face))
+            n_local = np.zeros((len(face), 3))
+            n_local[rows, axis] = sign
+            y_local = x[inside].copy()
+            y_local[rows, axis] = sign * h[axis]
+            normal = normal.copy()
+            normal[inside] = n_local @ self.rotation.T
+        out = _plane_features(sd, p, normal)
+        if inside.any():
+            # (the plane through the face: y on it, whatever the signed distance)
+            out.y[inside] = y_local @ self.rotation.T + self.center
         beyond = np.abs(x) > h
         count = beyond.sum(axis=1)
         clear = sd > PLANE_BELOW_M
@@ -321,6 +347,51 @@ class Box(_Convex):
             out.kind[point] = POINT
             out.y[point] = corner[point]
             out.u[point] = 0.0
+        return out
+
+    def second_features(self, a: NDArray, b: NDArray, first: Features, band: float) -> Features:
+        """For segments a-b (n, 3) held off an edge or a vertex (``first.kind`` LINE or POINT, clear
+        of the box), the nearest other edge or vertex: the box's closest point on it at least
+        :data:`SECOND_APART_M` from the first's, the segment's distance to it within ``band`` of the
+        first's (``sd`` inf where there is none). A core nearly parallel to a face and spanning it
+        is closest to one of the face's two edges or to the other as it tilts by a hair (the
+        shank alongside a box): held off one of them only, each solve tilts it into the other.
+
+        ``p``: the segment's closest point to that feature; ``kind``: LINE (the edge's interior)
+        or POINT (a vertex); ``y``: a point of the edge's line, or the vertex; ``u``: the edge's
+        unit direction (zero for a vertex); ``normal`` zero, ``offset`` zero."""
+        n = len(a)
+        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, POINT),
+                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
+        idx = np.flatnonzero((first.kind != PLANE) & np.isfinite(first.sd))
+        if not idx.size:
+            return out
+        h = self.size / 2
+        la, lb = self._local(a[idx]), self._local(b[idx])
+        c = len(idx)
+        e0 = np.tile(_BOX_EDGE_STARTS * h, (c, 1))
+        e1 = np.tile(_BOX_EDGE_ENDS * h, (c, 1))
+        _, tau, p_core, p_box = closest_segment_segment(np.repeat(la, 12, axis=0), np.repeat(lb, 12, axis=0), e0, e1)
+        dist = np.linalg.norm(p_core - p_box, axis=1).reshape(c, 12)
+        # the first feature's closest box point: the closest point of the segment clipped to the box
+        y_first = np.clip(self._local(first.p[idx]), -h, h)
+        apart = np.linalg.norm(p_box.reshape(c, 12, 3) - y_first[:, None, :], axis=2) > SECOND_APART_M
+        dist = np.where(apart, dist, np.inf)
+        k = np.argmin(dist, axis=1)
+        rows = np.arange(c)
+        best = dist[rows, k]
+        ok = best <= first.sd[idx] + band
+        if not ok.any():
+            return out
+        sel, kk = idx[ok], rows[ok] * 12 + k[ok]
+        t_edge = tau[kk]
+        on_line = (t_edge > _EDGE_T) & (t_edge < 1.0 - _EDGE_T)
+        axis = kk % 12 // 4  # the edges run along x (0-3), y (4-7), z (8-11) in the box's frame
+        out.sd[sel] = best[ok]
+        out.p[sel] = p_core[kk] @ self.rotation.T + self.center
+        out.y[sel] = p_box[kk] @ self.rotation.T + self.center
+        out.kind[sel] = np.where(on_line, LINE, POINT)
+        out.u[sel] = np.where(on_line[:, None], self.rotation.T[axis], 0.0)
         return out
 
     def _closest_surface(self, points: NDArray) -> tuple[NDArray, NDArray]:

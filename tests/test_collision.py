@@ -397,6 +397,25 @@ def test_no_contact_frame_of_the_chair_squat_stops_short_of_ipopts_level_one():
     assert max(excess) <= 1e-6, max(excess)
 
 
+def test_steps_corrected_back_onto_the_seat_count_in_the_convergence_estimate():
+    """The chair squat's first squat: the first steps of a frame landing on the seat are corrected
+    back onto the held rows (the Maratos effect) and then contract like Newton's. What the
+    corrected steps moved the posture by counts in the estimate of the distance to the limit, so
+    that each frame stops once the steps contract below the tolerance: at most 5 iterations per
+    frame in contact (where they did not count, frame 16 took 10: its last steps, below the
+    objectives' resolution, were rejected one after the other until the damping shrank them)."""
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-squat-chair").load(25)
+    reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+    result = reconstructor.run(problem.trajectories)
+    in_contact = [r for r in result.records if r.contact.contacts]
+    assert len(in_contact) >= 8
+    assert max(r.iterations for r in in_contact) <= 5, [(r.frame, r.iterations) for r in in_contact]
+    assert all(r.success and "fallback" not in r.flags for r in result.records)
+    assert min(reconstructor.contacts.clearances(q).min() for q in result.q) >= -1e-8
+
+
 def test_a_frame_held_by_a_separating_plane_at_an_edge_is_solved_again_without_it(data_dir, monkeypatch):
     """The Gait2392 walk against a box: where the shank's capsule went into the face beside the
     edge it was held off, the frame settles on the separating plane there, which excludes the

@@ -1010,8 +1010,15 @@ class HierarchicalGaussNewton:
                         break
             if verdict >= 0:
                 best = np.minimum(best, new_merit)
-                # a step cut short or corrected is not the step measured: no ratio across it
-                taken = [taken[1], biggest] if not (cut or corrected) else [np.inf, np.inf]
+                # a step cut short is not the step measured: no ratio across it
+                if cut:
+                    taken = [np.inf, np.inf]
+                elif corrected:
+                    # a corrected step moved the posture by the step and its (second-order)
+                    # correction: what it moved by is the step measured
+                    taken = [taken[1], float(np.max(np.abs(new.q - point.q)))]
+                else:
+                    taken = [taken[1], biggest]
                 point, merit = new, new_merit
                 lam = max(lam / 10.0, st.damping)
             else:

@@ -119,6 +119,39 @@ def test_segment_distances_of_linearised_obstacles_are_exact_where_clear():
     np.testing.assert_allclose(mesh.signed_distance(a), box.signed_distance(a), atol=1e-12)
 
 
+def test_a_segment_over_a_face_is_nearest_there_and_the_others_are_bounded_by_their_planes():
+    """Segments against the triangles of a sphere mesh and of a slab: where ``segment_over_face``
+    says a segment lies over a triangle, its distance and closest points are those of the full
+    segment-triangle computation; its lower bound is never above the full distance of any pair.
+    The mesh's closest features, which skip the full computation where those decide, equal a
+    brute-force minimum over every triangle."""
+    from casmocap.collision.geometry import closest_segment_triangle, segment_over_face
+
+    rng = np.random.default_rng(7)
+    slab = trimesh.creation.box([2.0, 0.1, 2.0])
+    slab.apply_translation([0.0, -0.05, 0.0])
+    for mesh in (trimesh.creation.icosphere(2, 0.5), slab):
+        tri = np.asarray(mesh.triangles)
+        normals = np.asarray(mesh.face_normals)
+        a = rng.normal(0.0, 0.5, (40, 3))
+        a[:20, 1] = np.abs(a[:20, 1]) + 0.02  # above the slab's top, half of them
+        b = a + rng.normal(0.0, 0.1, (40, 3))
+        i, j = np.meshgrid(np.arange(len(a)), np.arange(len(tri)), indexing="ij")
+        i, j = i.ravel(), j.ravel()
+        over, dist, end, lower = segment_over_face(a[i], b[i], tri[j], normals[j], 1e-9)
+        full_d, full_p, full_y = closest_segment_triangle(a[i], b[i], tri[j])
+        assert over.sum() >= 5
+        np.testing.assert_allclose(dist[over], full_d[over], atol=1e-12)
+        np.testing.assert_allclose(end[over], full_p[over], atol=1e-12)
+        assert np.all(lower <= full_d + 1e-12)
+        obstacle = MeshObstacle("m", mesh)
+        f = obstacle.segment_features(a, b, 5.0)
+        brute = full_d.reshape(len(a), len(tri)).min(axis=1)
+        outside = ~obstacle.inside(a) & ~obstacle.inside(b) & (brute > 1e-9)
+        assert outside.sum() > 10
+        np.testing.assert_allclose(f.sd[outside], brute[outside], atol=1e-12)
+
+
 def test_the_coarse_broad_phase_says_far_only_where_every_exact_clearance_is_beyond_reach():
     """``Contacts.far``/``penetrates`` first ask one box around all the proxies' cores; where it
     answers, the answer must be the exact clearances' (every obstacle kind, near and far)."""

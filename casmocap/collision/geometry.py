@@ -86,6 +86,39 @@ def segment_triangle_intersection(a: NDArray, b: NDArray, tri: NDArray) -> tuple
     return hit, a + _unit(t)[:, None] * d
 
 
+def segment_over_face(
+    a: NDArray, b: NDArray, tri: NDArray, normals: NDArray, eps: float
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Segments ``a-b`` (n, 3) against triangles (n, 3, 3) with outward unit ``normals`` (n, 3):
+    where the segment lies wholly on the triangle's outer side and the projection of its end
+    nearer the triangle's plane falls strictly inside it (barycentric coordinates above ``eps``),
+    that end and its projection are the closest points (the segment is nowhere nearer the plane
+    than that end, and the plane's nearest point to it is on the triangle).
+
+    Returns:
+        over: (n,) where that holds; distance (n,) there (the end's height over the plane);
+        the segment's end (n, 3); lower bound (n,) of the segment's distance to the triangle
+        everywhere (its smallest distance to the triangle's plane: 0 where it meets the plane).
+    """
+    v0 = tri[:, 0]
+    da, db = _dot(normals, a - v0), _dot(normals, b - v0)
+    nearer = da <= db
+    d = np.where(nearer, da, db)
+    end = np.where(nearer[:, None], a, b)
+    same_side = (da > 0.0) == (db > 0.0)
+    lower = np.where(same_side, np.minimum(np.abs(da), np.abs(db)), 0.0)
+    proj = end - d[:, None] * normals
+    e0, e1, vp = tri[:, 1] - v0, tri[:, 2] - v0, proj - v0
+    d00, d01, d11 = _dot(e0, e0), _dot(e0, e1), _dot(e1, e1)
+    d20, d21 = _dot(vp, e0), _dot(vp, e1)
+    denom = d00 * d11 - d01 * d01
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = (d11 * d20 - d01 * d21) / denom
+        w = (d00 * d21 - d01 * d20) / denom
+    over = (da > 0.0) & (db > 0.0) & (denom > 0.0) & (v > eps) & (w > eps) & (1.0 - v - w > eps)
+    return over, d, end, lower
+
+
 def closest_segment_triangle(a: NDArray, b: NDArray, tri: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     """Closest points of segments ``a-b`` (n, 3) and triangles (n, 3, 3).
 

@@ -50,6 +50,7 @@ from casmocap.collision._toml import positive, read_toml, vector3
 from casmocap.collision.geometry import (
     closest_segment_segment,
     closest_segment_triangle,
+    segment_over_face,
     winding_number,
 )
 from casmocap.errors import FileFormatError, MeshError
@@ -564,28 +565,48 @@ class MeshObstacle(_Linearised):
         n = len(a)
         closest_tri = np.full(n, -1)
         closest_y = np.zeros((n, 3))
-        search = np.broadcast_to(np.asarray(search, dtype=float), (n,))
-        sd = np.array(search, dtype=float)
+        # (NumPy's broadcast_to, tile and r_ cost 20-40 us a call: a few calls per frame near a mesh)
+        sd = np.full(n, float(search)) if np.ndim(search) == 0 else np.array(search, dtype=float).reshape(n)
+        reach = sd.copy()
         p = (a + b) / 2
-        normal = np.tile([0.0, 0.0, 1.0], (n, 1))
+        normal = np.zeros((n, 3))
+        normal[:, 2] = 1.0
         lo_t, hi_t = self._triangle_bounds
         tri = self._triangles
         deep: list[int] = []
         # candidate triangles of every segment (boxes within ``search``), then one batch of exact
         # segment-triangle closest points for all of them
-        lo = np.minimum(a, b) - search[:, None]
-        hi = np.maximum(a, b) + search[:, None]
+        lo = np.minimum(a, b) - reach[:, None]
+        hi = np.maximum(a, b) + reach[:, None]
         overlap = (hi_t[None, :, 0] >= lo[:, None, 0]) & (lo_t[None, :, 0] <= hi[:, None, 0])
         for axis in (1, 2):
             overlap &= (hi_t[None, :, axis] >= lo[:, None, axis]) & (lo_t[None, :, axis] <= hi[:, None, axis])
         si, ti = np.nonzero(overlap)  # (n, n_triangles): by segment, then triangle
+        face_interior = np.zeros(n, dtype=bool)  # the closest point inside a triangle, the segment over it
         if si.size:
-            dist, ps, ys = closest_segment_triangle(a[si], b[si], tri[ti])
+            # a segment wholly over a triangle, its nearer end projecting inside it, is nearest
+            # there (exact); a triangle no nearer than the best of those even at its plane cannot
+            # be the nearest: only the other pairs need the full segment-triangle computation
+            # (a foot over a floor: none of them)
+            a_s, b_s, tri_s, normals_s = a[si], b[si], tri[ti], self._face_normals[ti]
+            over, dist_over, ps, lower = segment_over_face(a_s, b_s, tri_s, normals_s, _BARY_EPS)
+            best_over = np.full(n, np.inf)
+            np.minimum.at(best_over, si[over], dist_over[over])
+            full = ~over & (lower < best_over[si])
+            dist = np.where(over, dist_over, np.inf)
+            ys = ps - dist_over[:, None] * normals_s
+            if full.any():
+                dist[full], ps[full], ys[full] = closest_segment_triangle(a_s[full], b_s[full], tri_s[full])
             order = np.lexsort((dist, si))  # by segment, nearest first
-            first = order[np.r_[True, si[order][1:] != si[order][:-1]]]
+            first = order[np.concatenate(([True], si[order][1:] != si[order][:-1]))]
             has = si[first]
             best_d, best_p, best_y = dist[first], ps[first], ys[first]
-            inside = self.inside(best_p)
+            # (a point whose closest surface point is inside a face, on its outer side, is outside)
+            inside = np.zeros(len(first), dtype=bool)
+            check = ~over[first]
+            if check.any():
+                inside[check] = self.inside(best_p[check])
+            face_interior[has[over[first]]] = True
             for k, i in enumerate(has):
                 if best_d[k] <= 1e-12 or inside[k]:
                     deep.append(int(i))
@@ -612,7 +633,7 @@ class MeshObstacle(_Linearised):
                 length = float(np.linalg.norm(v))
                 normal[i] = v / length if length > 1e-12 else self._face_normals[face[k]]
         out = _plane_features(sd, p, normal)
-        sharp = np.flatnonzero((closest_tri >= 0) & (sd > PLANE_BELOW_M))
+        sharp = np.flatnonzero((closest_tri >= 0) & (sd > PLANE_BELOW_M) & ~face_interior)
         if sharp.size:
             faces = self._faces[closest_tri[sharp]]
             bary = trimesh.triangles.points_to_barycentric(tri[closest_tri[sharp]], closest_y[sharp])

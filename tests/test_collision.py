@@ -143,6 +143,7 @@ def test_a_segment_over_a_face_is_nearest_there_and_the_others_are_bounded_by_th
         assert over.sum() >= 5
         np.testing.assert_allclose(dist[over], full_d[over], atol=1e-12)
         np.testing.assert_allclose(end[over], full_p[over], atol=1e-12)
+        np.testing.assert_allclose((end - dist[:, None] * normals[j])[over], full_y[over], atol=1e-12)
         assert np.all(lower <= full_d + 1e-12)
         obstacle = MeshObstacle("m", mesh)
         f = obstacle.segment_features(a, b, 5.0)
@@ -844,13 +845,14 @@ def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
     assert tried >= 4
 
 
-def test_a_core_alongside_a_box_face_is_held_off_both_its_edges():
+@pytest.mark.parametrize("kind", ["box", "mesh"])
+def test_a_core_alongside_a_box_face_is_held_off_both_its_edges(kind):
     """A capsule's core alongside a face of a box and spanning it (a shank beside a box): it is
     closest to one of the face's two edges or to the other as it tilts by a hair. The pair's rows
-    hold it off both (the box's second feature: the nearest other edge), so that the rows taken
-    at one tilt still give the exact clearance at the opposite tilt; with the first feature's
-    row alone, the clearance they give there is that of the wrong edge (and the core goes into
-    the box at the other)."""
+    hold it off both (the obstacle's second feature: the nearest other edge), so that the rows
+    taken at one tilt still give the exact clearance at the opposite tilt; with the first
+    feature's row alone, the clearance they give there is that of the wrong edge (and the core
+    goes into the box at the other). The same for the box as a 12-triangle mesh."""
     from casmocap.collision.scene import LINE
 
     model = human()
@@ -869,6 +871,8 @@ def test_a_core_alongside_a_box_face_is_held_off_both_its_edges():
     size = np.array([length[k] / 3, 0.1, 0.1])
     rotation = np.column_stack([axis, side, np.cross(axis, side)])
     box = Box("block", mid + side * (probe.radii[k] + 0.02 + size[1] / 2), size, rotation)
+    if kind == "mesh":
+        box = MeshObstacle("block", _box_mesh(box.center, size, rotation))  # type: ignore[assignment]
     contacts = Contacts(model, Environment(Scene((box,))), kin)
     (lin,) = [c for c in contacts.inequalities() if c.n_params]
 
@@ -928,14 +932,22 @@ def test_a_core_inside_a_box_is_held_by_the_face_its_ends_are_farthest_out_of():
     assert f.normal[0] @ (rot @ np.array([0.0, 0.0, -1.0])) == pytest.approx(1.0)
 
 
-def test_a_shank_alongside_a_box_settles_in_one_solve(data_dir, monkeypatch):
+@pytest.mark.parametrize("kind", ["box", "mesh"])
+def test_a_shank_alongside_a_box_settles_in_one_solve(data_dir, monkeypatch, kind):
     """The Gait2392 walk, frames where the right shank passes alongside the box's face spanning
     it: held off both of the face's edges, each frame settles on its first solve (re-taking the
-    features at its solution confirms them), without a separating plane, clear of the box."""
+    features at its solution confirms them), without a separating plane, clear of the box; the
+    same with the box given as a mesh."""
+    from dataclasses import replace as replace_dc
+
     from casmocap import reconstruct
     from problems import contact
 
     problem = next(p for p in contact.PROBLEMS if p.name == "contact-gait2392-box").load(18)
+    if kind == "mesh":
+        (box,) = problem.environment.scene.obstacles
+        mesh = MeshObstacle("box", _box_mesh(box.center, box.size, box.rotation))
+        problem = replace_dc(problem, environment=Environment(Scene((mesh,))))
     solves: dict[int, int] = {}
     planes: dict[int, bool] = {}
     frame_of = {"i": -1}

@@ -15,8 +15,8 @@ Two kinds of rows enter level 0 (every level of the hierarchy keeps them):
   (:data:`SETTLE_TOL_M`). At their own posture the rows equal the exact clearance; the face's
   plane never over-estimates it for a convex obstacle; an edge's or vertex's distance stays exact
   while the closest points stay on those features (a plane of fixed normal there would hold the
-  core back from the edge's rounded side and settle over many re-takes). A capsule held off a
-  box's edge or vertex also gets a row for the box's nearest other edge or vertex within
+  core back from the edge's rounded side and settle over many re-takes). A capsule held off an
+  edge or a vertex of a box or a mesh also gets a row for the nearest other one within
   :data:`SECOND_BAND_M` (a core alongside a face and spanning it is closest to one of the face's
   edges or to the other as it tilts: held off one only, each solve tilts it into the other, and
   the frame settled on the separating plane, then on a second solve round the edge). A core
@@ -75,7 +75,7 @@ INFEASIBLE_M = 1e-5
 _PARK = 1e3
 #: parameters of one linearised pair (see :meth:`Contacts._linearised_rows`)
 PAIR_PARAMS = 30
-#: a box's second feature (an edge or vertex) gets a row where the core is within this of it
+#: a second feature (an edge or vertex of a box or a mesh) gets a row where the core is within this of it
 #: beyond its distance from the first feature [m]
 SECOND_BAND_M = 1e-2
 
@@ -188,8 +188,10 @@ class Contacts:
         self.pair_names = tuple(f"{p.name}@{o.name}" for p in self.proxies for o in self.scene.obstacles)
         # (proxy, obstacle) of each linearised pair, and the rows of each
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
-        # whether each has a second feature row (a capsule against a box: see ``_linearised_rows``)
-        self._second = [isinstance(self.linearised[j], Box) and not self.proxies[i].is_sphere for i, j in self._lin_pairs]
+        # whether each has a second feature row (a capsule against a box or a mesh: see
+        # ``_linearised_rows``)
+        self._second = [isinstance(self.linearised[j], (Box, MeshObstacle)) and not self.proxies[i].is_sphere
+                        for i, j in self._lin_pairs]
         self._ends_jac_fn: ca.Function | None = None  # built when a Jacobian method first asks
         self._last_clearances: tuple[bytes, NDArray] | None = None
         self._closest_memo: list[tuple[tuple[int, bytes, bytes], tuple[NDArray, Features]]] = []
@@ -361,9 +363,9 @@ class Contacts:
         - ``|(z - a) x d| / |d|``: the core's line from the point z (the inside of the core at a
           vertex).
 
-        A capsule's pair with a box has a second feature row of the same form (``s2`` ...
-        ``feature_offset2``): the box's nearest other edge or vertex where the first feature is an
-        edge or a vertex (see :meth:`casmocap.collision.scene.Box.second_features`). Offsets of a
+        A capsule's pair with a box or a mesh has a second feature row of the same form (``s2`` ...
+        ``feature_offset2``): the obstacle's nearest other edge or vertex where the first feature is
+        an edge or a vertex (see :meth:`casmocap.collision.scene.Box.second_features`). Offsets of a
         kilometre park rows that are not in use; ``planes`` is not in the rows (see
         :meth:`relinearise`).
         """
@@ -527,7 +529,7 @@ class Contacts:
         for j, o in enumerate(self.linearised):
             near, f = self._features(a, b, o)
             t = np.clip(np.einsum("ij,ij->i", f.p - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
-            second = o.second_features(a, b, f, SECOND_BAND_M) if isinstance(o, Box) else None
+            second = o.second_features(a, b, f, SECOND_BAND_M) if isinstance(o, (Box, MeshObstacle)) else None
             for i in np.flatnonzero(near & np.isfinite(f.sd)):
                 k = int(i) * len(self.linearised) + j
                 exact[k] = f.sd[i] - self.radii[i]

@@ -648,6 +648,50 @@ class MeshObstacle(_Linearised):
                     out.kind[m], out.y[m], out.u[m] = POINT, verts[used[0]], 0.0
         return out
 
+    @cached_property
+    def _sharp_edge_ends(self) -> tuple[NDArray, NDArray]:
+        """The two ends (each (E, 3)) of every sharp edge (:attr:`_sharp_edges`)."""
+        edges = np.array(sorted(self._sharp_edges), dtype=np.int64).reshape(-1, 2)
+        return self._vertices[edges[:, 0]], self._vertices[edges[:, 1]]
+
+    def second_features(self, a: NDArray, b: NDArray, first: Features, band: float) -> Features:
+        """As :meth:`Box.second_features`: for segments held off a sharp edge or vertex, the
+        nearest other sharp edge or vertex (its closest point at least :data:`SECOND_APART_M`
+        from the first's, the segment within ``band`` of it beyond its distance from the first)."""
+        n = len(a)
+        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, POINT),
+                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
+        idx = np.flatnonzero((first.kind != PLANE) & np.isfinite(first.sd))
+        e0, e1 = self._sharp_edge_ends
+        if not (idx.size and len(e0)):
+            return out
+        reach = first.sd[idx] + band
+        lo = np.minimum(a[idx], b[idx]) - reach[:, None]
+        hi = np.maximum(a[idx], b[idx]) + reach[:, None]
+        lo_e, hi_e = np.minimum(e0, e1), np.maximum(e0, e1)
+        overlap = np.all((hi_e[None, :, :] >= lo[:, None, :]) & (lo_e[None, :, :] <= hi[:, None, :]), axis=2)
+        si, ei = np.nonzero(overlap)
+        if not si.size:
+            return out
+        _, tau, p_core, p_mesh = closest_segment_segment(a[idx[si]], b[idx[si]], e0[ei], e1[ei])
+        dist = np.linalg.norm(p_core - p_mesh, axis=1)
+        apart = np.linalg.norm(p_mesh - first.y[idx[si]], axis=1) > SECOND_APART_M
+        dist = np.where(apart & (dist <= reach[si]), dist, np.inf)
+        order = np.lexsort((dist, si))
+        best = order[np.concatenate(([True], si[order][1:] != si[order][:-1]))]
+        best = best[np.isfinite(dist[best])]
+        if not best.size:
+            return out
+        sel = idx[si[best]]
+        on_line = (tau[best] > _EDGE_T) & (tau[best] < 1.0 - _EDGE_T)
+        direction = e1[ei[best]] - e0[ei[best]]
+        out.sd[sel] = dist[best]
+        out.p[sel] = p_core[best]
+        out.y[sel] = p_mesh[best]
+        out.kind[sel] = np.where(on_line, LINE, POINT)
+        out.u[sel] = np.where(on_line[:, None], direction / np.linalg.norm(direction, axis=1)[:, None], 0.0)
+        return out
+
 
 Obstacle = HalfSpace | Sphere | Box | CapsuleObstacle | MeshObstacle
 

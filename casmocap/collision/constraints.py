@@ -32,6 +32,7 @@ by a kilometre), so a far-away scene costs no distance queries and leaves every 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -498,6 +499,22 @@ class Contacts:
                 mine[idx] = theirs
         return near, out
 
+    def _second_features(self, o: Obstacle, a: NDArray, b: NDArray, near: NDArray[np.bool_], f: Features) -> Features | None:
+        """A box's or a mesh's second features (see ``second_features``) of the proxies near it
+        (asked for the segments its closest features were computed for, whose distances to the
+        edges a box keeps), in the proxies' order; None for other obstacles or none near."""
+        idx = np.flatnonzero(near)
+        if not (isinstance(o, (Box, MeshObstacle)) and idx.size):
+            return None
+        near_f = Features(f.sd[idx], f.p[idx], f.normal[idx], f.kind[idx], f.y[idx], f.u[idx], f.offset[idx])
+        sub = o.second_features(a[idx], b[idx], near_f, SECOND_BAND_M)
+        n = len(a)
+        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
+                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
+        for mine, theirs in zip(out, sub):
+            mine[idx] = theirs
+        return out
+
     def _closest(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """(near, core signed distance, point, normal) of every proxy against a linearised obstacle."""
         near, f = self._features(a, b, o)
@@ -529,7 +546,7 @@ class Contacts:
         for j, o in enumerate(self.linearised):
             near, f = self._features(a, b, o)
             t = np.clip(np.einsum("ij,ij->i", f.p - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
-            second = o.second_features(a, b, f, SECOND_BAND_M) if isinstance(o, (Box, MeshObstacle)) else None
+            second = self._second_features(o, a, b, near, f)
             for i in np.flatnonzero(near & np.isfinite(f.sd)):
                 k = int(i) * len(self.linearised) + j
                 exact[k] = f.sd[i] - self.radii[i]
@@ -737,6 +754,7 @@ class Contacts:
 #: an edge within this angle of the core's direction is held by the plane rows instead: the
 #: distance between two nearly parallel lines is ill-conditioned [rad]
 _PARALLEL_RAD = 0.1
+_SIN_PARALLEL = math.sin(_PARALLEL_RAD)
 #: a closest point within this fraction of the core's length of its end counts as at the end
 _END_T = 1e-9
 
@@ -749,8 +767,11 @@ def _feature_block(f: Features, i: int, t: float, d: NDArray, sphere: bool) -> N
     at_end = sphere or t <= _END_T or t >= 1.0 - _END_T
     kind = int(f.kind[i])
     if kind == LINE and not at_end:
-        sin = float(np.linalg.norm(np.cross(d, f.u[i]))) / max(float(np.linalg.norm(d)), 1e-300)
-        if sin < np.sin(_PARALLEL_RAD):
+        # (on the numbers: NumPy's cross and norm of 3-vectors cost 90 us here, per pair and re-take)
+        (d0, d1, d2), (u0, u1, u2) = d.tolist(), f.u[i].tolist()
+        cross2 = (d1 * u2 - d2 * u1) ** 2 + (d2 * u0 - d0 * u2) ** 2 + (d0 * u1 - d1 * u0) ** 2
+        sin = math.sqrt(cross2) / max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-300)
+        if sin < _SIN_PARALLEL:
             return None  # nearly parallel to the edge: the plane of the contact holds both ends
     if kind == PLANE:
         return None

@@ -294,8 +294,10 @@ class Box(_Convex):
             c = len(ca_)
             e0 = np.tile(_BOX_EDGE_STARTS * h, (c, 1))
             e1 = np.tile(_BOX_EDGE_ENDS * h, (c, 1))
-            s_, _, p1, p2 = closest_segment_segment(np.repeat(ca_, 12, axis=0), np.repeat(cb_, 12, axis=0), e0, e1)
+            s_, tau, p1, p2 = closest_segment_segment(np.repeat(ca_, 12, axis=0), np.repeat(cb_, 12, axis=0), e0, e1)
             edge = np.linalg.norm(p1 - p2, axis=1).reshape(c, 12)
+            # kept for :meth:`second_features`, which asks next for the same segments
+            object.__setattr__(self, "_edges_seen", (a.tobytes() + b.tobytes(), clear, tau, p1, p2, edge))
             ends = np.stack([np.linalg.norm(np.maximum(np.abs(ca_) - h, 0.0), axis=1),
                              np.linalg.norm(np.maximum(np.abs(cb_) - h, 0.0), axis=1)], axis=1)
             cand = np.concatenate([ends, edge], axis=1)
@@ -368,14 +370,20 @@ class Box(_Convex):
         if not idx.size:
             return out
         h = self.size / 2
-        la, lb = self._local(a[idx]), self._local(b[idx])
         c = len(idx)
-        e0 = np.tile(_BOX_EDGE_STARTS * h, (c, 1))
-        e1 = np.tile(_BOX_EDGE_ENDS * h, (c, 1))
-        _, tau, p_core, p_box = closest_segment_segment(np.repeat(la, 12, axis=0), np.repeat(lb, 12, axis=0), e0, e1)
-        dist = np.linalg.norm(p_core - p_box, axis=1).reshape(c, 12)
+        seen = getattr(self, "_edges_seen", None)
+        if seen is not None and seen[0] == a.tobytes() + b.tobytes() and bool(seen[1][idx].all()):
+            # the segments' distances to the edges, as the closest points computed them
+            rows = ((np.cumsum(seen[1]) - 1)[idx][:, None] * 12 + np.arange(12)).ravel()
+            tau, p_core, p_box, dist = seen[2][rows], seen[3][rows], seen[4][rows], seen[5].ravel()[rows].reshape(c, 12)
+        else:
+            la, lb = self._local(a[idx]), self._local(b[idx])
+            e0 = np.tile(_BOX_EDGE_STARTS * h, (c, 1))
+            e1 = np.tile(_BOX_EDGE_ENDS * h, (c, 1))
+            _, tau, p_core, p_box = closest_segment_segment(np.repeat(la, 12, axis=0), np.repeat(lb, 12, axis=0), e0, e1)
+            dist = np.linalg.norm(p_core - p_box, axis=1).reshape(c, 12)
         # the first feature's closest box point: the closest point of the segment clipped to the box
-        y_first = np.clip(self._local(first.p[idx]), -h, h)
+        y_first = np.minimum(np.maximum(self._local(first.p[idx]), -h), h)
         apart = np.linalg.norm(p_box.reshape(c, 12, 3) - y_first[:, None, :], axis=2) > SECOND_APART_M
         dist = np.where(apart, dist, np.inf)
         k = np.argmin(dist, axis=1)

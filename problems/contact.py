@@ -16,7 +16,8 @@ the joint error against it is what keeping the body out costs. On the built-in h
 and on real data (read in place from the shared data):
 
 - ``contact-gait2392-box``: OpenSim's Gait2392 subject01 walk (0.5-2.5 s) with a box placed so
-  that the right shank's default proxy passes 2 cm into it at frame 10.
+  that the right shank's default proxy passes 2 cm into it at frame 10;
+- ``contact-gait2392-mesh-box``: the same box as a 12-triangle mesh (what a scene's STL gives).
 """
 
 from __future__ import annotations
@@ -141,10 +142,24 @@ def build_gait2392_box() -> ProblemData:
                        "default proxy at frame 10")
 
 
+def build_gait2392_mesh_box() -> ProblemData:
+    problem = build_gait2392_box()
+    assert isinstance(problem.environment, Environment)
+    (box,) = problem.environment.scene.obstacles
+    assert isinstance(box, Box)
+    mesh = trimesh.creation.box(box.size)
+    transform = np.eye(4)
+    transform[:3, :3], transform[:3, 3] = box.rotation, box.center
+    mesh.apply_transform(transform)
+    return _with_scene(problem, "contact-gait2392-mesh-box", Scene((MeshObstacle("box", mesh),)),
+                       "the Gait2392 box walk with the box as a 12-triangle mesh")
+
+
 PROBLEMS = (
     Problem("contact-reach-table", "human reaches up under a table (mesh)", build_reach_table),
     Problem("contact-wall-push", "human hand pushed into a wall (half-space)", build_wall_push),
     Problem("contact-squat-chair", "human squats onto a chair seat (box)", build_squat_chair),
     Problem("contact-floor-mesh", "human walk 2 cm into a floor mesh", build_floor_mesh),
     Problem("contact-gait2392-box", "Gait2392 walk with a box at the right shank", build_gait2392_box),
+    Problem("contact-gait2392-mesh-box", "the same box as a mesh", build_gait2392_mesh_box),
 )

@@ -31,7 +31,7 @@ from casmocap.collision import (
     with_environment,
     write_proxies,
 )
-from casmocap.collision.constraints import PAIR_PARAMS
+from casmocap.collision.constraints import _BLOCK, _OFFSET, PAIR_PARAMS
 from casmocap.errors import FileFormatError, MeshError, ModelError, UnitsError
 from casmocap.hierarchy import default_marker_hierarchy
 from casmocap.ik.gauss_newton import GaussNewtonSettings
@@ -897,7 +897,7 @@ def test_a_core_alongside_a_box_face_is_held_off_both_its_edges(kind):
         assert exact == pytest.approx(_brute_clearance(box, ends[0][k], ends[1][k], contacts.radii[k]), abs=1e-6)
         assert contacts._seen(*ends, params)[k] == pytest.approx(exact, abs=1e-12)
     alone = params.reshape(-1, PAIR_PARAMS).copy()
-    alone[:, 29] = -1e3  # the second feature's row parked
+    alone[:, _BLOCK + _OFFSET] = -1e3  # the second row parked
     exact_other = box.segment_distance(other[0][k:k + 1], other[1][k:k + 1])[0] - contacts.radii[k]
     assert contacts._seen(*other, alone.ravel())[k] > exact_other + 1e-4
 

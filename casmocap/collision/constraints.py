@@ -10,7 +10,8 @@ Two kinds of rows enter level 0 (every level of the hierarchy keeps them):
   face through the closest point, one row per end of the proxy's core (a linear function is
   smallest at an end); against an edge or a vertex, the exact distance between the core (or its
   end) and that feature (the distance between two lines, from a line to a point, between two
-  points). After each solve the features are taken again at the solution, and the frame is
+  points). A pair has two rows (a sphere one), each a plane or a feature's distance by its
+  parameters. After each solve the features are taken again at the solution, and the frame is
   solved again until the clearances the rows give agree with the exact ones there
   (:data:`SETTLE_TOL_M`). At their own posture the rows equal the exact clearance; the face's
   plane never over-estimates it for a convex obstacle; an edge's or vertex's distance stays exact
@@ -75,7 +76,13 @@ CONTACT_M = 1e-4
 INFEASIBLE_M = 1e-5
 _PARK = 1e3
 #: parameters of one linearised pair (see :meth:`Contacts._linearised_rows`)
-PAIR_PARAMS = 30
+PAIR_PARAMS = 25
+#: parameters of one row of a pair: ``[s, z (3), u (3), w (4), offset]``
+_BLOCK = 12
+#: in a row's block: the weights (plane, end at a feature, line-line, line-point), the offset
+_W, _OFFSET = 7, 11
+#: in a pair's parameters: whether its rows are the separating plane (see ``relinearise``)
+_PLANES = 24
 #: a second feature (an edge or vertex of a box or a mesh) gets a row where the core is within this of it
 #: beyond its distance from the first feature [m]
 SECOND_BAND_M = 1e-2
@@ -189,10 +196,6 @@ class Contacts:
         self.pair_names = tuple(f"{p.name}@{o.name}" for p in self.proxies for o in self.scene.obstacles)
         # (proxy, obstacle) of each linearised pair, and the rows of each
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
-        # whether each has a second feature row (a capsule against a box or a mesh: see
-        # ``_linearised_rows``)
-        self._second = [isinstance(self.linearised[j], (Box, MeshObstacle)) and not self.proxies[i].is_sphere
-                        for i, j in self._lin_pairs]
         self._ends_jac_fn: ca.Function | None = None  # built when a Jacobian method first asks
         self._last_clearances: tuple[bytes, NDArray] | None = None
         self._closest_memo: list[tuple[tuple[int, bytes, bytes], tuple[NDArray, Features]]] = []
@@ -348,15 +351,16 @@ class Contacts:
         return ca.vertcat(*rows)
 
     def _linearised_rows(self, kin: Kinematics, q: ca.SX, params: ca.SX) -> ca.SX:
-        """Per pair, the clearance of the proxy's core from the obstacle's closest feature, by the
-        expression exact for that pair of features: a face's plane at each end of the core (one
-        row each; a sphere has one end), and one row for an edge or a vertex. Parameters per pair
-        (:data:`PAIR_PARAMS`): ``[y (3), n (3), plane_offset, s, z (3), u (3), w (3),
-        feature_offset, planes, s2, z2 (3), u2 (3), w2 (3), feature_offset2]``. With ``e`` an end of the core, the plane rows are
-        ``n . (e - y) - radius - plane_offset``. With ``d = b - a`` the core's direction,
-        ``x = a + s d`` one of its points and ``v = x - z``, the feature row is
-        ``sum_k w_k f_k - radius - feature_offset`` over:
+        """Per pair, the clearance of the proxy's core from the obstacle's closest features, by the
+        expression exact for that pair of features: two rows for a capsule (its core's two ends
+        against a face's plane, or its closest feature, an edge or a vertex, and the nearest other
+        one), one for a sphere. Parameters per pair (:data:`PAIR_PARAMS`): a block per row,
+        ``[s, z (3), u (3), w (4), offset]``, then ``planes``. With ``d = b - a`` the core's
+        direction, ``x = a + s d`` one of its points and ``v = x - z``, a row is
+        ``sum_k w_k f_k - radius - offset`` over:
 
+        - ``u . v``: the height of x over the plane through z of normal u (a face: x an end of
+          the core, s = 0 or 1);
         - ``|v - (u . v) u|``: x from the line through z along u (an end of the core at an edge),
           or from the point z (u = 0: an end at a vertex);
         - ``|(a - z) . (d x u)| / |d x u|``: the core's line from the edge's line (the inside of
@@ -364,11 +368,10 @@ class Contacts:
         - ``|(z - a) x d| / |d|``: the core's line from the point z (the inside of the core at a
           vertex).
 
-        A capsule's pair with a box or a mesh has a second feature row of the same form (``s2`` ...
-        ``feature_offset2``): the obstacle's nearest other edge or vertex where the first feature is
-        an edge or a vertex (see :meth:`casmocap.collision.scene.Box.second_features`). Offsets of a
-        kilometre park rows that are not in use; ``planes`` is not in the rows (see
-        :meth:`relinearise`).
+        A capsule held off an edge or a vertex of a box or a mesh has its second row on the
+        obstacle's nearest other edge or vertex (see
+        :meth:`casmocap.collision.scene.Box.second_features`). An offset of a kilometre parks a
+        row that is not in use; ``planes`` is not in the rows (see :meth:`relinearise`).
         """
         return self._rows_function(self._proxy_ends(kin, q), params)
 
@@ -385,30 +388,27 @@ class Contacts:
         rows = []
         eps = 1e-24
 
-        def feature_row(a: ca.SX, b: ca.SX, r: float, block: ca.SX) -> ca.SX:
-            s_, z, u, w, feature_offset = block[0], block[1:4], block[4:7], block[7:10], block[10]
+        def row(a: ca.SX, b: ca.SX, r: float, block: ca.SX) -> ca.SX:
+            s_, z, u, w, offset = block[0], block[1:4], block[4:7], block[7:11], block[11]
             d = b - a
             v = a + s_ * d - z
             uv = ca.dot(u, v)
             az = a - z
             du = ca.cross(d, u)
             terms = [
+                uv,
                 ca.sqrt(ca.fmax(ca.dot(v, v) - uv**2, 0.0) + eps),
                 ca.sqrt(ca.dot(az, du) ** 2 + eps) / ca.sqrt(ca.dot(du, du) + eps),
                 ca.sqrt(ca.sumsqr(ca.cross(az, d)) + eps) / ca.sqrt(ca.dot(d, d) + eps),
             ]
-            return w[0] * terms[0] + w[1] * terms[1] + w[2] * terms[2] - r - feature_offset
+            return w[0] * terms[0] + w[1] * terms[1] + w[2] * terms[2] + w[3] * terms[3] - r - offset
 
         for k, (i, _) in enumerate(self._lin_pairs):
             a, b = ends[:, 2 * i], ends[:, 2 * i + 1]
             r = self.proxies[i].radius
             base = PAIR_PARAMS * k
-            y, n, plane_offset = params[base: base + 3], params[base + 3: base + 6], params[base + 6]
-            for e in (a,) if self.proxies[i].is_sphere else (a, b):
-                rows.append(ca.dot(n, e - y) - r - plane_offset)
-            rows.append(feature_row(a, b, r, params[base + 7: base + 18]))
-            if self._second[k]:
-                rows.append(feature_row(a, b, r, params[base + 19: base + 30]))
+            for j in range(1 if self.proxies[i].is_sphere else 2):
+                rows.append(row(a, b, r, params[base + _BLOCK * j: base + _BLOCK * (j + 1)]))
         return ca.Function("linearised_rows", [ends, params], [ca.vertcat(*rows)])
 
     # -- numeric ----------------------------------------------------------------------------------
@@ -527,7 +527,7 @@ class Contacts:
         part of the free space round the edge (the rows are then safe, but an optimum on them
         may not be one of the obstacle's exact clearance)."""
         table = np.asarray(params).reshape(-1, PAIR_PARAMS)
-        return bool(np.any(table[:, 18] > 0.0))
+        return bool(np.any(table[:, _PLANES] > 0.0))
 
     def relinearise(self, q: NDArray, p_old: NDArray | None) -> tuple[NDArray, bool]:
         """The rows' features at posture q (see :meth:`_linearised_rows`), and whether ``p_old``
@@ -538,7 +538,7 @@ class Contacts:
         contact sliding round an edge would settle slowly, if at all)."""
         a, b = self.proxy_ends(q)
         table = np.zeros((len(self._lin_pairs), PAIR_PARAMS))
-        table[:, 6], table[:, 17], table[:, 29] = -_PARK, -_PARK, -_PARK  # parked: every row a kilometre off
+        table[:, _OFFSET] = table[:, _BLOCK + _OFFSET] = -_PARK  # parked: every row a kilometre off
         exact = np.full(len(self._lin_pairs), np.inf)
         ab = b - a
         length2 = np.einsum("ij,ij->i", ab, ab)
@@ -554,16 +554,18 @@ class Contacts:
                 # went into the obstacle beside it (into a face next to the edge it was held off),
                 # the pair is held by the conservative plane for the rest of the frame's re-takes
                 # (a face is held by its own plane anyway)
-                held_off = old is not None and (old[k, 17] > -_PARK or old[k, 29] > -_PARK)
+                held_off = old is not None and (_held_off_a_feature(old[k, :_BLOCK])
+                                                or _held_off_a_feature(old[k, _BLOCK: 2 * _BLOCK]))
                 planes = old is not None and f.kind[i] != PLANE and (
-                    bool(old[k, 18]) or (held_off and exact[k] < self.margin - SETTLE_TOL_M)
+                    bool(old[k, _PLANES]) or (held_off and exact[k] < self.margin - SETTLE_TOL_M)
                 )
                 table[k] = _pair_params(f, int(i), float(t[i]), ab[i], bool(self.proxies[i].is_sphere), planes)
-                if second is not None and self._second[k] and not planes and np.isfinite(second.sd[i]):
+                if (second is not None and not self.proxies[i].is_sphere and _held_off_a_feature(table[k, :_BLOCK])
+                        and np.isfinite(second.sd[i])):
                     t2 = float(np.clip((second.p[i] - a[i]) @ ab[i] / max(float(length2[i]), 1e-300), 0.0, 1.0))
                     block = _feature_block(second, int(i), t2, ab[i], False)
                     if block is not None:
-                        table[k, 19:30] = block
+                        table[k, _BLOCK: 2 * _BLOCK] = block
         params = table.ravel()
         if p_old is None:
             return params, False
@@ -588,7 +590,7 @@ class Contacts:
     @cached_property
     def _pair_starts(self) -> NDArray[np.intp]:
         """The first row of each linearised pair in :meth:`_rows_function`'s output."""
-        sizes = [(2 if self.proxies[i].is_sphere else 3) + int(second) for (i, _), second in zip(self._lin_pairs, self._second)]
+        sizes = [1 if self.proxies[i].is_sphere else 2 for i, _ in self._lin_pairs]
         return np.cumsum([0, *sizes[:-1]]).astype(np.intp)
 
     def closest_features(self, q: NDArray, band: float) -> list[tuple[int, float, float, NDArray]]:
@@ -759,9 +761,23 @@ _SIN_PARALLEL = math.sin(_PARALLEL_RAD)
 _END_T = 1e-9
 
 
+def _held_off_a_feature(block: NDArray) -> bool:
+    """Whether a row's parameters (a block of :data:`PAIR_PARAMS`) hold the core off an edge or a
+    vertex (in use, no plane)."""
+    return bool(block[_OFFSET] > -_PARK and block[_W] == 0.0)
+
+
+def _plane_block(y: NDArray, n: NDArray, s: float) -> NDArray:
+    """A row's parameters: the end at s (0 or 1) of the core on the side of the plane through y
+    of normal n."""
+    out = np.zeros(_BLOCK)
+    out[0], out[1:4], out[4:7], out[_W] = s, y, n, 1.0
+    return out
+
+
 def _feature_block(f: Features, i: int, t: float, d: NDArray, sphere: bool) -> NDArray | None:
-    """The feature row's parameters ``[s, z (3), u (3), w (3), feature_offset]`` (see
-    :meth:`Contacts._linearised_rows`) of proxy i's feature in ``f``, its core's closest point at
+    """A row's parameters ``[s, z (3), u (3), w (4), offset]`` (see
+    :meth:`Contacts._linearised_rows`) for proxy i's feature in ``f``, its core's closest point at
     parameter t, d its direction; None where the plane rows hold it instead (a face, or an edge
     nearly parallel to the core)."""
     at_end = sphere or t <= _END_T or t >= 1.0 - _END_T
@@ -775,31 +791,35 @@ def _feature_block(f: Features, i: int, t: float, d: NDArray, sphere: bool) -> N
             return None  # nearly parallel to the edge: the plane of the contact holds both ends
     if kind == PLANE:
         return None
-    out = np.zeros(11)
+    out = np.zeros(_BLOCK)
     out[0] = (0.0 if (sphere or t <= 0.5) else 1.0) if at_end else 0.0
     out[1:4] = f.y[i]
-    out[10] = f.offset[i]
+    out[_OFFSET] = f.offset[i]
     if at_end:  # from the core's end: to the edge's line (u its direction) or the vertex (u = 0)
         out[4:7] = f.u[i] if kind == LINE else 0.0
-        out[7] = 1.0
+        out[_W + 1] = 1.0
     elif kind == LINE:
         out[4:7] = f.u[i]
-        out[8] = 1.0
+        out[_W + 2] = 1.0
     else:
-        out[9] = 1.0
+        out[_W + 3] = 1.0
     return out
 
 
 def _pair_params(f: Features, i: int, t: float, d: NDArray, sphere: bool, planes: bool = False) -> NDArray:
     """The parameters (:data:`PAIR_PARAMS`,) of proxy i's pair from its closest features (the
-    separating plane whatever the feature where ``planes``); the second feature row parked."""
+    separating plane whatever the feature where ``planes``): the plane at both ends of the core
+    (at its one point for a sphere), or the feature's row and the second row parked."""
     out = np.zeros(PAIR_PARAMS)
-    out[6], out[17], out[18], out[29] = -_PARK, -_PARK, float(planes), -_PARK
+    out[_OFFSET] = out[_BLOCK + _OFFSET] = -_PARK
+    out[_PLANES] = float(planes)
     block = None if planes else _feature_block(f, i, t, d, sphere)
-    if block is None:
-        out[0:3], out[3:6], out[6] = f.y[i], f.normal[i], 0.0
-    else:
-        out[7:18] = block
+    if block is not None:
+        out[:_BLOCK] = block
+        return out
+    out[:_BLOCK] = _plane_block(f.y[i], f.normal[i], 0.0)
+    if not sphere:
+        out[_BLOCK: 2 * _BLOCK] = _plane_block(f.y[i], f.normal[i], 1.0)
     return out
 
 

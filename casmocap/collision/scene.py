@@ -131,8 +131,9 @@ PLANE, LINE, POINT = 0, 1, 2
 #: a segment whose core is this close to an obstacle (or inside it) is held by the separating
 #: plane, whatever its closest feature: the direction to an edge or vertex is ill-defined there [m]
 PLANE_BELOW_M = 1e-3
-#: a second feature of a box (see :meth:`Box.second_features`) has its closest point at least this
-#: far from the first's: nearer, it is the same contact (an edge meeting the first at its vertex) [m]
+#: a second feature of a box or a mesh (see :meth:`Box.second_features`) has its closest point at
+#: least this far from the first's: nearer, it is the same contact (an edge meeting the first at
+#: its vertex) [m]
 SECOND_APART_M = 1e-2
 #: an edge's closest point within this fraction of its length of an end is at the vertex
 _EDGE_T = 1e-9

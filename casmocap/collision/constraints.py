@@ -504,7 +504,8 @@ class Contacts:
         (asked for the segments its closest features were computed for, whose distances to the
         edges a box keeps), in the proxies' order; None for other obstacles or none near."""
         idx = np.flatnonzero(near)
-        if not (isinstance(o, (Box, MeshObstacle)) and idx.size):
+        # (only segments held off an edge or a vertex have one)
+        if not (isinstance(o, (Box, MeshObstacle)) and np.any(near & (f.kind != PLANE) & np.isfinite(f.sd))):
             return None
         near_f = Features(f.sd[idx], f.p[idx], f.normal[idx], f.kind[idx], f.y[idx], f.u[idx], f.offset[idx])
         sub = o.second_features(a[idx], b[idx], near_f, SECOND_BAND_M)

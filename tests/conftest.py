@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -61,3 +62,22 @@ def step_counter(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 
     monkeypatch.setattr(gauss_newton, "hierarchical_step", counted)
     return calls
+
+
+@pytest.fixture
+def cold_bounds(monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    """``cold_bounds(name)``: the fast path's step method ``name`` (``"_bounded_step"`` or
+    ``"_rows_step"``) monkeypatched to forget the bounds the last step held before each step, for
+    tests that the held bounds' warm start saves step computations."""
+    from casmocap.ik.gauss_newton import HierarchicalGaussNewton
+
+    def patch(name: str) -> None:
+        step = getattr(HierarchicalGaussNewton, name)
+
+        def cold(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+            self._bounds_held = np.zeros(0, dtype=bool)
+            return step(self, *args, **kwargs)
+
+        monkeypatch.setattr(HierarchicalGaussNewton, name, cold)
+
+    return patch

@@ -520,26 +520,20 @@ def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk
     assert counts[0] < counts[1], counts
 
 
-def test_variables_held_on_their_bounds_start_the_next_steps_working_set(monkeypatch, step_counter):
+def test_variables_held_on_their_bounds_start_the_next_steps_working_set(step_counter, cold_bounds):
     """The reach under a table: the arm against its joint limits while the forearm is held on
     the table top. The variables the last step held on their bounds, still there, start the next
     step held, instead of a first pass with them free finding that its step takes them out
     (a pass more on most steps): the same postures with fewer step computations, every frame on
     the fast path, clear of the table."""
-    from casmocap.ik.gauss_newton import HierarchicalGaussNewton
     from problems import contact
 
     problem = next(p for p in contact.PROBLEMS if p.name == "contact-reach-table").load(40)
     calls = step_counter
     results, counts = [], []
-    rows_step = HierarchicalGaussNewton._rows_step
     for warm in (True, False):
         if not warm:
-            def cold_bounds(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-                self._bounds_held = np.zeros(0, dtype=bool)
-                return rows_step(self, *args, **kwargs)
-
-            monkeypatch.setattr(HierarchicalGaussNewton, "_rows_step", cold_bounds)
+            cold_bounds("_rows_step")
         reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
         calls[0] = 0
         results.append(reconstructor.run(problem.trajectories))

@@ -362,7 +362,7 @@ def test_bounds_the_levels_pull_back_inside_are_released():
     assert held >= 40
 
 
-def test_variables_held_on_their_bounds_start_the_next_step_held(data_dir, monkeypatch, step_counter):
+def test_variables_held_on_their_bounds_start_the_next_step_held(data_dir, step_counter, cold_bounds):
     """Arnold2013 subject02 on the generic model keeps joints on their limits on every frame:
     the variables the last step held on their bounds, still there, start the next step held,
     instead of a first pass with them free finding that its step takes them out (a second pass
@@ -373,15 +373,10 @@ def test_variables_held_on_their_bounds_start_the_next_step_held(data_dir, monke
     markers = markers.slice_time(None, float(markers.times[N_FRAMES - 1]))
     h = single_level(model, [m for m in model.marker_names if m in markers.names])
     calls = step_counter
-    bounded = HierarchicalGaussNewton._bounded_step
     results, counts = [], []
     for warm in (True, False):
         if not warm:
-            def cold_bounds(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-                self._bounds_held = np.zeros(0, dtype=bool)
-                return bounded(self, *args, **kwargs)
-
-            monkeypatch.setattr(HierarchicalGaussNewton, "_bounded_step", cold_bounds)
+            cold_bounds("_bounded_step")
         calls[0] = 0
         results.append(TrialReconstructor(model, h).run(markers))
         counts.append(calls[0])

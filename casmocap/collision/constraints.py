@@ -486,18 +486,14 @@ class Contacts:
     def _features_uncached(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
         reach = self._reach
         near = self._near(a, b, o)
-        n = len(a)
-        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
-                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
         idx = np.flatnonzero(near)
-        if idx.size:
-            if isinstance(o, MeshObstacle):
-                f = o.segment_features(a[idx], b[idx], reach[idx])
-            else:
-                f = o.segment_features(a[idx], b[idx])  # type: ignore[union-attr]
-            for mine, theirs in zip(out, f):
-                mine[idx] = theirs
-        return near, out
+        if not idx.size:
+            return near, Features.none(len(a))
+        if isinstance(o, MeshObstacle):
+            f = o.segment_features(a[idx], b[idx], reach[idx])
+        else:
+            f = o.segment_features(a[idx], b[idx])  # type: ignore[union-attr]
+        return near, f.among(len(a), idx)
 
     def _second_features(self, o: Obstacle, a: NDArray, b: NDArray, near: NDArray[np.bool_], f: Features) -> Features | None:
         """A box's or a mesh's second features (see ``second_features``) of the proxies near it
@@ -507,14 +503,7 @@ class Contacts:
         # (only segments held off an edge or a vertex have one)
         if not (isinstance(o, (Box, MeshObstacle)) and np.any(near & (f.kind != PLANE) & np.isfinite(f.sd))):
             return None
-        near_f = Features(f.sd[idx], f.p[idx], f.normal[idx], f.kind[idx], f.y[idx], f.u[idx], f.offset[idx])
-        sub = o.second_features(a[idx], b[idx], near_f, SECOND_BAND_M)
-        n = len(a)
-        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
-                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
-        for mine, theirs in zip(out, sub):
-            mine[idx] = theirs
-        return out
+        return o.second_features(a[idx], b[idx], f.of(idx), SECOND_BAND_M).among(len(a), idx)
 
     def _closest(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """(near, core signed distance, point, normal) of every proxy against a linearised obstacle."""

@@ -159,6 +159,24 @@ class Features(NamedTuple):
     u: NDArray[np.float64]
     offset: NDArray[np.float64]
 
+    @classmethod
+    def none(cls, n: int) -> Features:
+        """Of n segments, none found: ``sd`` inf, the rest zero (``kind`` PLANE)."""
+        return cls(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, PLANE),
+                   np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
+
+    def of(self, idx: NDArray[np.intp]) -> Features:
+        """The features of the segments ``idx``."""
+        return Features(self.sd[idx], self.p[idx], self.normal[idx], self.kind[idx], self.y[idx], self.u[idx],
+                        self.offset[idx])
+
+    def among(self, n: int, idx: NDArray[np.intp]) -> Features:
+        """These features, of the segments ``idx`` of n, with none for the others."""
+        out = Features.none(n)
+        for mine, theirs in zip(out, self):
+            mine[idx] = theirs
+        return out
+
 
 def _plane_features(sd: NDArray, p: NDArray, normal: NDArray) -> Features:
     n = len(sd)
@@ -365,8 +383,7 @@ class Box(_Convex):
         or POINT (a vertex); ``y``: a point of the edge's line, or the vertex; ``u``: the edge's
         unit direction (zero for a vertex); ``normal`` zero, ``offset`` zero."""
         n = len(a)
-        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, POINT),
-                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
+        out = Features.none(n)
         idx = np.flatnonzero((first.kind != PLANE) & np.isfinite(first.sd))
         if not idx.size:
             return out
@@ -668,8 +685,7 @@ class MeshObstacle(_Linearised):
         nearest other sharp edge or vertex (its closest point at least :data:`SECOND_APART_M`
         from the first's, the segment within ``band`` of it beyond its distance from the first)."""
         n = len(a)
-        out = Features(np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, POINT),
-                       np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n))
+        out = Features.none(n)
         idx = np.flatnonzero((first.kind != PLANE) & np.isfinite(first.sd))
         e0, e1 = self._sharp_edge_ends
         if not (idx.size and len(e0)):

@@ -17,6 +17,7 @@ class BufferedFunction:
     """A CasADi Function evaluated into preallocated NumPy arrays (CasADi's buffer API)."""
 
     def __init__(self, f: ca.Function):
+        self.function = f
         self._buffer, self._eval = f.buffer()
         self.inputs = [np.zeros(f.numel_in(i)) for i in range(f.n_in())]
         for i, arr in enumerate(self.inputs):

@@ -520,6 +520,32 @@ def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk
     assert counts[0] < counts[1], counts
 
 
+def test_a_warm_step_takes_the_contact_curvature_from_the_last_steps_multipliers(step_counter):
+    """A step whose working set is the rows the last step held (the feet on a floor mesh) takes
+    the constraints' curvature in its Newton model from the last step's multipliers (SQP's
+    Hessian of the Lagrangian at the multiplier estimate of the last QP): one step computation,
+    where computing the multipliers first (a step without the curvature) and the step again with
+    them takes two. The same postures and level-1 fit, with fewer step computations."""
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-floor-mesh").load(40)
+    calls = step_counter
+    results, counts = [], []
+    for lagged in (True, False):
+        settings = GaussNewtonSettings(lagged_multipliers=lagged)
+        reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment,
+                                           gauss_newton=settings)
+        calls[0] = 0
+        results.append(reconstructor.run(problem.trajectories))
+        counts.append(calls[0])
+    assert all(r.success and "fallback" not in r.flags and "contact" in r.flags for result in results for r in result.records)
+    np.testing.assert_allclose(np.degrees(results[0].q), np.degrees(results[1].q), atol=1e-5)
+    f1 = [np.array([r.objectives[0] for r in result.records]) for result in results]
+    np.testing.assert_allclose(f1[0], f1[1], rtol=1e-7)
+    assert min(reconstructor.contacts.clearances(q).min() for q in results[0].q) >= -1e-8
+    assert counts[0] < 0.8 * counts[1], counts
+
+
 def test_variables_held_on_their_bounds_start_the_next_steps_working_set(step_counter, cold_bounds):
     """The reach under a table: the arm against its joint limits while the forearm is held on
     the table top. The variables the last step held on their bounds, still there, start the next
@@ -839,6 +865,37 @@ def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
     assert tried >= 4
 
 
+def test_the_rows_of_pairs_held_by_a_face_are_those_of_each_pair_alone():
+    """The rows of the pairs whose closest feature is a face (written for all of them at once:
+    a floor under the feet holds several) equal what the pair's own parameters are
+    (``_pair_params``: the face's plane at both ends of a capsule's core, one row for a sphere),
+    and the pairs not near the obstacle stay parked."""
+    from casmocap.collision.constraints import _pair_params
+    from casmocap.collision.scene import PLANE
+
+    model = human()
+    kin = Kinematics(model)
+    q0 = model.default_q()
+    slab = trimesh.creation.box([4.0, 0.1, 4.0])
+    slab.apply_translation([0.0, -0.05 + 0.02, 0.0])  # 2 cm above the soles: the feet go into it
+    floor = MeshObstacle("floor", slab)
+    ankles = tuple(Proxy(f"ankle_{side}", f"foot_{side}", np.zeros(3), np.zeros(3), 0.03) for side in "rl")
+    contacts = Contacts(model, Environment(Scene((floor,)), proxies=ankles), kin)
+    (lin,) = [c for c in contacts.inequalities() if c.n_params]
+    table = lin.relinearise(q0, None)[0].reshape(-1, PAIR_PARAMS)
+    a, b = contacts.proxy_ends(q0)
+    near, f = contacts._features(a, b, floor)
+    faces = np.flatnonzero(near & np.isfinite(f.sd) & (f.kind == PLANE))
+    assert faces.size >= 4 and any(contacts.proxies[i].is_sphere for i in faces)
+    assert any(not contacts.proxies[i].is_sphere for i in faces)
+    for i in faces:
+        t = float(np.clip((f.p[i] - a[i]) @ (b[i] - a[i]) / max(float((b[i] - a[i]) @ (b[i] - a[i])), 1e-300), 0.0, 1.0))
+        own = _pair_params(f, int(i), t, b[i] - a[i], bool(contacts.proxies[i].is_sphere))
+        np.testing.assert_array_equal(table[i], own)
+    far = np.flatnonzero(~near)
+    assert far.size and np.all(table[far, _OFFSET] == -1e3) and np.all(table[far, _BLOCK + _OFFSET] == -1e3)
+
+
 @pytest.mark.parametrize("kind", ["box", "mesh"])
 def test_a_core_alongside_a_box_face_is_held_off_both_its_edges(kind):
     """A capsule's core alongside a face of a box and spanning it (a shank beside a box): it is
@@ -1023,3 +1080,52 @@ def test_the_contact_rows_jacobians_by_the_chain_rule_equal_casadis_and_finite_d
         np.testing.assert_allclose(chain[live], fd[live], atol=1e-6)
         checked += int(live.sum())
     assert checked >= 6
+
+
+def test_a_contact_rows_hessian_built_for_its_zero_parameters_equals_the_full_rows_and_costs_less():
+    """The fast path's Hessian of a contact row is built with the row's parameters that are zero
+    set to zero (the weights of the terms the row does not use, the zero components of a face's
+    normal): the same matrix as the Hessian of the whole row expression and as central
+    differences of its gradient, at the rows of every pair near a box and a mesh, each in fewer
+    instructions than the whole expression's (under half of them together)."""
+    from casmocap.hierarchy import constraint_parameters
+    from casmocap.ik.gauss_newton import HierarchicalGaussNewton
+    from casmocap.tasks import frame_data_from_markers
+
+    model = human()
+    kin = Kinematics(model)
+    rng = np.random.default_rng(3)
+    q0 = model.default_q() + rng.normal(0.0, 0.1, model.n_q) * (model.q_bounds()[1] > model.q_bounds()[0])
+    probe = Contacts(model, Environment(Scene(())), kin)
+    a, b = probe.proxy_ends(q0)
+    hand, knee = b[np.argmax(b[:, 1])], a[len(a) // 2]
+    scene = Scene((
+        Box("crate", knee + np.array([0.15, 0.0, 0.0]), np.array([0.2, 0.3, 0.2]), np.eye(3)),
+        MeshObstacle("slab", _box_mesh(hand + np.array([0.0, 0.0, 0.2]), [0.3, 0.05, 0.2])),
+    ))
+    hierarchy = with_environment(default_marker_hierarchy(model), model, scene, kin=kin)
+    solver = HierarchicalGaussNewton(model, hierarchy, kinematics=kin)
+    frame = frame_data_from_markers(model.marker_names, kin.markers(q0))
+    p = np.concatenate([solver._task_parameters(frame), constraint_parameters(hierarchy, frame, q0)])
+    fn = solver._constraints_fn
+    assert fn is not None
+    qs, ps = ca.SX.sym("q", model.n_q), ca.SX.sym("p", p.size)
+    rows = fn(qs, ps)
+    values = np.asarray(fn(q0, p)).ravel()
+    live = np.flatnonzero(values < 1.0)  # rows of pairs near an obstacle (the others are parked)
+    assert live.size >= 4
+    h = 1e-6
+    instructions = []
+    for i in live:
+        full = ca.Function("full", [qs, ps], [ca.densify(ca.hessian(rows[i], qs)[0]), ca.gradient(rows[i], qs)])
+        expected = np.asarray(full(q0, p)[0])
+        got = solver._row_hessian_at(int(i), q0, p)
+        assert got is not None
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+        fd = np.column_stack([(np.asarray(full(q0 + h * e, p)[1]) - np.asarray(full(q0 - h * e, p)[1]))[:, 0] / (2 * h)
+                              for e in np.eye(model.n_q)])
+        np.testing.assert_allclose(got, fd, atol=1e-5)
+        (built,) = [f for f in solver._row_hessians[i][4].values() if f]
+        instructions.append((built.function.n_instructions(), full.n_instructions()))
+    assert all(own < whole for own, whole in instructions)
+    assert sum(own for own, _ in instructions) < 0.5 * sum(whole for _, whole in instructions)

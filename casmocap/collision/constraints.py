@@ -175,6 +175,7 @@ class Contacts:
         # costs more than this small function (twice per frame near a scene)
         self._ends_buffered = BufferedFunction(self._ends_fn)
         self.radii = np.array([p.radius for p in self.proxies])
+        self._spheres = np.array([p.is_sphere for p in self.proxies], dtype=bool)
         # the broad phase's reach of each proxy: core grown by radius, margin and SEARCH_M [m]
         self._reach = self.radii + self.margin + SEARCH_M
         # the obstacles' bounding boxes (immutable obstacles: computed once)
@@ -198,6 +199,7 @@ class Contacts:
         self._lin_pairs = [(i, j) for i in range(len(self.proxies)) for j in range(len(self.linearised))]
         self._ends_jac_fn: ca.Function | None = None  # built when a Jacobian method first asks
         self._last_clearances: tuple[bytes, NDArray] | None = None
+        self._seen_memo: tuple[bytes, NDArray] | None = None
         self._closest_memo: list[tuple[tuple[int, bytes, bytes], tuple[NDArray, Features]]] = []
         self.self_pairs = self._self_pairs(environment.self_collision)
         self.self_pair_names = tuple(f"{self.proxies[i].name}@{self.proxies[j].name}" for i, j in self.self_pairs)
@@ -466,14 +468,15 @@ class Contacts:
     def _features(self, a: NDArray, b: NDArray, o: Obstacle) -> tuple[NDArray, Features]:
         """(near, closest features) of every proxy against a linearised obstacle (the features of
         a proxy not near it are not computed: ``sd`` inf). The last few postures' are kept: a
-        frame asks at its start and at its solution for both the rows and the clearances."""
+        frame asks at its start and at its solution for both the rows and the clearances. Not
+        to be written to."""
         key = (id(o), a.tobytes(), b.tobytes())
-        for k, (near, f) in self._closest_memo:
+        for k, kept in self._closest_memo:
             if k == key:
-                return near.copy(), Features(*(x.copy() for x in f))
-        near, f = self._features_uncached(a, b, o)
-        self._closest_memo = [(key, (near, f)), *self._closest_memo[: 2 * len(self.linearised) - 1]]
-        return near.copy(), Features(*(x.copy() for x in f))
+                return kept
+        kept = self._features_uncached(a, b, o)
+        self._closest_memo = [(key, kept), *self._closest_memo[: 2 * len(self.linearised) - 1]]
+        return kept
 
     def _near(self, a: NDArray, b: NDArray, o: Obstacle) -> NDArray[np.bool_]:
         """The broad phase: the proxies whose core, grown by radius + margin + :data:`SEARCH_M`,
@@ -537,7 +540,14 @@ class Contacts:
             near, f = self._features(a, b, o)
             t = np.clip(np.einsum("ij,ij->i", f.p - a, ab) / np.maximum(length2, 1e-300), 0.0, 1.0)
             second = self._second_features(o, a, b, near, f)
-            for i in np.flatnonzero(near & np.isfinite(f.sd)):
+            found = near & np.isfinite(f.sd)
+            face = found & (f.kind == PLANE)
+            if face.any():  # (every such pair at once: a floor under the feet holds several)
+                i_f = np.flatnonzero(face)
+                k_f = i_f * len(self.linearised) + j
+                exact[k_f] = f.sd[i_f] - self.radii[i_f]
+                _plane_rows(table, k_f, f.y[i_f], f.normal[i_f], self._spheres[i_f])
+            for i in np.flatnonzero(found & ~face):
                 k = int(i) * len(self.linearised) + j
                 exact[k] = f.sd[i] - self.radii[i]
                 # an exact feature distance holds the core off that feature only: where the core
@@ -546,9 +556,8 @@ class Contacts:
                 # (a face is held by its own plane anyway)
                 held_off = old is not None and (_held_off_a_feature(old[k, :_BLOCK])
                                                 or _held_off_a_feature(old[k, _BLOCK: 2 * _BLOCK]))
-                planes = old is not None and f.kind[i] != PLANE and (
-                    bool(old[k, _PLANES]) or (held_off and exact[k] < self.margin - SETTLE_TOL_M)
-                )
+                planes = old is not None and (
+                    bool(old[k, _PLANES]) or (held_off and exact[k] < self.margin - SETTLE_TOL_M))
                 table[k] = _pair_params(f, int(i), float(t[i]), ab[i], bool(self.proxies[i].is_sphere), planes)
                 if (second is not None and not self.proxies[i].is_sphere and _held_off_a_feature(table[k, :_BLOCK])
                         and np.isfinite(second.sd[i])):
@@ -565,13 +574,20 @@ class Contacts:
         return params, settled
 
     def _seen(self, a: NDArray, b: NDArray, params: NDArray) -> NDArray:
-        """Per linearised pair, the clearance its rows give at ends a, b [m] (the smallest row)."""
+        """Per linearised pair, the clearance its rows give at ends a, b [m] (the smallest row).
+        The last one is kept: a frame's settle test and its record ask for the same. Not to be
+        written to."""
         if not self._lin_pairs:
             return np.zeros(0)
+        key = a.tobytes() + b.tobytes() + np.asarray(params, dtype=float).tobytes()
+        if self._seen_memo is not None and self._seen_memo[0] == key:
+            return self._seen_memo[1]
         ends = np.empty((2 * len(self.proxies), 3))  # column-major (3, 2 n_proxies): a, b of each in turn
         ends[0::2], ends[1::2] = a, b
         rows = self._rows_buffered(ends.ravel(), params)[0].ravel()
-        return np.minimum.reduceat(rows, self._pair_starts)
+        seen = np.minimum.reduceat(rows, self._pair_starts)
+        self._seen_memo = (key, seen)
+        return seen
 
     @cached_property
     def _rows_buffered(self) -> BufferedFunction:
@@ -763,6 +779,18 @@ def _plane_block(y: NDArray, n: NDArray, s: float) -> NDArray:
     out = np.zeros(_BLOCK)
     out[0], out[1:4], out[4:7], out[_W] = s, y, n, 1.0
     return out
+
+
+def _plane_rows(table: NDArray, k: NDArray[np.intp], y: NDArray, n: NDArray, sphere: NDArray[np.bool_]) -> None:
+    """Pairs ``k`` of ``table`` (parked) held by the plane through y (m, 3) of normal n: a face's
+    rows, as :func:`_pair_params` writes them (both ends of the core; one row for a sphere)."""
+    for s, rows, y_s, n_s in ((0.0, k, y, n), (1.0, k[~sphere], y[~sphere], n[~sphere])):
+        c = 0 if s == 0.0 else _BLOCK
+        table[rows, c] = s
+        table[rows, c + 1: c + 4] = y_s
+        table[rows, c + 4: c + 7] = n_s
+        table[rows, c + _W] = 1.0
+        table[rows, c + _OFFSET] = 0.0
 
 
 def _feature_block(f: Features, i: int, t: float, d: NDArray, sphere: bool) -> NDArray | None:

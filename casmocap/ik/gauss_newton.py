@@ -167,6 +167,10 @@ class GaussNewtonSettings:
             (``FIRST_BOUNDARY_M`` at the first step of a solve), and the variables it held on
             their bounds that are still there, start the step's working set (off: every step
             starts from an empty one and holds the rows and bounds its passes cross).
+        lagged_multipliers: a step that starts from a warm working set of rows takes the rows'
+            curvature (the Lagrangian's) from the last step's multipliers: where its working set
+            does not change, one step computation (off: the step is computed without it, its
+            multipliers taken there, and the step computed again with it).
         blocking_joins: a level-0 inequality still clear of its boundary that a step reaches
             joins the working set and the step is computed again on the same linearisation
             (off: the step stops where it reaches it, and the row is held from the next
@@ -191,6 +195,7 @@ class GaussNewtonSettings:
     active_set_passes: int = 4
     blocking_joins: bool = True
     warm_working_set: bool = True
+    lagged_multipliers: bool = True
     feasibility_tol: float = 1e-9
     codegen: bool = False
     fallback: bool = True
@@ -224,10 +229,11 @@ class HierarchicalGaussNewton:
         compile_ = compile_function if self.settings.codegen else (lambda fn: fn)
         self._levels_fn = BufferedFunction(compile_(named["levels"]))
         self._curv_fn = BufferedFunction(compile_(named["curvature"])) if "curvature" in named else None
-        # per level-0 row (equalities, then inequalities) its Hessian, built when the row is first
-        # held on its boundary (most rows never are); False where the row is linear
+        # per level-0 row (equalities, then inequalities): its expression, the parameters it uses
+        # and its Hessians by the pattern of those that are zero (see ``_row_hessian``), built when
+        # the row is first held on its boundary (most rows never are)
         self._constraints_fn: ca.Function | None = named.get("constraints")
-        self._row_hessians: list[BufferedFunction | bool | None] = [None] * int(meta.get("n_rows", 0))
+        self._row_hessians: list[tuple | None] = [None] * int(meta.get("n_rows", 0))
         self._has_rows = int(meta.get("n_rows", 0)) > 0
         self._row_hessian_values: dict[int, list[tuple[bytes, NDArray]]] = {}
         #: the level-0 inequalities' multipliers at the last step (the top level's), for the
@@ -419,6 +425,16 @@ class HierarchicalGaussNewton:
         free = free & ~self._warm_bounds(q)
         dq0 = np.zeros_like(q)
         active = start.copy()
+        # the rows' curvature in the top level's model from the last step's multipliers of the rows
+        # it starts with (the Hessian of the Lagrangian at the multiplier estimate of the last QP,
+        # as in SQP: Nocedal & Wright, Numerical Optimization, 2nd ed., section 18.1): where the
+        # working set stays the one it starts with, that step is the step (see below)
+        lagged = (self.settings.lagged_multipliers and start.any() and not point.eq.size and self._row_mu is not None
+                  and self._constraints_fn is not None and bool(levels) and levels[0].residual.size > 0)
+        if lagged:
+            assert self._row_mu is not None
+            weights = np.where(start, self._row_mu, 0.0)
+            levels = [replace(levels[0], coupling=-self._weighted_row_hessians(q, point.p, weights)), *levels[1:]]
         dq = dq0
         eq_rows = eq_rhs = None
         used = active.copy()  # the inequalities in eq_rows
@@ -525,6 +541,8 @@ class HierarchicalGaussNewton:
             grad = top.model_gradient(dq)
             if top.curvature is not None:
                 grad = grad + top.curvature @ dq
+            if lagged and top.coupling is not None:
+                grad = grad + top.coupling @ dq
             mu = np.linalg.lstsq(eq_rows[:, free].T, grad[free], rcond=None)[0]
             weights = np.zeros(point.eq.size + point.ineq.size)
             weights[: point.eq.size] = mu[: point.eq.size]
@@ -536,10 +554,14 @@ class HierarchicalGaussNewton:
                     self._wrong_start = wrong
                     return None
             self._row_mu = row_mu.copy()
-            c_curv = self._weighted_row_hessians(q, point.p, weights)
-            lagrangian = replace(top, coupling=-c_curv)
-            levels = [lagrangian, *levels[1:]]
-            dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard, newton_keep=self._newton_keep)
+            # (a row that joined has no multiplier in the lagged curvature: the step is computed
+            # again with the multipliers at this step, as without the lagged ones)
+            if not (lagged and np.array_equal(used, start) and not released_rows.any()):
+                c_curv = self._weighted_row_hessians(q, point.p, weights)
+                lagrangian = replace(top, coupling=-c_curv)
+                levels = [lagrangian, *levels[1:]]
+                dq = hierarchical_step(levels, free, dq0, lam, self.settings.rank_tol, rows=space, guard=guard,
+                                       newton_keep=self._newton_keep)
         else:
             self._row_mu = None
         if self._coupling_on and len(levels) > 1:
@@ -746,17 +768,31 @@ class HierarchicalGaussNewton:
             return None
         return self._evaluate(np.clip(point.q + dq, self._lb, self._ub), point.p)
 
-    def _row_hessian(self, i: int) -> BufferedFunction | None:
-        """The Hessian (q, p) -> (n_q, n_q) of level-0 row i, or None where the row is linear."""
-        f = self._row_hessians[i]
-        if f is None:
+    def _row_hessian(self, i: int, p: NDArray) -> BufferedFunction | None:
+        """The Hessian (q, p) -> (n_q, n_q) of level-0 row i for parameters p, or None where the row
+        is linear there. Built for the parameters of the row that are zero in p set to zero (the
+        contact rows' weights and parked rows: the terms they switch off drop out of the
+        expression, and with them about three quarters of the Hessian's evaluation on the contact
+        scenarios; the values are the same), once per row and pattern of zeros."""
+        entry = self._row_hessians[i]
+        if entry is None:
             assert self._constraints_fn is not None
             q = ca.SX.sym("q", self.model.n_q)
-            p = ca.SX.sym("p", self._constraints_fn.size1_in(1))
-            row = self._constraints_fn(q, p)[i]
-            h_i = ca.hessian(row, q)[0]
-            f = BufferedFunction(ca.Function(f"casmocap_gn_row_hessian_{i}", [q, p], [ca.densify(h_i)])) if h_i.nnz() else False
-            self._row_hessians[i] = f
+            p_sym = ca.SX.sym("p", self._constraints_fn.size1_in(1))
+            row = self._constraints_fn(q, p_sym)[i]
+            uses = np.array(ca.jacobian_sparsity(row, p_sym).get_col(), dtype=np.intp)
+            entry = self._row_hessians[i] = (q, p_sym, row, uses, {})
+        q_sym, p_sym, row, uses, built = entry
+        zeros = uses[p[uses] == 0.0]
+        key = zeros.tobytes()
+        f = built.get(key)
+        if f is None:
+            if zeros.size:
+                row = ca.substitute(row, ca.vertcat(*[p_sym[int(k)] for k in zeros]), ca.DM.zeros(zeros.size))
+            h_i = ca.hessian(row, q_sym)[0]
+            f = built[key] = (
+                BufferedFunction(ca.Function(f"casmocap_gn_row_hessian_{i}", [q_sym, p_sym], [ca.densify(h_i)]))
+                if h_i.nnz() else False)
         return f if isinstance(f, BufferedFunction) else None
 
     def _row_hessian_at(self, i: int, q: NDArray, p: NDArray) -> NDArray | None:
@@ -764,14 +800,14 @@ class HierarchicalGaussNewton:
         of each row are kept: a step asks for the same rows at the same points several
         times (the active-set passes, the constraints' curvature, the ratio test, the
         corrections; 8 calls per distinct point on the floor-mesh walk)."""
-        f = self._row_hessian(i)
-        if f is None:
-            return None
         key = q.tobytes() + p.tobytes()
         kept = self._row_hessian_values.setdefault(i, [])
         for k, value in kept:
             if k == key:
                 return value
+        f = self._row_hessian(i, p)
+        if f is None:
+            return None
         value = f(q, p)[0]
         kept.insert(0, (key, value))
         del kept[4:]  # the points of one step: the current one, the trial point, corrections

@@ -498,20 +498,21 @@ def test_rows_held_with_a_positive_multiplier_start_the_next_steps_working_set(s
     assert counts[0] < counts[1], counts
 
 
-def test_a_frames_first_step_starts_with_the_rows_the_frame_before_ended_on(sunk, monkeypatch, step_counter):
-    """The first step of a frame starts from a predicted posture, off the floor by up to a
-    frame's motion: the rows that held the feet at the end of the frame before start its working
-    set where they are within ``FIRST_BOUNDARY_M`` of the floor (the step brings them onto it).
-    Against the same rows only where they are on the boundary already: the same postures with
-    fewer step computations."""
+def test_a_steps_working_set_starts_with_the_rows_the_step_before_ended_on_near_their_boundary(
+        sunk, monkeypatch, step_counter):
+    """A frame starts from a predicted posture, off the floor by up to a frame's motion, and a
+    step along the curved contact lifts the rows it held off by a little: the rows that held the
+    feet at the step before start the working set where they are within ``WARM_BOUNDARY_M`` of
+    the floor (the step brings them onto it). Against the same rows only where they are within
+    0.1 mm: the same postures with fewer step computations."""
     from casmocap.ik import gauss_newton
 
     model, lowered, _ = sunk
     env = Environment(Scene((HalfSpace("floor", np.zeros(3), np.array([0.0, 1.0, 0.0])),)))
     calls = step_counter
     results, counts = [], []
-    for boundary in (gauss_newton.FIRST_BOUNDARY_M, gauss_newton.WARM_BOUNDARY_M):
-        monkeypatch.setattr(gauss_newton, "FIRST_BOUNDARY_M", boundary)
+    for boundary in (gauss_newton.WARM_BOUNDARY_M, 1e-4):
+        monkeypatch.setattr(gauss_newton, "WARM_BOUNDARY_M", boundary)
         calls[0] = 0
         results.append(TrialReconstructor(model, environment=env).run(lowered))
         counts.append(calls[0])

@@ -70,17 +70,16 @@ BOUNDARY_M = 1e-6
 #: dropped from it and the step is taken again (:data:`WARM_TRIES`), then from an empty working
 #: set (from 1e-9 to 1e-3 the contact scenarios' iterations and times did not change)
 WARM_MU = 1e-6
-#: such a row starts the working set where it is within this of its boundary [m or rad] (a row
-#: held on a curved contact is lifted off by the curvature along the step: a few micrometres)
-WARM_BOUNDARY_M = 1e-4
-#: at the first step of a solve (a new frame, or the same frame with its contact rows taken
-#: again) the rows that the last step of the solve before held start the working set where they
-#: are within this of their boundary [m or rad]: the new frame's start is a prediction, off the
-#: contact by up to the motion of a frame, and a row in the working set is brought to its
-#: boundary by the step. Without it the first step of every frame in contact found its rows one
-#: pass at a time (the floor-mesh walk: 4.4 step computations on 117 of its 357 steps, against
-#: 2.0 on the others); from 3 mm to 3 cm the passes of the contact scenarios did not change
-FIRST_BOUNDARY_M = 1e-2
+#: such a row starts the working set where it is within this of its boundary [m or rad] (the
+#: step brings a row of its working set onto its boundary). At the first step of a solve (a new
+#: frame, or the same frame with its contact rows taken again) the start is a prediction, off the
+#: contact by up to the motion of a frame: without it the first step of every frame in contact
+#: found its rows one pass at a time (the floor-mesh walk: 4.4 step computations on 117 of its
+#: 357 steps, against 2.0 on the others; from 3 mm to 3 cm the passes did not change). Later
+#: steps find rows lifted off by a step along a curved contact, or by its correction, by up to a
+#: few millimetres: with 0.1 mm there they started from an empty working set (the floor-mesh
+#: walk: 17 steps of 3-5 step computations), with 1 cm from the rows
+WARM_BOUNDARY_M = 1e-2
 #: warm working sets tried per step, each without the rows of the one before that its multipliers
 #: would move off, before an empty one
 WARM_TRIES = 2
@@ -163,8 +162,8 @@ class GaussNewtonSettings:
             than this since its last evaluation [rad or m].
         active_set_passes: passes of the active-set loop per iteration.
         warm_working_set: the level-0 inequalities the last step held with a positive
-            multiplier (see ``WARM_MU``) and still within ``WARM_BOUNDARY_M`` of their boundary
-            (``FIRST_BOUNDARY_M`` at the first step of a solve), and the variables it held on
+            multiplier (see ``WARM_MU``) and still within ``WARM_BOUNDARY_M`` of their
+            boundary, and the variables it held on
             their bounds that are still there, start the step's working set (off: every step
             starts from an empty one and holds the rows and bounds its passes cross).
         lagged_multipliers: a step that starts from a warm working set of rows takes the rows'
@@ -237,14 +236,12 @@ class HierarchicalGaussNewton:
         self._has_rows = int(meta.get("n_rows", 0)) > 0
         self._row_hessian_values: dict[int, list[tuple[bytes, NDArray]]] = {}
         #: the level-0 inequalities' multipliers at the last step (the top level's), for the
-        #: next step's working set (kept across solves: see ``FIRST_BOUNDARY_M``)
+        #: next step's working set (kept across solves: see ``WARM_BOUNDARY_M``)
         self._row_mu: NDArray | None = None
         #: the variables the last step held on their bounds, for the next step's working set
         self._bounds_held = np.zeros(0, dtype=bool)
         #: the rows of the last warm working set that the top level's multipliers would move off
         self._wrong_start: NDArray[np.bool_] = np.zeros(0, dtype=bool)
-        #: whether the next step is the first of its solve
-        self._first_step = True
         self._reach = ReachCheck(self.hierarchy, named["task_objectives"])
         self._task_parameters = TaskParameters(model, hierarchy)
         self._lb, self._ub = solver_bounds(model, hierarchy)
@@ -392,18 +389,16 @@ class HierarchicalGaussNewton:
     def _step(self, point: Point, lam: float, levels: list[LinearisedLevel] | None = None) -> NDArray:
         """The hierarchical step with the level-0 active set (bounds, equalities, inequalities)."""
         levels = point.levels if levels is None else levels
-        first, self._first_step = self._first_step, False
         if not (point.eq.size or point.ineq.size):
             return self._bounded_step(point, lam, levels)
         mu = self._row_mu
         if self.settings.warm_working_set and mu is not None and mu.size == point.ineq.size and mu.any():
             # the rows the last step held with a clearly positive multiplier (the top level
-            # pushes into them) and that are still on their boundary start in the working set,
+            # pushes into them) and that are still near their boundary start in the working set,
             # instead of a first pass without them finding that its step crosses them; rows
             # whose multipliers then turn negative are not ones to hold (the top level would
             # move off them): the step is taken again without them, then from an empty set
-            boundary = FIRST_BOUNDARY_M if first else WARM_BOUNDARY_M
-            start = (mu > WARM_MU * float(np.max(np.abs(mu)))) & (point.ineq <= boundary)
+            start = (mu > WARM_MU * float(np.max(np.abs(mu)))) & (point.ineq <= WARM_BOUNDARY_M)
             for _ in range(WARM_TRIES):
                 if not start.any():
                     break
@@ -900,7 +895,6 @@ class HierarchicalGaussNewton:
 
     def _solve(self, frame: FrameData, q_initial: NDArray[np.float64], budget_ms: float | None) -> IKResult:
         t0 = time.perf_counter()
-        self._first_step = True
         self._newton_keep = 0.5
         deadline = np.inf if budget_ms is None else t0 + budget_ms * 1e-3
         st = self.settings

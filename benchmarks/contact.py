@@ -151,6 +151,8 @@ def main() -> int:
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument("-p", "--problem", action="append", help="scenario name or glob")
     parser.add_argument("--far-only", action="store_true", help="only the scene whose obstacles are all far away")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="runs with and without each scene, alternating, per load (best of them)")
     parser.add_argument("--timing-only", action="store_true",
                         help="only the cost of each scene (with / without it, idle and busy) and the far scene")
     args = parser.parse_args()
@@ -165,7 +167,7 @@ def main() -> int:
             continue
         print(f"## {problem.name} ({problem.n_frames} frames): {problem.description}", flush=True)
         if args.timing_only:
-            results[problem.name] = {"frames": problem.n_frames, "timing": timing(problem, [0, args.busy])}
+            results[problem.name] = {"frames": problem.n_frames, "timing": timing(problem, [0, args.busy], args.repeats)}
             _print_timing(results[problem.name]["timing"])
             continue
         comparison = compare([spec], entrants, max_frames=args.frames)
@@ -195,7 +197,7 @@ def main() -> int:
             "clearance_error_max_mm": float(max(r.contact.clearance_error_mm for r in rec.records)),
             "frames_flagged": {flag: sum(any(f.startswith(flag) for f in r.flags) for r in rec.records)
                                for flag in ("contact", "infeasible_contact", "contact_unsettled", "fallback")},
-            "timing": timing(problem, [0, args.busy]),
+            "timing": timing(problem, [0, args.busy], args.repeats),
             "against_ipopt": ipopt_from_solution(
                 reconstructor, problem.model, problem.trajectories, rec,
                 judge=TrialReconstructor(problem.model, problem.hierarchy, method="ipopt", environment=problem.environment)),

@@ -1043,18 +1043,23 @@ def test_frames_in_parallel_with_an_environment_equal_the_sequential_solve():
     assert any("contact" in r.flags for r in parallel.records)
 
 
+def _random_posture_and_proxy_ends():
+    """The built-in human (its kinematics) at a random posture near the default, and its proxies'
+    ends there: for scenes placed next to the body."""
+    model = human()
+    kin = Kinematics(model)
+    rng = np.random.default_rng(3)
+    q0 = model.default_q() + rng.normal(0.0, 0.1, model.n_q) * (model.q_bounds()[1] > model.q_bounds()[0])
+    return model, kin, q0, Contacts(model, Environment(Scene(())), kin).proxy_ends(q0)
+
+
 def test_the_contact_rows_jacobians_by_the_chain_rule_equal_casadis_and_finite_differences():
     """The non-penetration rows give their Jacobians by the chain rule through the proxies'
     ends (cheaper to evaluate than CasADi's differentiation of the rows as functions of q): at a
     random posture near every kind of obstacle, with the rows taken there, the same matrix as
     CasADi's ``jacobian`` of the rows to round-off, and as central differences of the rows (self
     collision included)."""
-    model = human()
-    kin = Kinematics(model)
-    rng = np.random.default_rng(3)
-    q0 = model.default_q() + rng.normal(0.0, 0.1, model.n_q) * (model.q_bounds()[1] > model.q_bounds()[0])
-    probe = Contacts(model, Environment(Scene(())), kin)
-    a, b = probe.proxy_ends(q0)
+    model, kin, q0, (a, b) = _random_posture_and_proxy_ends()
     low, hand, knee = a.min(axis=0), b[np.argmax(b[:, 1])], a[len(a) // 2]
     scene = Scene((
         HalfSpace("floor", low - np.array([0.0, 0.02, 0.0]), np.array([0.0, 1.0, 0.0])),
@@ -1093,12 +1098,7 @@ def test_a_contact_rows_hessian_built_for_its_zero_parameters_equals_the_full_ro
     from casmocap.ik.gauss_newton import HierarchicalGaussNewton
     from casmocap.tasks import frame_data_from_markers
 
-    model = human()
-    kin = Kinematics(model)
-    rng = np.random.default_rng(3)
-    q0 = model.default_q() + rng.normal(0.0, 0.1, model.n_q) * (model.q_bounds()[1] > model.q_bounds()[0])
-    probe = Contacts(model, Environment(Scene(())), kin)
-    a, b = probe.proxy_ends(q0)
+    model, kin, q0, (a, b) = _random_posture_and_proxy_ends()
     hand, knee = b[np.argmax(b[:, 1])], a[len(a) // 2]
     scene = Scene((
         Box("crate", knee + np.array([0.15, 0.0, 0.0]), np.array([0.2, 0.3, 0.2]), np.eye(3)),

@@ -428,8 +428,8 @@ class HierarchicalGaussNewton:
                   and self._constraints_fn is not None and bool(levels) and levels[0].residual.size > 0)
         if lagged:
             assert self._row_mu is not None
-            weights = np.where(start, self._row_mu, 0.0)
-            levels = [replace(levels[0], coupling=-self._weighted_row_hessians(q, point.p, weights)), *levels[1:]]
+            mu_lagged = np.where(start, self._row_mu, 0.0)
+            levels = [replace(levels[0], coupling=-self._weighted_row_hessians(q, point.p, mu_lagged)), *levels[1:]]
         dq = dq0
         eq_rows = eq_rhs = None
         used = active.copy()  # the inequalities in eq_rows

@@ -1130,3 +1130,21 @@ def test_a_contact_rows_hessian_built_for_its_zero_parameters_equals_the_full_ro
         instructions.append((built.function.n_instructions(), full.n_instructions()))
     assert all(own < whole for own, whole in instructions)
     assert sum(own for own, _ in instructions) < 0.5 * sum(whole for _, whole in instructions)
+
+
+def test_a_rows_hessians_kept_for_few_patterns_give_the_same_solve(monkeypatch):
+    """A row's Hessians are kept for at most ``ROW_HESSIAN_PATTERNS`` patterns of its zero
+    parameters (the oldest dropped and built again when met again): kept for one pattern only,
+    the floor-mesh walk, whose rows meet two, is solved the same, bit for bit."""
+    from casmocap.ik import gauss_newton
+    from problems import contact
+
+    problem = next(p for p in contact.PROBLEMS if p.name == "contact-floor-mesh").load(40)
+    results, most = [], []
+    for kept in (gauss_newton.ROW_HESSIAN_PATTERNS, 1):
+        monkeypatch.setattr(gauss_newton, "ROW_HESSIAN_PATTERNS", kept)
+        reconstructor = TrialReconstructor(problem.model, problem.hierarchy, environment=problem.environment)
+        results.append(reconstructor.run(problem.trajectories))
+        most.append(max(len(e[4]) for e in reconstructor.solver._row_hessians if e is not None))
+    assert most[0] >= 2 and most[1] == 1, most
+    np.testing.assert_array_equal(results[0].q, results[1].q)

@@ -96,6 +96,9 @@ LINEAR_RATIO = 0.2
 RELEASE_MU = 1e-6
 #: at most this many such releases per step (each costs one more pass of the active-set loop)
 MAX_RELEASES = 2
+#: a row's Hessians kept for at most this many patterns of zero parameters (see ``_row_hessian``;
+#: the oldest built is dropped: 1-2 ms to build again); the contact scenarios use 1-7 per row
+ROW_HESSIAN_PATTERNS = 16
 
 
 #: the steps' contraction ratio must be below this for the distance to the limit to be estimated
@@ -785,6 +788,8 @@ class HierarchicalGaussNewton:
             if zeros.size:
                 row = ca.substitute(row, ca.vertcat(*[p_sym[int(k)] for k in zeros]), ca.DM.zeros(zeros.size))
             h_i = ca.hessian(row, q_sym)[0]
+            if len(built) >= ROW_HESSIAN_PATTERNS:  # (a long session of changing contacts)
+                del built[next(iter(built))]
             f = built[key] = (
                 BufferedFunction(ca.Function(f"casmocap_gn_row_hessian_{i}", [q_sym, p_sym], [ca.densify(h_i)]))
                 if h_i.nnz() else False)

@@ -869,8 +869,9 @@ def test_contact_rows_are_exact_where_taken_and_stay_exact_along_an_edge():
 def test_the_rows_of_pairs_held_by_a_face_are_those_of_each_pair_alone():
     """The rows of the pairs whose closest feature is a face (written for all of them at once:
     a floor under the feet holds several) equal what the pair's own parameters are
-    (``_pair_params``: the face's plane at both ends of a capsule's core, one row for a sphere),
-    and the pairs not near the obstacle stay parked."""
+    (``_pair_params``) and a face's rows: the face's plane at both ends of a capsule's core, one
+    row for a sphere, exact at the posture where they were taken; the pairs not near the
+    obstacle stay parked."""
     from casmocap.collision.constraints import _pair_params
     from casmocap.collision.scene import PLANE
 
@@ -893,6 +894,15 @@ def test_the_rows_of_pairs_held_by_a_face_are_those_of_each_pair_alone():
         t = float(np.clip((f.p[i] - a[i]) @ (b[i] - a[i]) / max(float((b[i] - a[i]) @ (b[i] - a[i])), 1e-300), 0.0, 1.0))
         own = _pair_params(f, int(i), t, b[i] - a[i], bool(contacts.proxies[i].is_sphere))
         np.testing.assert_array_equal(table[i], own)
+        # each row: an end of the core (s = 0, then 1) on the face's plane (weight 1 on u . v)
+        for block, s_end in ((table[i, :_BLOCK], 0.0), (table[i, _BLOCK: 2 * _BLOCK], 1.0)):
+            if s_end == 1.0 and contacts.proxies[i].is_sphere:
+                assert block[_OFFSET] == -1e3  # one row for a sphere: the second parked
+                continue
+            np.testing.assert_array_equal(block[:7], [s_end, *f.y[i], *f.normal[i]])
+            np.testing.assert_array_equal(block[7:], [1.0, 0.0, 0.0, 0.0, 0.0])
+    # at the posture where they were taken, the face rows give the exact clearance
+    np.testing.assert_allclose(contacts._seen(a, b, table.ravel())[faces], f.sd[faces] - contacts.radii[faces], atol=1e-12)
     far = np.flatnonzero(~near)
     assert far.size and np.all(table[far, _OFFSET] == -1e3) and np.all(table[far, _BLOCK + _OFFSET] == -1e3)
 

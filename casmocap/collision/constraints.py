@@ -773,17 +773,9 @@ def _held_off_a_feature(block: NDArray) -> bool:
     return bool(block[_OFFSET] > -_PARK and block[_W] == 0.0)
 
 
-def _plane_block(y: NDArray, n: NDArray, s: float) -> NDArray:
-    """A row's parameters: the end at s (0 or 1) of the core on the side of the plane through y
-    of normal n."""
-    out = np.zeros(_BLOCK)
-    out[0], out[1:4], out[4:7], out[_W] = s, y, n, 1.0
-    return out
-
-
 def _plane_rows(table: NDArray, k: NDArray[np.intp], y: NDArray, n: NDArray, sphere: NDArray[np.bool_]) -> None:
     """Pairs ``k`` of ``table`` (parked) held by the plane through y (m, 3) of normal n: a face's
-    rows, as :func:`_pair_params` writes them (both ends of the core; one row for a sphere)."""
+    rows (both ends of the core, s = 0 and 1, on the plane's side; one row for a sphere)."""
     for s, rows, y_s, n_s in ((0.0, k, y, n), (1.0, k[~sphere], y[~sphere], n[~sphere])):
         c = 0 if s == 0.0 else _BLOCK
         table[rows, c] = s
@@ -835,9 +827,7 @@ def _pair_params(f: Features, i: int, t: float, d: NDArray, sphere: bool, planes
     if block is not None:
         out[:_BLOCK] = block
         return out
-    out[:_BLOCK] = _plane_block(f.y[i], f.normal[i], 0.0)
-    if not sphere:
-        out[_BLOCK: 2 * _BLOCK] = _plane_block(f.y[i], f.normal[i], 1.0)
+    _plane_rows(out[None, :], np.zeros(1, dtype=np.intp), f.y[i][None], f.normal[i][None], np.array([sphere]))
     return out
 
 

@@ -539,7 +539,7 @@ class HierarchicalGaussNewton:
             grad = top.model_gradient(dq)
             if top.curvature is not None:
                 grad = grad + top.curvature @ dq
-            if lagged and top.coupling is not None:
+            if top.coupling is not None:  # (the lagged rows' curvature, where the step began with it)
                 grad = grad + top.coupling @ dq
             mu = np.linalg.lstsq(eq_rows[:, free].T, grad[free], rcond=None)[0]
             weights = np.zeros(point.eq.size + point.ineq.size)
